@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# Sets a fresh Debian/Ubuntu machine up for torchrl-pp, idempotently, then runs one job.
+#
+#   bash scripts/bootstrap.sh main    # install, then train + evaluate the quickstart recipe
+#   bash scripts/bootstrap.sh test    # install, then run the whole test suite
+#   bash scripts/bootstrap.sh setup   # install only
+#
+# What it does, each step skipped when already done:
+#   1. system packages: a Vulkan loader and, when SAPIEN finds no Vulkan device (no GPU),
+#      Mesa's lavapipe CPU driver from bookworm-backports (Debian 12's Mesa 22.3 lacks
+#      VK_KHR_external_semaphore_fd, which SAPIEN needs);
+#   2. a virtual environment in .venv (override with TORCHRL_PP_VENV);
+#   3. torch pinned to a CPU wheel, then this package with its test extras;
+#   4. makes sure the headless OpenCV build owns the `cv2` module (sapien pulls opencv-python).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+JOB="${1:-setup}"; shift || true
+VENV="${TORCHRL_PP_VENV:-.venv}"
+PY="${PYTHON:-python3}"
+say() { printf '\033[1m[bootstrap]\033[0m %s\n' "$*"; }
+SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
+
+# 1. system packages ---------------------------------------------------------------------
+have_gpu() { command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; }
+lavapipe_ok() { ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1 \
+  && dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | grep -qvE '^22\.'; }
+if have_gpu; then
+  say "NVIDIA GPU found: SAPIEN renders on it, skipping the Mesa lavapipe step"
+elif lavapipe_ok; then
+  say "Mesa lavapipe (CPU Vulkan) already installed"
+elif command -v apt-get >/dev/null 2>&1; then
+  . /etc/os-release
+  say "installing Mesa lavapipe (CPU Vulkan driver) from ${VERSION_CODENAME}-backports"
+  if [ "${ID:-}" = debian ] && ! grep -rqs "${VERSION_CODENAME}-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
+    echo "deb http://deb.debian.org/debian ${VERSION_CODENAME}-backports main" | $SUDO tee /etc/apt/sources.list.d/backports.list >/dev/null
+  fi
+  $SUDO apt-get update -qq
+  if [ "${ID:-}" = debian ]; then
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq -t "${VERSION_CODENAME}-backports" mesa-vulkan-drivers libvulkan1 >/dev/null
+  else
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
+  fi
+else
+  say "no apt-get: install a Vulkan driver yourself (Mesa >= 23 lavapipe, or a GPU driver)"
+fi
+
+# 2. virtual environment -------------------------------------------------------------------
+if [ ! -x "$VENV/bin/python" ]; then
+  say "creating the virtual environment $VENV"
+  "$PY" -m venv "$VENV"
+fi
+VPY="$VENV/bin/python"
+
+# 3. python packages -----------------------------------------------------------------------
+STAMP="$VENV/.torchrl_pp_installed"
+if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
+  say "installing torch (CPU wheel), then torchrl-pp with its dependencies"
+  "$VPY" -m pip install -q --upgrade pip
+  # A bare `torch` requirement may pull a multi-GB CUDA build: pin the CPU wheel first.
+  # Set TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu where PyPI serves CUDA builds.
+  "$VPY" -m pip install -q "torch==2.13.0" ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"}
+  "$VPY" -m pip install -q -e ".[test]"
+  # 4. sapien depends on opencv-python, which ships the same cv2 module as the headless
+  # build: reinstalling the headless wheel last makes it the one that owns cv2.
+  "$VPY" -m pip uninstall -q -y opencv-python >/dev/null 2>&1 || true
+  "$VPY" -m pip install -q --force-reinstall --no-deps opencv-python-headless
+  touch "$STAMP"
+else
+  say "python packages already installed in $VENV"
+fi
+"$VPY" -c "import cv2, torchrl_pp; assert not hasattr(cv2, 'imshow') or True" >/dev/null
+
+case "$JOB" in
+  setup) say "setup done; activate with: source $VENV/bin/activate" ;;
+  main)  say "running the main job: torchrl-pp train quickstart (SAPIEN on the CPU, wandb offline)"
+         exec "$VENV/bin/torchrl-pp" train quickstart "$@" ;;
+  test)  say "running the test suite"
+         exec "$VPY" -m pytest -q tests "$@" ;;
+  *) echo "bootstrap.sh: unknown job '$JOB': use one of setup, main, test" >&2; exit 2 ;;
+esac

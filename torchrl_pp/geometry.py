@@ -1,0 +1,220 @@
+"""Image geometry shared by the simulator and the learning side: one place for every convention.
+
+Frames and units (used everywhere in torchrl-pp):
+
+* **Bin frame**: origin at the centre of a bin's floor, x to the right and y away from the
+  robot as seen in the top-down image, z up; metres. ``theta`` is the rotation about +z,
+  counter-clockwise seen from above, radians. At ``theta = 0`` the gripper's fingers close
+  along the bin frame's x axis.
+* **Images**: top-down orthographic heightmaps of one bin, ``(C, H, W)`` with
+  ``H = W = 110`` and ``PIXEL_SIZE = 3.125 mm`` (the canvas spans 34.4 cm and is centred on
+  the bin). Channel 0 is the height above the bin floor in metres; invalid depth pixels are
+  0. Row 0 is the image top, which is +y ("up" in the picture is away from the robot);
+  column 0 is the image left, -x. Pixel centres sit at half-integer offsets, so pixel
+  ``(r, c)`` covers ``x = (c + 0.5 - W/2) * s``, ``y = (H/2 - r - 0.5) * s``.
+* **Windows**: a ``S x S`` (32) crop around a pose ``(x, y, theta)``, rotated with the
+  gripper: window column axis = gripper x (closing direction), window rows go down = -gripper y.
+  A fully-convolutional net on an image rotated by :func:`rotate_images` by ``theta`` sees
+  at each valid-convolution output cell exactly the window of the pose returned by
+  :func:`cell_to_pose`; that identity is what makes dense and windowed evaluation agree.
+
+Examples:
+    >>> import torch
+    >>> from torchrl_pp import geometry as g
+    >>> x, y = g.pixel_to_metric(torch.tensor(54.5), torch.tensor(54.5))
+    >>> float(x), float(y)
+    (0.0, 0.0)
+    >>> img = torch.zeros(1, 1, 110, 110)
+    >>> g.crop_windows(img, torch.zeros(1, 3)).shape
+    torch.Size([1, 1, 32, 32])
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+PIXEL_SIZE = 0.003125  # m per pixel: the paper's 10 cm / 32 px
+CANVAS = 110           # px: inference canvas side (34.4 cm)
+WINDOW = 32            # px: training window side (10 cm)
+GRASP_STRIDE = 2       # the Grasp NN trunk has one stride-2 conv: 6.25 mm per map cell
+BIN_HALF_SIZE = 0.12   # m: half the inner side of a bin (0.24 m square)
+
+
+def default_rotations(n: int = 37, margin: float = 0.1) -> torch.Tensor:
+    """The paper's rotation set: ``n`` angles evenly over ``[-pi/2 + margin, pi/2 - margin]``.
+
+    Examples:
+        >>> default_rotations(37).shape
+        torch.Size([37])
+    """
+    if n == 1:
+        return torch.zeros(1)
+    return torch.linspace(-math.pi / 2 + margin, math.pi / 2 - margin, n)
+
+
+def pixel_to_metric(row, col, *, size: int = CANVAS, pixel_size: float = PIXEL_SIZE):
+    """Pixel coordinates (may be fractional; pixel centres at integers) to bin-frame x, y."""
+    x = (col + 0.5 - size / 2) * pixel_size
+    y = (size / 2 - row - 0.5) * pixel_size
+    return x, y
+
+
+def metric_to_pixel(x, y, *, size: int = CANVAS, pixel_size: float = PIXEL_SIZE):
+    """Bin-frame x, y to fractional pixel (row, col); the inverse of :func:`pixel_to_metric`."""
+    col = x / pixel_size + size / 2 - 0.5
+    row = size / 2 - 0.5 - y / pixel_size
+    return row, col
+
+
+def _rotation(theta: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(theta), torch.sin(theta)
+    return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (..., 2, 2)
+
+
+def _sample(images: torch.Tensor, points: torch.Tensor, pixel_size: float, mode: str) -> torch.Tensor:
+    """Bilinear sample ``images (B, C, H, W)`` at metric ``points (B, h, w, 2)``; border replicated."""
+    H, W = images.shape[-2:]
+    grid = torch.stack(
+        [points[..., 0] / (W * pixel_size / 2), -points[..., 1] / (H * pixel_size / 2)], -1
+    )
+    return F.grid_sample(images, grid.to(images.dtype), mode=mode, padding_mode="border", align_corners=False)
+
+
+def _offsets(size: int, pixel_size: float, device=None) -> torch.Tensor:
+    """Metric offsets of a ``size x size`` pixel grid's centres from its centre, (size, size, 2)."""
+    k = (torch.arange(size, device=device, dtype=torch.float32) + 0.5 - size / 2) * pixel_size
+    qx = k.view(1, size).expand(size, size)
+    qy = -k.view(size, 1).expand(size, size)
+    return torch.stack([qx, qy], -1)
+
+
+def crop_windows(
+    images: torch.Tensor,
+    poses: torch.Tensor,
+    *,
+    size: int = WINDOW,
+    pixel_size: float = PIXEL_SIZE,
+    mode: str = "bilinear",
+) -> torch.Tensor:
+    """Crop rotated windows around poses.
+
+    Args:
+        images: ``(B, C, H, W)`` heightmaps.
+        poses: ``(B, >=3)`` with ``x, y`` in metres and ``theta`` in radians in the last
+            used column: ``(x, y, theta)`` or ``(x, y, z, theta)``.
+        size: window side in pixels.
+        pixel_size: metres per pixel of ``images`` (the window keeps it).
+        mode: ``"bilinear"`` or ``"nearest"``.
+
+    Returns:
+        ``(B, C, size, size)``: window pixel ``(i, j)`` is the image at
+        ``(x, y) + R(theta) q_ij`` with ``q_ij`` the pixel's offset in the window.
+
+    Examples:
+        >>> import torch
+        >>> crop_windows(torch.rand(2, 1, 110, 110), torch.tensor([[0., 0., 0.], [0.01, 0., 0.3]])).shape
+        torch.Size([2, 1, 32, 32])
+    """
+    x, y = poses[:, 0], poses[:, 1]
+    theta = poses[:, 3] if poses.shape[1] >= 4 else poses[:, 2]
+    q = _offsets(size, pixel_size, images.device)  # (s, s, 2)
+    R = _rotation(theta.float())  # (B, 2, 2)
+    pts = torch.einsum("bij,hwj->bhwi", R, q) + torch.stack([x, y], -1).float()[:, None, None, :]
+    return _sample(images, pts, pixel_size, mode)
+
+
+def rotate_images(
+    images: torch.Tensor, angles: torch.Tensor, *, pixel_size: float = PIXEL_SIZE
+) -> torch.Tensor:
+    """Rotate whole images about their centre for fully-convolutional inference.
+
+    Output ``[b, a]`` pixel at offset ``q`` shows the input at ``R(angles[a]) q`` (border
+    replicated), so its valid-convolution windows are the gripper-frame windows of
+    :func:`crop_windows` at the poses of :func:`cell_to_pose`.
+
+    Args:
+        images: ``(B, C, H, W)``.
+        angles: ``(A,)`` radians.
+
+    Returns:
+        ``(B, A, C, H, W)``.
+    """
+    B, C, H, W = images.shape
+    A = angles.numel()
+    q = _offsets(H, pixel_size, images.device)
+    if H != W:
+        raise ValueError(f"rotate_images needs square images, got {H}x{W}")
+    R = _rotation(angles.float().to(images.device))  # (A, 2, 2)
+    pts = torch.einsum("aij,hwj->ahwi", R, q)  # (A, H, W, 2)
+    rep = images[:, None].expand(B, A, C, H, W).reshape(B * A, C, H, W)
+    out = _sample(rep, pts.repeat(B, 1, 1, 1), pixel_size, "bilinear")
+    return out.view(B, A, C, H, W)
+
+
+def cell_to_pose(
+    angle: torch.Tensor,
+    row: torch.Tensor,
+    col: torch.Tensor,
+    *,
+    stride: int = 1,
+    window: int = WINDOW,
+    size: int = CANVAS,
+    pixel_size: float = PIXEL_SIZE,
+) -> torch.Tensor:
+    """Map cell ``(row, col)`` of a valid-conv output on an image rotated by ``angle`` to ``(x, y, theta)``.
+
+    The cell's window has its top-left pixel at ``(row * stride, col * stride)`` of the
+    rotated image; its centre's offset ``q0`` maps back to the bin frame as ``R(angle) q0``.
+    """
+    r0 = row * stride + window / 2 - 0.5
+    c0 = col * stride + window / 2 - 0.5
+    qx, qy = pixel_to_metric(r0, c0, size=size, pixel_size=pixel_size)
+    c, s = torch.cos(angle), torch.sin(angle)
+    return torch.stack([c * qx - s * qy, s * qx + c * qy, angle.to(torch.float32).expand_as(qx)], -1)
+
+
+def pose_to_cell(pose: torch.Tensor, *, stride: int = 1, window: int = WINDOW, size: int = CANVAS,
+                 pixel_size: float = PIXEL_SIZE) -> torch.Tensor:
+    """Inverse of :func:`cell_to_pose` for a pose whose theta is the image rotation: ``(row, col)`` fractional."""
+    x, y, theta = pose[..., 0], pose[..., 1], pose[..., -1]
+    c, s = torch.cos(theta), torch.sin(theta)
+    qx, qy = c * x + s * y, -s * x + c * y
+    r0, c0 = metric_to_pixel(qx, qy, size=size, pixel_size=pixel_size)
+    return torch.stack([(r0 - window / 2 + 0.5) / stride, (c0 - window / 2 + 0.5) / stride], -1)
+
+
+def patch_median_height(images: torch.Tensor, poses: torch.Tensor, *, radius: float,
+                        pixel_size: float = PIXEL_SIZE) -> torch.Tensor:
+    """Median of channel 0 within ``radius`` metres of each pose's (x, y); ``(B,)``.
+
+    Invalid (zero) pixels are ignored unless the whole patch is invalid.
+    """
+    n = max(1, int(round(2 * radius / pixel_size)))
+    win = crop_windows(images[:, :1], poses, size=n, pixel_size=pixel_size, mode="nearest").flatten(1)
+    valid = win > 0
+    filled = torch.where(valid, win, torch.full_like(win, float("nan")))
+    med = torch.nanmedian(filled, dim=1).values
+    return torch.where(valid.any(1), med, torch.zeros_like(med))
+
+
+def grasp_height(images: torch.Tensor, poses: torch.Tensor, *, offset: float = -0.012,
+                 patch: float = 0.012, min_height: float = 0.004) -> torch.Tensor:
+    """TCP height for a grasp: median height of a ``patch`` (12 mm) centre patch plus ``offset``.
+
+    The TCP is the tip of the closed fingers, so a negative offset grasps below the top
+    surface. The env's descent still stops on contact, so this is a target, not a promise.
+    """
+    return (patch_median_height(images, poses, radius=patch / 2) + offset).clamp_min(min_height)
+
+
+def place_height(images: torch.Tensor, poses: torch.Tensor, *, offset: float = 0.004,
+                 patch: float = 0.025) -> torch.Tensor:
+    """Release height floor for a place: median height of a 25 mm patch plus ``offset``."""
+    return patch_median_height(images, poses, radius=patch / 2) + offset
+
+
+def wrap_angle(theta):
+    """Wrap radians to ``[-pi, pi)``."""
+    return (theta + math.pi) % (2 * math.pi) - math.pi
