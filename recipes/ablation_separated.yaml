@@ -1,0 +1,20 @@
+# ablation_separated: the paper's "separated" baseline as its own training run: N = 1, so the
+# best grasp and the best place are chosen independently and the Merge NN is never consulted.
+run:
+  name: ablation-separated
+curriculum:
+  - {until_actions: 0, num_objects: 1}
+policy:
+  rotations: 9
+  proposals: 1
+  width: 0.5
+exploration:
+  bootstrap_actions: 400
+  eps_decay_actions: 200
+  greedy_after: 550
+collect:
+  total_actions: 600
+  actions_per_batch: 25
+train:
+  updates_per_batch: 25
+  min_transitions: 100

@@ -1,0 +1,36 @@
+# paper: the paper's schedule (§III-E) at the paper's inference size (37 rotations, N = 200,
+# full-width nets), scaled in actions to fit about 2 hours on a 2-core CPU. The real robot
+# collected 25,000 actions in 120 h; raise collect.total_actions on a bigger machine.
+run:
+  name: paper
+curriculum:                 # single objects first, then growing clutter of all primitives
+  - {until_actions: 1500, num_objects: 1}
+  - {until_actions: 3000, num_objects: 3}
+  - {until_actions: 0, num_objects: 6}
+policy:
+  rotations: 37
+  proposals: 200
+  alpha: 6.0
+  width: 1.0
+exploration:
+  bootstrap_grasp: oracle
+  bootstrap_actions: 1000
+  eps_start: 0.8
+  eps_end: 0.1
+  eps_decay_actions: 2500
+  greedy_after: 4000
+collect:
+  total_actions: 4500
+  actions_per_batch: 50
+  workers: 1
+  backend: multi_async
+train:
+  batch_size: 64
+  lr: 2.0e-4
+  updates_per_batch: 40
+  min_transitions: 200
+  confident_after_updates: 3000
+eval:
+  episodes: 50
+checkpoint:
+  every_actions: 250

@@ -1,0 +1,111 @@
+"""The ``torchrl-pp`` command (also ``python -m torchrl_pp``).
+
+Subcommands: ``train RECIPE [key=value ...]``, ``resume RUN_DIR``, ``eval CHECKPOINT``,
+``infer CHECKPOINT --grasp IMG --place IMG --goal IMG``, ``demo``, ``recipes``.
+Bad input ends with a one-line ``torchrl-pp: error: <problem> Fix: <fix>`` and exit code 2,
+never a traceback; ``TORCHRL_PP_DEBUG=1`` shows the traceback too.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from torchrl_pp.errors import UserError
+
+
+def _train_epilog() -> str:
+    from torchrl_pp.config import help_lines, recipe_names
+
+    return ("recipes: " + ", ".join(recipe_names()) + " (or a path to a YAML file)\n\n"
+            "overrides (key=value, dotted; values parsed as YAML):\n" + "\n".join(help_lines()))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="torchrl-pp", description="Self-supervised precise pick-and-place (Berscheid et al. 2020) on TorchRL + SAPIEN.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    t = sub.add_parser("train", help="Train from a recipe.", formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=_train_epilog(), description="Run a recipe: collect with SAPIEN, train, checkpoint, evaluate.")
+    t.add_argument("recipe", help="Recipe name (see below) or path to a YAML recipe.")
+    t.add_argument("overrides", nargs="*", help="key=value overrides of recipe fields, e.g. collect.total_actions=200.")
+    t.add_argument("--run-dir", default=None, help="Use this run folder instead of out_dir/name-<timestamp>.")
+    t.add_argument("--no-eval", action="store_true", help="Skip the final evaluation table.")
+
+    r = sub.add_parser("resume", help="Continue a killed or finished run from its last checkpoint.")
+    r.add_argument("run_dir", help="The run folder (holds config.yaml and checkpoints/).")
+    r.add_argument("overrides", nargs="*", help="key=value overrides, e.g. collect.total_actions=2000 to extend a run.")
+    r.add_argument("--no-eval", action="store_true", help="Skip the final evaluation table.")
+
+    e = sub.add_parser("eval", help="Evaluate a checkpoint (placement error, selection, insertion, ...).")
+    e.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
+    e.add_argument("--quick", action="store_true", help="A small version of every experiment (tests, CI).")
+    e.add_argument("--episodes", type=int, default=None, help="Placements per setting (default: the recipe's eval.episodes).")
+    e.add_argument("--objects", default=None, help="Object set or folder of meshes for the placement and selection experiments.")
+    e.add_argument("--out", default=None, help="Report folder (default: CHECKPOINT's run folder/eval-<timestamp>).")
+    e.add_argument("--seed", type=int, default=10_000, help="Evaluation seed (disjoint from training seeds).")
+    e.add_argument("--no-noise", action="store_true", help="Switch the depth-camera noise model off.")
+
+    i = sub.add_parser("infer", help="Choose a grasp and a place for three images and draw the heatmaps.")
+    i.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
+    i.add_argument("--grasp", required=True, help="Grasp-bin heightmap: .npy (H,W) or (C,H,W) float metres, or 16-bit PNG in 0.1 mm.")
+    i.add_argument("--place", required=True, help="Place-bin heightmap (same formats).")
+    i.add_argument("--goal", required=True, help="Goal heightmap of the place bin (same formats).")
+    i.add_argument("--out", default="infer.png", help="Picture with heatmaps, proposals and the chosen actions.")
+    i.add_argument("--selection", default="greedy", choices=["greedy", "sample", "random"], help="Selection function.")
+    i.add_argument("--proposals", type=int, default=None, help="N proposals (1 = separated); default: the recipe's.")
+
+    d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
+    d.add_argument("--out", default="demo", help="Folder for the pictures.")
+    d.add_argument("--seed", type=int, default=0, help="Scene seed.")
+    d.add_argument("--objects", default="primitives", help="Object set or folder of meshes.")
+
+    sub.add_parser("recipes", help="List the shipped recipes.")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "train":
+            from torchrl_pp.config import load_recipe
+
+            cfg = load_recipe(args.recipe, args.overrides)  # config errors before heavy imports
+            from torchrl_pp.trainer import train
+
+            train(cfg, run_dir=args.run_dir, evaluate=not args.no_eval)
+        elif args.command == "resume":
+            from torchrl_pp.trainer import resume
+
+            resume(args.run_dir, overrides=args.overrides, evaluate=not args.no_eval)
+        elif args.command == "eval":
+            from torchrl_pp.evaluate import evaluate_cli
+
+            evaluate_cli(args)
+        elif args.command == "infer":
+            from torchrl_pp.infer_cli import infer_cli
+
+            infer_cli(args)
+        elif args.command == "demo":
+            from torchrl_pp.envs.demo import render_demo
+
+            path = render_demo(args.out, seed=args.seed, object_set=args.objects)
+            print(f"wrote {path}")
+        elif args.command == "recipes":
+            from torchrl_pp.config import recipe_names
+
+            print("\n".join(recipe_names()))
+    except UserError as err:
+        if os.environ.get("TORCHRL_PP_DEBUG"):
+            raise
+        print(f"torchrl-pp: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("torchrl-pp: interrupted; `torchrl-pp resume RUN_DIR` continues from the last checkpoint", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,276 @@
+"""Recipe configuration: typed dataclasses, YAML recipes and ``key=value`` overrides.
+
+A recipe is a short YAML file whose sections mirror :class:`RecipeConfig`. Every field has a
+one-line doc (its ``help`` metadata) that ``torchrl-pp train --help`` prints. Overrides use
+dotted keys, as TorchRL's sota-implementations do with Hydra::
+
+    torchrl-pp train quickstart collect.total_actions=400 train.lr=1e-4 logger.backend=csv
+
+Examples:
+    >>> from torchrl_pp.config import load_recipe
+    >>> cfg = load_recipe("quickstart", ["train.batch_size=32"])
+    >>> cfg.train.batch_size
+    32
+"""
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from torchrl_pp.errors import UserError
+
+
+def _f(default, help: str, **kw):
+    """A dataclass field with a one-line doc."""
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata={"help": help}, **kw)
+    return field(default=default, metadata={"help": help}, **kw)
+
+
+@dataclass
+class RunConfig:
+    name: str = _f("run", "Run name; the run folder is out_dir/name-<timestamp>.")
+    out_dir: str = _f("runs", "Folder that holds run folders.")
+    seed: int = _f(0, "Seed of the env, the nets and every sampler.")
+    threads: int = _f(0, "torch threads in the learner (0: torch's default).")
+
+
+@dataclass
+class EnvConfig:
+    object_set: str = _f("primitives", "Object set: primitives, screws, unknown, or a folder of meshes.")
+    noise: bool = _f(True, "Depth-camera noise model (1 mm noise, shadows, pose jitter).")
+    rgb: bool = _f(False, "RGBD images (4 channels) instead of depth only.")
+    max_failed_grasps: int = _f(12, "Swap bins after this many failed grasps in a row.")
+
+
+@dataclass
+class CurriculumStage:
+    until_actions: int = _f(0, "The stage lasts until this many actions were collected (0: forever).")
+    num_objects: int = _f(1, "Objects in the grasp bin at each bin reset.")
+    object_set: str = _f("", "Object set of the stage ('' keeps env.object_set).")
+
+
+@dataclass
+class PolicyConfig:
+    rotations: int = _f(37, "Image rotations evaluated per action (paper: 37).")
+    proposals: int = _f(200, "N grasp and N place proposals merged (paper: 200; 1 = separated).")
+    alpha: float = _f(6.0, "Proposal sampling exponent: p ∝ psi^alpha (paper: 6).")
+    width: float = _f(1.0, "Channel-width multiplier of the nets (1.0 = the paper's sizes).")
+    primitives: int = _f(4, "Number of grasp primitives (pre-shaped openings).")
+    embedding: int = _f(48, "Size of the grasp and place embeddings z_g, z_p.")
+
+
+@dataclass
+class ExplorationConfig:
+    bootstrap_grasp: str = _f("oracle", "Grasp policy before the model takes over: oracle or random.")
+    bootstrap_actions: int = _f(300, "Actions with the bootstrap grasp policy and random places.")
+    eps_start: float = _f(0.8, "epsilon of epsilon-sample at the end of the bootstrap.")
+    eps_end: float = _f(0.1, "epsilon reached after eps_decay_actions.")
+    eps_decay_actions: int = _f(1000, "Actions over which epsilon decays linearly.")
+    greedy_after: int = _f(0, "Switch from epsilon-sample to epsilon-greedy after this many actions (0: never).")
+
+
+@dataclass
+class CollectConfig:
+    total_actions: int = _f(1000, "Pick-and-place actions to collect in the whole run.")
+    actions_per_batch: int = _f(20, "Actions per collector batch (one weight sync each).")
+    workers: int = _f(1, "Collector processes with a SAPIEN env each (1: in-process collector).")
+    backend: str = _f("sync", "Collector: sync, multi_sync, multi_async, or ray.")
+    buffer_size: int = _f(100000, "Transitions the replay buffer holds (memmapped in the run folder).")
+
+
+@dataclass
+class TrainConfig:
+    batch_size: int = _f(64, "Training samples per gradient step.")
+    lr: float = _f(2e-4, "Adam learning rate (paper: 2e-4).")
+    weight_decay: float = _f(1e-3, "L2 weight decay (authors' code: 1e-3).")
+    updates_per_batch: int = _f(20, "Gradient steps after each collector batch.")
+    min_transitions: int = _f(50, "Transitions in the buffer before training starts.")
+    grasp_weight: float = _f(1.0, "Loss weight of the grasp reward.")
+    place_weight: float = _f(1.0, "Loss weight of the Place NN's xi_p.")
+    merge_weight: float = _f(2.0, "Loss weight of the final place reward xi (paper doubles it).")
+    sample_mix: dict = _f(
+        {"hindsight": 0.25, "further_hindsight": 0.1, "negative_foresight": 0.1,
+         "augmented_hindsight": 0.3, "goal": 0.1, "other_hindsight": 0.15},
+        "Share of each sample type in a batch.",
+    )
+    confident_threshold: float = _f(0.7, "Goals whose predicted contrastive loss is above this leave the noise set.")
+    confident_after_updates: int = _f(0, "Apply confident learning after this many gradient steps (0: never).")
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = _f(20, "Evaluation placements per setting at the end of training.")
+    baselines: bool = _f(True, "Also evaluate the random and separated baselines and the oracle.")
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = _f("wandb", "Tracking: wandb, csv or none.")
+    mode: str = _f("offline", "wandb mode: offline (no network, `wandb sync` later) or online.")
+    project: str = _f("torchrl-pp", "wandb project.")
+    picture_every: int = _f(200, "Log heatmap and before/goal/result pictures every this many actions.")
+
+
+@dataclass
+class CheckpointConfig:
+    every_actions: int = _f(100, "Save nets, optimiser, buffer state and counters every this many actions.")
+    keep_last: int = _f(2, "Checkpoints kept in the run folder's rotation.")
+
+
+@dataclass
+class RecipeConfig:
+    recipe: str = _f("", "Recipe this config came from (set by the loader).")
+    run: RunConfig = field(default_factory=RunConfig, metadata={"help": "Run folder and seed."})
+    env: EnvConfig = field(default_factory=EnvConfig, metadata={"help": "The SAPIEN cell."})
+    curriculum: list = _f([], "Curriculum stages, in order: until_actions, num_objects, object_set.")
+    policy: PolicyConfig = field(default_factory=PolicyConfig, metadata={"help": "Nets and inference."})
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig, metadata={"help": "Bootstrap, epsilon-sample, epsilon-greedy."})
+    collect: CollectConfig = field(default_factory=CollectConfig, metadata={"help": "Collectors and buffer."})
+    train: TrainConfig = field(default_factory=TrainConfig, metadata={"help": "Learner."})
+    eval: EvalConfig = field(default_factory=EvalConfig, metadata={"help": "Final evaluation."})
+    logger: LoggerConfig = field(default_factory=LoggerConfig, metadata={"help": "Experiment tracking."})
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig, metadata={"help": "Checkpoints and resume."})
+
+    def stages(self) -> list[CurriculumStage]:
+        return [_build(CurriculumStage, s, "curriculum[]") for s in self.curriculum] or [CurriculumStage()]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def recipe_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("torchrl_pp.recipes").iterdir() if p.name.endswith(".yaml"))
+
+
+def _recipe_text(name_or_path: str) -> tuple[str, str]:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.is_file():
+            raise UserError(f"recipe file '{name_or_path}' does not exist.", "give a path to a YAML recipe or one of: " + ", ".join(recipe_names()))
+        return p.read_text(), str(p)
+    res = resources.files("torchrl_pp.recipes") / f"{name_or_path}.yaml"
+    if not res.is_file():
+        raise UserError(f"unknown recipe '{name_or_path}'.", "use one of: " + ", ".join(recipe_names()) + ", or a path to a YAML file")
+    return res.read_text(), name_or_path
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp, where: str):
+    """Check (and gently convert) a YAML value against a field type; one-line error otherwise."""
+    if isinstance(tp, str):
+        tp = {"str": str, "int": int, "float": float, "bool": bool, "dict": dict, "list": list}.get(tp, tp)
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if tp is float and isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    if tp is str and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return str(value)
+    if isinstance(tp, type) and isinstance(value, tp) and not (tp is int and isinstance(value, bool)):
+        return value
+    raise UserError(f"'{where}' must be {_type_name(tp)}, got {value!r}.", f"write {where}=<{_type_name(tp)}>")
+
+
+def _build(cls, data: Any, where: str):
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise UserError(f"'{where}' must be a mapping of fields, got {data!r}.", f"see `torchrl-pp train --help` for the fields of {where}")
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    hints = typing.get_type_hints(cls)
+    for k, v in data.items():
+        key = f"{where}.{k}" if where else k
+        if k not in names:
+            raise UserError(f"unknown key '{key}'.", "known keys here: " + ", ".join(names))
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            kwargs[k] = _build(tp, v, key)
+        else:
+            kwargs[k] = _coerce(v, tp, key)
+    return cls(**kwargs)
+
+
+def _set_dotted(tree: dict, dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = tree
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise UserError(f"override '{dotted}' goes below a value that is not a section.", "override the value itself")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def parse_overrides(overrides: list[str]) -> list[tuple[str, Any]]:
+    out = []
+    for o in overrides:
+        if "=" not in o or o.startswith("="):
+            raise UserError(f"override '{o}' is not of the form key=value.", "write e.g. train.lr=1e-4")
+        k, v = o.split("=", 1)
+        try:
+            val = yaml.safe_load(v) if v != "" else ""
+        except yaml.YAMLError:
+            val = v
+        out.append((k.strip(), val))
+    return out
+
+
+def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> RecipeConfig:
+    """Load a recipe by name (``recipes/NAME.yaml``) or path and apply ``key=value`` overrides.
+
+    Args:
+        name_or_path: a recipe name such as ``"quickstart"`` or a path to a YAML file.
+        overrides: dotted ``key=value`` strings; values are parsed as YAML scalars.
+
+    Raises:
+        UserError: unknown recipe or key, or a value of the wrong type.
+    """
+    text, origin = _recipe_text(name_or_path)
+    try:
+        tree = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        raise UserError(f"recipe '{origin}' is not valid YAML ({str(e).splitlines()[0]}).", "fix the file's syntax")
+    if not isinstance(tree, dict):
+        raise UserError(f"recipe '{origin}' must be a YAML mapping.", "start it with sections such as `collect:`")
+    for k, v in parse_overrides(overrides or []):
+        _set_dotted(tree, k, v)
+    tree["recipe"] = origin
+    cfg = _build(RecipeConfig, tree, "")
+    cfg.stages()  # validates the curriculum entries
+    return cfg
+
+
+def config_from_dict(tree: dict) -> RecipeConfig:
+    """Rebuild a config saved by :meth:`RecipeConfig.to_dict` (``resume``)."""
+    return _build(RecipeConfig, tree, "")
+
+
+def help_lines(cls=RecipeConfig, prefix: str = "") -> list[str]:
+    """``key (type, default): doc`` lines for every field, for ``--help``."""
+    lines = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        key = prefix + f.name
+        if dataclasses.is_dataclass(tp):
+            lines.append(f"{key}: {f.metadata.get('help', '')}")
+            lines += help_lines(tp, key + ".")
+        else:
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            lines.append(f"  {key} ({_type_name(tp)}, default {default!r}): {f.metadata.get('help', '')}")
+            if key == "curriculum":
+                lines += ["    " + l.strip() for l in help_lines(CurriculumStage, "curriculum[].")]
+    return lines

@@ -1,0 +1,81 @@
+"""Curriculum (paper §III-E): start with single objects, grow the number and kinds over time.
+
+The recipe states stages declaratively; :class:`CurriculumTransform` is a TorchRL env
+transform that counts the actions its env has made and, when a stage ends, calls the base
+env's ``configure(num_objects=..., object_set=...)``; the new stage applies at the next bin
+reset. Each collector worker holds its own transform, so no call has to cross processes:
+with W workers a worker's share of a stage boundary is ``until_actions / W``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.transforms import Transform
+
+
+@dataclass
+class Stage:
+    until_actions: int  # 0: the last stage, forever
+    num_objects: int
+    object_set: str = ""
+
+
+def stage_at(stages: list[Stage], actions: int) -> int:
+    """Index of the stage that holds action number ``actions`` (0-based)."""
+    for i, s in enumerate(stages):
+        if s.until_actions == 0 or actions < s.until_actions:
+            return i
+    return len(stages) - 1
+
+
+class CurriculumTransform(Transform):
+    """Switch the env's object count and set at the recipe's stage boundaries.
+
+    Args:
+        stages: the curriculum, in order (``until_actions`` counts the whole run's actions).
+        start_actions: actions the run already made (``resume``).
+        share: this env's share of the run's actions (``1 / workers``).
+
+    Examples:
+        >>> t = CurriculumTransform([Stage(10, 1), Stage(0, 3)])
+        >>> t.current
+        0
+    """
+
+    def __init__(self, stages: list[Stage], *, start_actions: int = 0, share: float = 1.0):
+        super().__init__(in_keys=[], out_keys=[])
+        self.stages, self.share = list(stages), float(share)
+        self.register_buffer("local_actions", torch.tensor(int(start_actions * self.share)))
+        self.current = stage_at(self.stages, int(start_actions))
+        self._applied = None
+
+    def _run_actions(self) -> int:
+        return int(round(int(self.local_actions) / self.share))
+
+    def _apply(self) -> None:
+        base = self.parent.base_env if self.parent is not None else None
+        if base is None or self._applied == self.current:
+            return
+        s = self.stages[self.current]
+        kwargs = {"num_objects": s.num_objects}
+        if s.object_set:
+            kwargs["object_set"] = s.object_set
+        base.configure(**kwargs)
+        self._applied = self.current
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset
+
+    def _reset_env_preprocess(self, tensordict):
+        self._apply()
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        self.local_actions += 1
+        new = stage_at(self.stages, self._run_actions())
+        if new != self.current:
+            self.current = new
+            self._apply()
+        return next_tensordict

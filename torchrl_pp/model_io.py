@@ -1,0 +1,81 @@
+"""Saving and loading trained models: one ``model.pt`` that ``eval`` and ``infer`` take.
+
+A model file holds the nets' config and weights (:meth:`PickPlaceNets.checkpoint`), the
+resolved recipe it was trained with, and a few facts about the run (actions, wall time).
+``load_model`` accepts a model file, a run folder (its ``model.pt``), or a run's
+``checkpoints/`` folder, and turns every problem into a one-line :class:`UserError`.
+
+Examples:
+    >>> import tempfile, os
+    >>> from torchrl_pp.nets import NetConfig, PickPlaceNets
+    >>> d = tempfile.mkdtemp()
+    >>> p = save_model(os.path.join(d, "model.pt"), PickPlaceNets(NetConfig(width=0.25)), recipe={})
+    >>> load_model(p).nets.config.width
+    0.25
+"""
+from __future__ import annotations
+
+import pickle
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from torchrl_pp.errors import UserError
+from torchrl_pp.nets import PickPlaceNets
+
+MODEL_FILE = "model.pt"
+
+
+@dataclass
+class LoadedModel:
+    nets: PickPlaceNets
+    recipe: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+    path: Path | None = None
+
+
+def save_model(path, nets: PickPlaceNets, *, recipe: dict, info: dict | None = None) -> Path:
+    """Write ``nets`` (config + weights), the recipe and run facts to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({"format": "torchrl-pp-model/1", **nets.checkpoint(), "recipe": recipe, "info": info or {}}, tmp)
+    tmp.replace(path)  # a kill during the write leaves the previous model intact
+    return path
+
+
+def resolve_model_path(path) -> Path:
+    p = Path(path)
+    if p.is_dir():
+        for cand in (p / MODEL_FILE, p.parent / MODEL_FILE):
+            if cand.is_file():
+                return cand
+        raise UserError(f"no {MODEL_FILE} in '{p}'.", "give a model file, or a run folder whose training saved at least one checkpoint")
+    if not p.exists():
+        raise UserError(f"checkpoint '{p}' does not exist.", "give a model .pt file or a run folder (e.g. runs/quickstart-...)")
+    return p
+
+
+def load_model(path, *, map_location="cpu") -> LoadedModel:
+    """Load a model file, a run folder or a run's checkpoints folder.
+
+    Raises:
+        UserError: missing, corrupt or foreign file.
+    """
+    p = resolve_model_path(path)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=False)
+    except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
+        raise UserError(f"checkpoint '{p}' is corrupt or not a torch file ({type(e).__name__}).",
+                        "use another checkpoint, or retrain/resume the run that wrote it")
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "config" not in ckpt:
+        raise UserError(f"'{p}' is not a torchrl-pp model file.", "give a model.pt written by `torchrl-pp train`")
+    try:
+        nets = PickPlaceNets.from_checkpoint(ckpt)
+    except (RuntimeError, TypeError, KeyError) as e:
+        raise UserError(f"'{p}' does not match this version's nets ({str(e).splitlines()[0][:120]}).",
+                        "use a model written by this version of torchrl-pp")
+    nets.eval()
+    return LoadedModel(nets=nets, recipe=ckpt.get("recipe", {}), info=ckpt.get("info", {}), path=p)

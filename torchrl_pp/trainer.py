@@ -1,0 +1,366 @@
+"""Self-supervised training (paper §III-E), top to bottom.
+
+The loop a reader follows here:
+
+1. the run folder: resolved recipe, checkpoints, the memmapped buffer, logs, pictures;
+2. the nets, their loss and the optimiser; the policy (fully-convolutional inference wrapped
+   in the bootstrap / epsilon-sample / epsilon-greedy schedule);
+3. the transition store (memmapped: a kill loses at most the batch being collected);
+4. a TorchRL ``Collector`` (in-process, several processes, or Ray) over SAPIEN envs that
+   carry the curriculum as an env transform;
+5. per collector batch: store the transitions, step the schedule, take gradient steps on
+   samples of the paper's types, push the new weights to the collectors, log, checkpoint;
+6. at the end: the model file and the evaluation table.
+
+``resume(run_dir)`` rebuilds the same objects from the run's ``config.yaml`` and restores the
+last checkpoint (nets, optimiser, schedule, counters, RNG); the buffer reopens from disk
+with every transition written before the kill.
+"""
+from __future__ import annotations
+
+import copy
+import functools
+import json
+import math
+import time
+from collections import deque
+from datetime import datetime
+from pathlib import Path
+
+import torch
+import yaml
+from tensordict import TensorDict
+
+from torchrl_pp import keys as K
+from torchrl_pp.config import RecipeConfig, config_from_dict, load_recipe
+from torchrl_pp.curriculum import CurriculumTransform, Stage
+from torchrl_pp.errors import UserError
+from torchrl_pp.exploration import PickPlaceExploration, RandomPickPlacePolicy
+from torchrl_pp.model_io import MODEL_FILE, save_model
+from torchrl_pp.nets import NetConfig, PickPlaceNets, make_training_graph
+
+
+# --- run folder ---------------------------------------------------------------------------------
+
+
+def make_run_dir(cfg: RecipeConfig, run_dir=None) -> Path:
+    if run_dir is None:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        run_dir = Path(cfg.run.out_dir) / f"{cfg.run.name}-{stamp}"
+    run_dir = Path(run_dir)
+    if (run_dir / "config.yaml").exists():
+        raise UserError(f"run folder '{run_dir}' already holds a run.", f"continue it with `torchrl-pp resume {run_dir}` or pick another --run-dir")
+    (run_dir / "pictures").mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    return run_dir
+
+
+def net_config(cfg: RecipeConfig) -> NetConfig:
+    return NetConfig(in_channels=4 if cfg.env.rgb else 1, primitives=cfg.policy.primitives,
+                     embedding_size=cfg.policy.embedding, width=cfg.policy.width)
+
+
+# --- environment ----------------------------------------------------------------------------------
+
+
+def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float = 1.0):
+    """One SAPIEN env with the recipe's curriculum; module-level so worker processes can pickle it."""
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_pp.envs import PickPlaceEnv
+
+    cfg = config_from_dict(cfg_dict)
+    stages = [Stage(s.until_actions, s.num_objects, s.object_set) for s in cfg.stages()]
+    env = PickPlaceEnv(object_set=cfg.env.object_set, noise=cfg.env.noise, rgb=cfg.env.rgb,
+                       max_failed_grasps=cfg.env.max_failed_grasps, num_objects=stages[0].num_objects,
+                       seed=seed)
+    return TransformedEnv(env, CurriculumTransform(stages, start_actions=start_actions, share=share))
+
+
+def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
+    """A TorchRL ``Collector``: in-process (``sync``), processes (``multi_sync``/``multi_async``) or Ray."""
+    from torchrl.collectors import Collector
+
+    remaining = cfg.collect.total_actions - start_actions
+    workers = max(1, cfg.collect.workers)
+    frames = max(cfg.collect.actions_per_batch, workers)
+    frames -= frames % workers
+    cfg_dict = cfg.to_dict()
+    backend = cfg.collect.backend
+    if backend == "sync":
+        env = make_env(cfg_dict, seed=seed, start_actions=start_actions)
+        return Collector(env, policy, frames_per_batch=frames, total_frames=remaining)
+    fns = [functools.partial(make_env, cfg_dict, seed=seed + 1000 * i, start_actions=start_actions, share=1 / workers)
+           for i in range(workers)]
+    if backend in ("multi_sync", "multi_async"):
+        return Collector(fns, policy, backend="process", num_collectors=workers, sync=backend == "multi_sync",
+                         frames_per_batch=frames, total_frames=remaining)
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise UserError("collect.backend=ray needs Ray.", "pip install 'torchrl-pp[ray]'")
+        return Collector(fns, policy, backend="ray", num_collectors=workers, frames_per_batch=frames, total_frames=remaining)
+    raise UserError(f"unknown collect.backend '{backend}'.", "use sync, multi_sync, multi_async or ray")
+
+
+# --- logging ---------------------------------------------------------------------------------------
+
+
+def make_logger(cfg: RecipeConfig, run_dir: Path, run_id: str):
+    backend = cfg.logger.backend
+    if backend == "none":
+        return None
+    if backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        return CSVLogger(exp_name=run_dir.name, log_dir=str(run_dir / "logs"))
+    if backend == "wandb":
+        import os
+
+        from torchrl.record.loggers import WandbLogger
+
+        os.environ.setdefault("WANDB_SILENT", "true")
+        if cfg.logger.mode not in ("offline", "online"):
+            raise UserError(f"unknown logger.mode '{cfg.logger.mode}'.", "use offline or online")
+        return WandbLogger(exp_name=run_dir.name, offline=cfg.logger.mode == "offline", save_dir=str(run_dir),
+                           project=cfg.logger.project, id=run_id, resume="allow", log_env_packages=False)
+    raise UserError(f"unknown logger.backend '{backend}'.", "use wandb, csv or none")
+
+
+def log_picture(logger, run_dir: Path, name: str, image, step: int) -> Path:
+    """Save an RGB uint8 picture in the run folder and hand it to the logger (wandb: an Image)."""
+    import cv2
+
+    path = run_dir / "pictures" / f"{name}-{step:07d}.png"
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if logger is not None and type(logger).__name__ == "WandbLogger":
+        import wandb
+
+        logger.experiment.log({name: wandb.Image(image), "actions": step})
+    return path
+
+
+# --- run state ---------------------------------------------------------------------------------------
+
+
+class RunState:
+    """Counters that a checkpoint restores (actions, gradient steps, wall time, run id)."""
+
+    def __init__(self, run_id: str):
+        self.actions = 0
+        self.updates = 0
+        self.wall_time = 0.0
+        self.run_id = run_id
+
+    def state_dict(self):
+        return dict(vars(self))
+
+    def load_state_dict(self, state):
+        vars(self).update(state)
+
+
+# --- the loop -------------------------------------------------------------------------------------------
+
+
+def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bool = False) -> Path:
+    """Run a recipe: collect with SAPIEN, train off-policy, checkpoint, evaluate.
+
+    Args:
+        cfg: the resolved recipe (:func:`torchrl_pp.config.load_recipe`).
+        run_dir: the run folder (default ``out_dir/name-<timestamp>``).
+        evaluate: run the final evaluation table.
+
+    Returns:
+        the run folder.
+    """
+    from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer, StopOnSignal
+    from tqdm import tqdm
+
+    from torchrl_pp.buffer import TransitionStore
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.loss import PickPlaceLoss
+    from torchrl_pp.samples import TrainingSampler
+
+    # 1. run folder --------------------------------------------------------------------------
+    run_dir = Path(run_dir) if _resume else make_run_dir(cfg, run_dir)
+    torch.manual_seed(cfg.run.seed)
+    if cfg.run.threads:
+        torch.set_num_threads(cfg.run.threads)
+    state = RunState(run_id=f"{run_dir.name}".replace(".", "-"))
+
+    # 2. nets, loss, optimiser, policy ------------------------------------------------------
+    nets = PickPlaceNets(net_config(cfg))
+    loss_fn = PickPlaceLoss(make_training_graph(nets), grasp_weight=cfg.train.grasp_weight,
+                            place_weight=cfg.train.place_weight, merge_weight=cfg.train.merge_weight)
+    optim = torch.optim.Adam(nets.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
+    # it gets the learner's weights after every training phase.
+    policy_nets = copy.deepcopy(nets).eval()
+    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations, proposals=cfg.policy.proposals,
+                                   alpha=cfg.policy.alpha, selection="sample", seed=cfg.run.seed)
+    grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
+    if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
+        raise UserError(f"unknown exploration.bootstrap_grasp '{cfg.exploration.bootstrap_grasp}'.", "use oracle or random")
+    bootstrap = RandomPickPlacePolicy(primitives=cfg.policy.primitives, grasp_from=grasp_from, seed=cfg.run.seed)
+    policy = PickPlaceExploration(model_policy, bootstrap, bootstrap_actions=cfg.exploration.bootstrap_actions,
+                                  eps_start=cfg.exploration.eps_start, eps_end=cfg.exploration.eps_end,
+                                  eps_decay_actions=cfg.exploration.eps_decay_actions,
+                                  greedy_after=cfg.exploration.greedy_after, seed=cfg.run.seed)
+
+    # 3. transition store and the sampler of the paper's sample types -------------------------
+    store = TransitionStore(run_dir / "buffer", capacity=cfg.collect.buffer_size)
+    sampler = TrainingSampler(store, mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed)
+
+    checkpoint = Checkpoint(nets=nets, optimizer=optim, exploration=policy, run_state=state, sampler=sampler,
+                            rng=GlobalRNGState())
+    ckpt_dir = run_dir / "checkpoints"
+    runner = RunCheckpointer(checkpoint, directory=ckpt_dir, interval=max(1, cfg.checkpoint.every_actions),
+                             keep_last=cfg.checkpoint.keep_last,
+                             resume_path=ckpt_dir if _resume and any(ckpt_dir.glob("*")) else None)
+    if _resume and runner.resume_path is not None:
+        runner.restore()
+    # Transitions written after the last checkpoint are on disk too: count them as collected.
+    if len(store) > state.actions:
+        policy.step(len(store) - state.actions)
+        state.actions = len(store)
+    policy_nets.load_state_dict(nets.state_dict())
+    logger = make_logger(cfg, run_dir, state.run_id)
+
+    # 4. collector -------------------------------------------------------------------------------
+    done_before = state.actions
+    if done_before >= cfg.collect.total_actions:
+        print(f"run {run_dir} already collected {done_before} actions (collect.total_actions={cfg.collect.total_actions})")
+    else:
+        collector = make_collector(cfg, policy, start_actions=done_before, seed=cfg.run.seed + done_before)
+        recent = deque(maxlen=200)
+        last_loss = float("nan")
+        next_picture = (state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every
+        t0, samples_trained = time.time(), 0
+        bar = tqdm(total=cfg.collect.total_actions, initial=state.actions, unit="act", dynamic_ncols=True,
+                   desc=f"train {cfg.run.name}")
+        try:
+            with StopOnSignal() as stop:
+                for batch in collector:
+                    # 5a. store: memmapped on disk as soon as extend returns
+                    batch = batch.reshape(-1)
+                    n = batch.numel()
+                    store.extend(batch)
+                    policy.step(n)
+                    state.actions += n
+                    success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
+                    recent.extend(success.tolist())
+
+                    # 5b. learn on the paper's sample types
+                    loss_td = None
+                    if len(store) >= cfg.train.min_transitions:
+                        nets.train()
+                        for _ in range(cfg.train.updates_per_batch):
+                            samples = sampler.sample()
+                            loss_td = loss_fn(samples)
+                            total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
+                            optim.zero_grad(set_to_none=True)
+                            total.backward()
+                            optim.step()
+                            state.updates += 1
+                            samples_trained += samples.numel()
+                        last_loss = float(total)
+                        if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
+                            sampler.apply_confident_learning(nets, threshold=cfg.train.confident_threshold)
+
+                    # 5c. new weights (and the schedule's state) to the collectors
+                    policy_nets.load_state_dict(nets.state_dict())
+                    collector.update_policy_weights_()
+
+                    # 5d. log and checkpoint
+                    elapsed = time.time() - t0
+                    state.wall_time += 0.0  # accumulated at checkpoint time below
+                    metrics = {
+                        "grasp_success": sum(recent) / max(1, len(recent)),
+                        "epsilon": float(policy.eps),
+                        "curriculum_stage": float(_stage_index(cfg, state.actions)),
+                        "actions_per_s": (state.actions - done_before) / max(elapsed, 1e-6),
+                        "train_samples_per_s": samples_trained / max(elapsed, 1e-6),
+                        "buffer": float(len(store)),
+                    }
+                    err = batch["next", K.PLACE_ERROR_MM].reshape(-1)
+                    err = err[torch.isfinite(err)]
+                    if err.numel():
+                        metrics["place_error_mm"] = float(err.mean())
+                    if loss_td is not None:
+                        for k, v in loss_td.items():
+                            if isinstance(k, str) and v.numel() == 1:
+                                metrics[k] = float(v)
+                    if logger is not None:
+                        for k, v in metrics.items():
+                            logger.log_scalar(k, v, step=state.actions)
+                    if state.actions >= next_picture:
+                        _log_pictures(logger, run_dir, model_policy, batch, state.actions)
+                        next_picture += cfg.logger.picture_every
+                    bar.update(n)
+                    bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
+                                    loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
+                    if runner.save(state.actions) is not None:
+                        _save_model(run_dir, nets, cfg, state)
+                    if stop.requested:
+                        print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
+                        break
+        finally:
+            bar.close()
+            collector.shutdown()
+            state.wall_time += time.time() - t0
+            runner.save(state.actions, force=True)
+            _save_model(run_dir, nets, cfg, state)
+            store.flush()
+
+    # 6. evaluation ------------------------------------------------------------------------------------
+    if evaluate and state.actions >= cfg.collect.total_actions:
+        from torchrl_pp.evaluate import evaluate_model
+
+        report = evaluate_model(run_dir / MODEL_FILE, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
+                                out_dir=run_dir / "eval", logger=logger)
+        print(report["markdown"])
+    if logger is not None and hasattr(logger, "experiment") and type(logger).__name__ == "WandbLogger":
+        logger.experiment.finish()
+    print(f"run folder: {run_dir}")
+    return run_dir
+
+
+def _stage_index(cfg: RecipeConfig, actions: int) -> int:
+    from torchrl_pp.curriculum import stage_at
+
+    return stage_at([Stage(s.until_actions, s.num_objects, s.object_set) for s in cfg.stages()], actions)
+
+
+def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState) -> None:
+    save_model(run_dir / MODEL_FILE, nets, recipe=cfg.to_dict(),
+               info={"actions": state.actions, "updates": state.updates, "wall_time_s": round(state.wall_time, 1),
+                     "saved": datetime.now().isoformat(timespec="seconds")})
+
+
+def _log_pictures(logger, run_dir: Path, model_policy, batch, step: int) -> None:
+    """Heatmaps with proposals on the latest observation, and a before / goal / result triple."""
+    from torchrl_pp.heatmaps import before_goal_result, policy_heatmaps
+
+    last = batch[-1]
+    obs = last.select(K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE).clone()
+    log_picture(logger, run_dir, "heatmaps", policy_heatmaps(model_policy, obs), step)
+    log_picture(logger, run_dir, "before_goal_result",
+                before_goal_result(last[K.PLACE_IMAGE], last[K.GOAL_IMAGE], last["next", K.RESULT_IMAGE]), step)
+
+
+def resume(run_dir, *, overrides: list[str] | None = None, evaluate: bool = True) -> Path:
+    """Continue a run from its last checkpoint; ``overrides`` may e.g. raise ``collect.total_actions``."""
+    run_dir = Path(run_dir)
+    cfg_file = run_dir / "config.yaml"
+    if not cfg_file.is_file():
+        raise UserError(f"'{run_dir}' is not a run folder (no config.yaml).", "give the folder `torchrl-pp train` printed, e.g. runs/quickstart-...")
+    try:
+        tree = yaml.safe_load(cfg_file.read_text())
+    except yaml.YAMLError:
+        raise UserError(f"'{cfg_file}' is corrupt.", "restore it from the run's checkpoint or start a new run")
+    cfg = load_recipe(str(cfg_file), overrides or [])
+    cfg.recipe = tree.get("recipe", cfg.recipe)
+    if overrides:
+        cfg_file.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    return train(cfg, run_dir=run_dir, evaluate=evaluate, _resume=True)
