@@ -54,7 +54,7 @@ class CurriculumTransform(Transform):
     def _run_actions(self) -> int:
         return int(round(int(self.local_actions) / self.share))
 
-    def _apply(self) -> None:
+    def _configure_env(self) -> None:
         base = self.parent.base_env if self.parent is not None else None
         if base is None or self._applied == self.current:
             return
@@ -69,7 +69,7 @@ class CurriculumTransform(Transform):
         return tensordict_reset
 
     def _reset_env_preprocess(self, tensordict):
-        self._apply()
+        self._configure_env()
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -77,5 +77,5 @@ class CurriculumTransform(Transform):
         new = stage_at(self.stages, self._run_actions())
         if new != self.current:
             self.current = new
-            self._apply()
+            self._configure_env()
         return next_tensordict

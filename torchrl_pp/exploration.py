@@ -34,6 +34,8 @@ class RandomPickPlacePolicy(TensorDictModuleBase):
             another policy (e.g. the env's oracle grasp); when present in the input they
             replace the random grasp, which gives the paper's "given grasping policy".
         seed: seed of the module's own generator.
+        info_keys: diagnostic keys the model policy writes (``psi``, ...): written here as
+            NaN, so a collector sees the same keys from the first action to the last.
 
     Examples:
         >>> import torch
@@ -44,11 +46,13 @@ class RandomPickPlacePolicy(TensorDictModuleBase):
         torch.Size([4])
     """
 
-    def __init__(self, *, primitives: int = 4, margin: float = 0.045, grasp_from=None, seed: int = 0):
+    def __init__(self, *, primitives: int = 4, margin: float = 0.045, grasp_from=None, seed: int = 0,
+                 info_keys=()):
         super().__init__()
         self.primitives, self.margin, self.grasp_from = primitives, margin, grasp_from
+        self.info_keys = tuple(info_keys)
         self.in_keys = [K.GRASP_IMAGE, K.PLACE_IMAGE] + (list(grasp_from) if grasp_from else [])
-        self.out_keys = [K.GRASP_POSE, K.GRASP_PRIMITIVE, K.PLACE_POSE]
+        self.out_keys = [K.GRASP_POSE, K.GRASP_PRIMITIVE, K.PLACE_POSE] + list(self.info_keys)
         self.generator = torch.Generator().manual_seed(seed)
 
     def _poses(self, n: int) -> torch.Tensor:
@@ -71,6 +75,8 @@ class RandomPickPlacePolicy(TensorDictModuleBase):
         flat.set(K.GRASP_POSE, grasp)
         flat.set(K.GRASP_PRIMITIVE, prim)
         flat.set(K.PLACE_POSE, torch.stack([p[:, 0], p[:, 1], pz, p[:, 2]], -1))
+        for key in self.info_keys:
+            flat.set(key, torch.full((n, 1), float("nan")))
         out = flat.reshape(td.shape)
         td.update(out.select(*self.out_keys))
         return td

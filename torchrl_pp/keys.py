@@ -25,6 +25,11 @@ GRASP_POSE = (ACTION, "grasp_pose")            # (4,) float32: x, y, z, theta of
 GRASP_PRIMITIVE = (ACTION, "grasp_primitive")  # () int64: pre-shaped opening index
 PLACE_POSE = (ACTION, "place_pose")            # (4,) float32: x, y, z, theta of the place
 
+# --- ground truth the simulator offers (observation; used by the oracle and the bootstrap) -----
+ORACLE_GRASP_POSE = "oracle_grasp_pose"            # (4,) float32: the oracle's grasp
+ORACLE_GRASP_PRIMITIVE = "oracle_grasp_primitive"  # () int64
+ORACLE_PLACE_POSE = "oracle_place_pose"            # (4,) float32: the oracle's place
+
 # --- step results (under "next") ------------------------------------------------------------
 REWARD = "reward"                # (1,) float32: grasp success (1/0), the env's reward
 RESULT_IMAGE = "result_image"    # (C, H, W) float32: place bin after the action
@@ -81,6 +86,9 @@ KEY_TABLE = [
     (GRASP_POSE, "(4,)", "float32", "m, m, m, rad", "policy", "env, buffer"),
     (GRASP_PRIMITIVE, "()", "int64", "index", "policy", "env, buffer"),
     (PLACE_POSE, "(4,)", "float32", "m, m, m, rad", "policy", "env, buffer"),
+    (ORACLE_GRASP_POSE, "(4,)", "float32", "m, m, m, rad", "env (simulator only)", "oracle, bootstrap"),
+    (ORACLE_GRASP_PRIMITIVE, "()", "int64", "index", "env (simulator only)", "oracle, bootstrap"),
+    (ORACLE_PLACE_POSE, "(4,)", "float32", "m, m, m, rad", "env (simulator only)", "oracle"),
     (("next", REWARD), "(1,)", "float32", "grasp success", "env", "logs"),
     (("next", RESULT_IMAGE), "(C,110,110)", "float32", "m above bin floor", "env", "buffer"),
     (("next", GRASP_SUCCESS), "(1,)", "bool", "", "env", "buffer"),
@@ -106,3 +114,16 @@ KEY_TABLE = [
     (PLACE_EMBEDDING, "(48,)", "float32", "", "Place NN", "Merge NN"),
     (MERGE_REWARD, "(1,)", "float32", "logit", "Merge NN", "loss, policy"),
 ]
+
+
+def key_table_markdown() -> str:
+    """The README's key table, generated from :data:`KEY_TABLE` (a test keeps them in sync)."""
+    rows = ["| key | shape | dtype | unit | written by | read by |", "|---|---|---|---|---|---|"]
+    for key, shape, dtype, unit, writer, reader in KEY_TABLE:
+        name = ".".join(key) if isinstance(key, tuple) else key
+        rows.append(f"| `{name}` | {shape} | {dtype} | {unit} | {writer} | {reader} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(key_table_markdown())

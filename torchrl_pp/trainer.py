@@ -89,18 +89,19 @@ def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
     backend = cfg.collect.backend
     if backend == "sync":
         env = make_env(cfg_dict, seed=seed, start_actions=start_actions)
-        return Collector(env, policy, frames_per_batch=frames, total_frames=remaining)
+        return Collector(env, policy, frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False)
     fns = [functools.partial(make_env, cfg_dict, seed=seed + 1000 * i, start_actions=start_actions, share=1 / workers)
            for i in range(workers)]
     if backend in ("multi_sync", "multi_async"):
         return Collector(fns, policy, backend="process", num_collectors=workers, sync=backend == "multi_sync",
-                         frames_per_batch=frames, total_frames=remaining)
+                         frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False)
     if backend == "ray":
         try:
             import ray  # noqa: F401
         except ImportError:
             raise UserError("collect.backend=ray needs Ray.", "pip install 'torchrl-pp[ray]'")
-        return Collector(fns, policy, backend="ray", num_collectors=workers, frames_per_batch=frames, total_frames=remaining)
+        return Collector(fns, policy, backend="ray", num_collectors=workers, frames_per_batch=frames,
+                         total_frames=remaining, auto_register_policy_transforms=False)
     raise UserError(f"unknown collect.backend '{backend}'.", "use sync, multi_sync, multi_async or ray")
 
 
@@ -177,10 +178,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer, StopOnSignal
     from tqdm import tqdm
 
-    from torchrl_pp.buffer import TransitionStore
+    from torchrl_pp.buffer import TrainingSampler, TransitionStore
     from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.loss import PickPlaceLoss
-    from torchrl_pp.samples import TrainingSampler
 
     # 1. run folder --------------------------------------------------------------------------
     run_dir = Path(run_dir) if _resume else make_run_dir(cfg, run_dir)
@@ -191,18 +191,21 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
     # 2. nets, loss, optimiser, policy ------------------------------------------------------
     nets = PickPlaceNets(net_config(cfg))
-    loss_fn = PickPlaceLoss(make_training_graph(nets), grasp_weight=cfg.train.grasp_weight,
+    graph = make_training_graph(nets)
+    loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight,
                             place_weight=cfg.train.place_weight, merge_weight=cfg.train.merge_weight)
     optim = torch.optim.Adam(nets.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
     # it gets the learner's weights after every training phase.
     policy_nets = copy.deepcopy(nets).eval()
-    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations, proposals=cfg.policy.proposals,
-                                   alpha=cfg.policy.alpha, selection="sample", seed=cfg.run.seed)
+    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations, num_proposals=cfg.policy.proposals,
+                                   alpha=cfg.policy.alpha, selection="sample",
+                                   generator=torch.Generator().manual_seed(cfg.run.seed))
     grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
     if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
         raise UserError(f"unknown exploration.bootstrap_grasp '{cfg.exploration.bootstrap_grasp}'.", "use oracle or random")
-    bootstrap = RandomPickPlacePolicy(primitives=cfg.policy.primitives, grasp_from=grasp_from, seed=cfg.run.seed)
+    bootstrap = RandomPickPlacePolicy(primitives=cfg.policy.primitives, grasp_from=grasp_from, seed=cfg.run.seed,
+                                      info_keys=model_policy.info_keys)
     policy = PickPlaceExploration(model_policy, bootstrap, bootstrap_actions=cfg.exploration.bootstrap_actions,
                                   eps_start=cfg.exploration.eps_start, eps_end=cfg.exploration.eps_end,
                                   eps_decay_actions=cfg.exploration.eps_decay_actions,
@@ -210,7 +213,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
     # 3. transition store and the sampler of the paper's sample types -------------------------
     store = TransitionStore(run_dir / "buffer", capacity=cfg.collect.buffer_size)
-    sampler = TrainingSampler(store, mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed)
+    sampler = TrainingSampler(store.buffer, mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed)
 
     checkpoint = Checkpoint(nets=nets, optimizer=optim, exploration=policy, run_state=state, sampler=sampler,
                             rng=GlobalRNGState())
@@ -264,9 +267,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                             optim.step()
                             state.updates += 1
                             samples_trained += samples.numel()
-                        last_loss = float(total)
+                        last_loss = float(total.detach())
                         if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
-                            sampler.apply_confident_learning(nets, threshold=cfg.train.confident_threshold)
+                            sampler.apply_confident_learning(graph, threshold=cfg.train.confident_threshold)
 
                     # 5c. new weights (and the schedule's state) to the collectors
                     policy_nets.load_state_dict(nets.state_dict())
@@ -274,7 +277,6 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
                     # 5d. log and checkpoint
                     elapsed = time.time() - t0
-                    state.wall_time += 0.0  # accumulated at checkpoint time below
                     metrics = {
                         "grasp_success": sum(recent) / max(1, len(recent)),
                         "epsilon": float(policy.eps),

@@ -1,0 +1,114 @@
+"""Inference cost per pick-and-place action: dense (the paper's recipe) vs the exact fast path.
+
+Prints, in one run and on the same random observation: seconds per action for dense
+float32, fast float32 and (optionally) fast bfloat16, their ratio, the FLOP count of each
+(``torch.utils.flop_counter``), and whether the fast paths choose the same action as
+dense on ``--trials`` random observations with identical RNG seeds.
+
+Untrained (random) nets make nearly flat maps, which is the hardest case for agreement:
+near-ties everywhere. Numbers depend on what else runs on the CPU.
+
+Examples:
+    python bench/bench_inference.py                       # paper size: 37 x 110 x 110, N=200
+    python bench/bench_inference.py --rotations 9 --proposals 50 --repeats 1 --trials 2
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from torchrl_pp.inference import PickPlacePolicy
+from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+
+def observation(size: int, channels: int, seed: int):
+    """A cluttered-looking random heightmap triple (boxes of random height on a floor)."""
+    g = torch.Generator().manual_seed(seed)
+    imgs = []
+    for _ in range(3):
+        img = torch.zeros(channels, size, size)
+        for _ in range(12):
+            r, c = torch.randint(10, size - 20, (2,), generator=g).tolist()
+            h, w = torch.randint(4, 14, (2,), generator=g).tolist()
+            img[0, r:r + h, c:c + w] = 0.005 + 0.03 * torch.rand((), generator=g)
+        imgs.append(img)
+    return imgs
+
+
+def time_plan(policy, imgs, repeats: int) -> float:
+    with torch.inference_mode():
+        policy.plan(*imgs)  # warm-up (oneDNN primitive creation, mask cache)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            policy.plan(*imgs)
+    return (time.perf_counter() - t0) / repeats
+
+
+def flops(policy, imgs) -> float:
+    with torch.inference_mode(), FlopCounterMode(display=False) as fc:
+        policy.plan(*imgs)
+    return fc.get_total_flops()
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rotations", type=int, default=37)
+    ap.add_argument("--size", type=int, default=110, help="canvas side in pixels")
+    ap.add_argument("--proposals", type=int, default=200)
+    ap.add_argument("--primitives", type=int, default=4)
+    ap.add_argument("--channels", type=int, default=1, help="channels per image (1 depth, 4 RGBD)")
+    ap.add_argument("--width", type=float, default=1.0, help="net width multiplier")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--trials", type=int, default=3, help="observations for the same-action check")
+    ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 fast path")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    nets = PickPlaceNets(NetConfig(in_channels=args.channels, primitives=args.primitives, width=args.width)).eval()
+    openings = (0.025, 0.05, 0.07, 0.086)[: args.primitives] if args.primitives <= 4 else \
+        tuple(0.02 + 0.07 * i / (args.primitives - 1) for i in range(args.primitives))
+    kw = dict(rotations=args.rotations, num_proposals=args.proposals, openings=openings)
+    variants = {"dense fp32": dict(fast=False), "fast fp32": dict(fast=True)}
+    if not args.no_bf16:
+        variants["fast bf16"] = dict(fast=True, precision="bfloat16")
+    policies = {k: PickPlacePolicy(nets, **kw, **v) for k, v in variants.items()}
+    imgs = observation(args.size, args.channels, args.seed)
+
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, rotations {args.rotations}, "
+          f"canvas {args.size}, N {args.proposals}, primitives {args.primitives}, width {args.width}")
+    res = {}
+    for name, pol in policies.items():
+        res[name] = (time_plan(pol, imgs, args.repeats), flops(pol, imgs))
+    base_t, base_f = res["dense fp32"]
+    for name, (t, f) in res.items():
+        print(f"{name:11s}: {t:7.3f} s/action  {f / 1e9:7.1f} GFLOP  "
+              f"speed-up x{base_t / t:5.1f}  ({f / t / 1e9:5.1f} GFLOP/s)")
+
+    # Same action as dense, same RNG seed, on --trials observations and selection functions.
+    same = {k: 0 for k in policies if k != "dense fp32"}
+    n = 0
+    for trial in range(args.trials):
+        obs = observation(args.size, args.channels, 1000 + trial)
+        for sel in ("greedy", "sample"):
+            acts = {}
+            for name, pol in policies.items():
+                pol.selection = sel
+                pol.generator = torch.Generator().manual_seed(trial)
+                with torch.inference_mode():
+                    p = pol.plan(*obs)
+                acts[name] = (tuple(p["grasp_cell"].tolist()), tuple(p["place_cell"].tolist()))
+            n += 1
+            for k in same:
+                same[k] += acts[k] == acts["dense fp32"]
+    for k, v in same.items():
+        print(f"{k}: same action as dense in {v}/{n} (observation, selection) cases")
+
+
+if __name__ == "__main__":
+    main()

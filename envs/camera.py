@@ -1,0 +1,131 @@
+"""Top-down orthographic depth cameras and the depth-noise model.
+
+One camera hangs :data:`CAMERA_HEIGHT` above each bin's floor centre and looks straight down;
+its orthographic view spans the :data:`torchrl_pp.geometry.CANVAS` canvas at
+:data:`torchrl_pp.geometry.PIXEL_SIZE`, so a rendered picture *is* the heightmap of
+:mod:`torchrl_pp.geometry` (row 0 = +y, column 0 = -x, metres above the bin floor,
+invalid = 0). Channel 0 is height; with ``rgb=True`` three colour channels in [0, 1] follow.
+
+Noise model (:class:`DepthNoise`, on by default, switch off with ``DepthNoise(enabled=False)``
+or ``PickPlaceEnv(noise=False)``): per-pixel Gaussian height noise (sigma 1 mm), invalid
+pixels (0) at depth discontinuities (a fraction of the pixels next to a height step above
+8 mm, plus a "shadow" band on the lower side of each step, as a structured-light camera with
+an offset projector would give) and a small camera pose jitter (0.5 mm translation,
+0.1 deg yaw, drawn per picture).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+
+from torchrl_pp.geometry import CANVAS, PIXEL_SIZE
+
+__all__ = ["TopDownCamera", "DepthNoise", "CAMERA_HEIGHT"]
+
+CAMERA_HEIGHT = 1.0  # m above the bin floor
+
+
+@dataclass
+class DepthNoise:
+    """Depth-camera noise model (see the module docstring).
+
+    Args:
+        enabled: switch the whole model on or off (off: exact heights, no jitter).
+        sigma: Gaussian height noise (m).
+        edge_step: a height step (m) between neighbours that counts as a discontinuity.
+        edge_dropout: probability that a pixel at a discontinuity is invalid.
+        shadow_px: width (pixels) of the invalid shadow band on the lower side of a step.
+        jitter_xy: camera translation jitter, standard deviation (m).
+        jitter_yaw: camera yaw jitter, standard deviation (rad).
+    """
+
+    enabled: bool = True
+    sigma: float = 0.001
+    edge_step: float = 0.008
+    edge_dropout: float = 0.5
+    shadow_px: int = 1
+    jitter_xy: float = 0.0005
+    jitter_yaw: float = math.radians(0.1)
+
+    def apply(self, height: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Noisy copy of a ``(H, W)`` heightmap (m)."""
+        if not self.enabled:
+            return height
+        h = height + rng.normal(0.0, self.sigma, height.shape).astype(np.float32)
+        pad = np.pad(height, 1, mode="edge")
+        # step to the neighbour on the -x side (the projector sits on the +x side: shadows fall to -x of a step up)
+        right = pad[1:-1, 2:] - height
+        grad = np.maximum.reduce([np.abs(pad[1:-1, 2:] - height), np.abs(pad[1:-1, :-2] - height),
+                                  np.abs(pad[2:, 1:-1] - height), np.abs(pad[:-2, 1:-1] - height)])
+        edge = grad > self.edge_step
+        invalid = edge & (rng.random(height.shape) < self.edge_dropout)
+        shadow = right > self.edge_step
+        for k in range(1, self.shadow_px):
+            shadow[:, :-k] |= (right > self.edge_step)[:, k:]
+        invalid |= shadow
+        h = np.where(invalid, 0.0, h).astype(np.float32)  # noisy heights may dip below 0; exactly 0 = invalid
+        return h
+
+
+class TopDownCamera:
+    """An orthographic depth camera looking down at a bin.
+
+    Args:
+        scene: SAPIEN scene with a render system.
+        center: world ``(x, y, z)`` of the bin floor's centre.
+        name: camera name.
+        size: image side (px), :data:`CANVAS` by default.
+        pixel_size: metres per pixel.
+        rgb: also return colour channels.
+
+    Examples:
+        >>> # doctest: +SKIP
+        >>> cam = TopDownCamera(scene, center=(0.18, 0, 0))
+        >>> cam.capture(noise=DepthNoise(enabled=False), rng=np.random.default_rng(0)).shape
+        (1, 110, 110)
+    """
+
+    def __init__(self, scene: sapien.Scene, *, center, name="cam", size: int = CANVAS, pixel_size: float = PIXEL_SIZE,
+                 rgb: bool = False):
+        self.scene = scene
+        self.center = np.asarray(center, dtype=np.float64)
+        self.size = size
+        self.pixel_size = pixel_size
+        self.rgb = rgb
+        self.cam = scene.add_camera(name, size, size, 1.0, 0.05, 2.0)
+        self.cam.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, size * pixel_size / 2)
+        self.set_jitter(0.0, 0.0, 0.0)
+
+    def set_jitter(self, dx: float, dy: float, dyaw: float):
+        # camera axes (SAPIEN): x forward, y left, z up. Look down (-z world); image up = +y world.
+        c, s = math.cos(dyaw), math.sin(dyaw)
+        up = np.array([-s, c, 0.0])
+        fwd = np.array([0.0, 0.0, -1.0])
+        left = np.cross(up, fwd)
+        R = np.stack([fwd, left, up], 1)
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = self.center + np.array([dx, dy, CAMERA_HEIGHT])
+        self.cam.entity.set_pose(sapien.Pose(T))
+
+    def capture(self, *, noise: DepthNoise, rng: np.random.Generator, update: bool = True) -> np.ndarray:
+        """Render the bin: ``(C, H, W)`` float32 heightmap (+ RGB), row 0 = +y."""
+        if noise.enabled and (noise.jitter_xy > 0 or noise.jitter_yaw > 0):
+            j = rng.normal(0.0, 1.0, 3)
+            self.set_jitter(j[0] * noise.jitter_xy, j[1] * noise.jitter_xy, j[2] * noise.jitter_yaw)
+        if update:
+            self.scene.update_render()
+        self.cam.take_picture()
+        pos = self.cam.get_picture("Position")  # (H, W, 4) camera space, OpenGL (-z forward)
+        z = pos[..., 2]
+        height = np.where(z < 0, CAMERA_HEIGHT + z, 0.0).astype(np.float32)
+        height = np.clip(height, 0.0, None)
+        height = noise.apply(height, rng)
+        chans = [height[None]]
+        if self.rgb:
+            col = self.cam.get_picture("Color")[..., :3]
+            chans.append(np.ascontiguousarray(np.transpose(col, (2, 0, 1))).astype(np.float32))
+        return np.concatenate(chans, 0)

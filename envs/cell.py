@@ -1,0 +1,302 @@
+"""The simulated robot cell: a table, two bins side by side, a camera over each, the gripper.
+
+World frame: z up, the table top at ``z = 0``. Bin ``i``'s frame (:mod:`torchrl_pp.geometry`)
+is the world frame shifted to :data:`BIN_CENTERS` ``[i]`` (its floor is the table top), so
+bin-frame poses are world poses minus the bin centre and ``theta`` is the same angle. Bins
+are 24 x 24 cm inside (``BIN_HALF_SIZE``), with 1 cm thick, 5 cm high walls; their centres are
+36 cm apart, so the two 34.4 cm canvases do not overlap.
+
+Physics: PhysX on the CPU, ``timestep`` 1/250 s, one worker (bitwise deterministic per seed).
+Objects are wood (600 kg/m^3, friction 0.6) or steel screws; finger pads have friction 2.0.
+The scene is rebuilt on every :meth:`Cell.build`, so a seed fully determines what follows.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import sapien
+import sapien.physx as physx
+
+from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE
+
+from .camera import DepthNoise, TopDownCamera
+from .gripper import ParallelGripper
+from .objects import ObjectSpec
+
+__all__ = ["Cell", "SimObject", "BIN_CENTERS", "WALL_HEIGHT", "WALL_THICKNESS"]
+
+BIN_CENTERS = ((-0.18, 0.0, 0.0), (0.18, 0.0, 0.0))
+WALL_HEIGHT = 0.05
+WALL_THICKNESS = 0.01
+
+def _yaw_tilt(q) -> tuple[float, float]:
+    """Yaw about z (rad) and tilt of the body z axis from vertical (rad) of a wxyz quaternion."""
+    w, x, y, z = q
+    r00 = 1 - 2 * (y * y + z * z)
+    r10 = 2 * (x * y + w * z)
+    r22 = 1 - 2 * (x * x + y * y)
+    return math.atan2(r10, r00), math.acos(max(-1.0, min(1.0, r22)))
+
+
+class SimObject:
+    """One object in the scene: its spec, catalogue index and SAPIEN entity."""
+
+    def __init__(self, spec: ObjectSpec, catalogue_id: int, entity: sapien.Entity):
+        self.spec = spec
+        self.catalogue_id = catalogue_id
+        self.entity = entity
+        self.body = entity.find_component_by_type(physx.PhysxRigidDynamicComponent)
+        self.render_body = entity.find_component_by_type(sapien.render.RenderBodyComponent)
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+def _quat_yaw(theta: float) -> list:
+    return [math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2)]
+
+
+class Cell:
+    """The two-bin cell (see the module docstring).
+
+    Args:
+        catalogue: object types that may appear; ``object_id`` is an index into it.
+        rgb: also render colour channels.
+        noise: the depth-camera noise model.
+        timestep: physics timestep (s).
+
+    Examples:
+        >>> # doctest: +SKIP
+        >>> from torchrl_pp.envs.objects import make_object_set
+        >>> cell = Cell(catalogue=make_object_set("primitives"))
+        >>> cell.build(seed=0)
+        >>> cell.spawn(0, [0, 1, 2], np.random.default_rng(0))
+        >>> cell.render(0).shape
+        (1, 110, 110)
+    """
+
+    def __init__(self, *, catalogue: list, rgb: bool = False, noise: DepthNoise | None = None, timestep: float = 1 / 250):
+        self.catalogue = list(catalogue)
+        self.rgb = rgb
+        self.noise = noise if noise is not None else DepthNoise()
+        self.timestep = timestep
+        self.scene = None
+        self.put_back_count = 0
+
+    # ---------------------------------------------------------------- building
+    def build(self, *, seed: int = 0):
+        """(Re)build the scene from scratch: table, bins, cameras, gripper; no objects."""
+        self.scene = sapien.Scene([physx.PhysxCpuSystem(), sapien.render.RenderSystem()])
+        self.scene.set_timestep(self.timestep)
+        self.scene.set_ambient_light([0.6, 0.6, 0.6])
+        self.scene.add_directional_light([0.3, 0.2, -1.0], [0.8, 0.8, 0.8])
+        self.wood = physx.PhysxMaterial(0.6, 0.6, 0.0)
+        self.static_entities = set()
+        b = self.scene.create_actor_builder()
+        b.add_box_collision(sapien.Pose([0, 0, -0.025]), [0.6, 0.45, 0.025], material=self.wood)
+        b.add_box_visual(sapien.Pose([0, 0, -0.025]), [0.6, 0.45, 0.025],
+                         material=sapien.render.RenderMaterial(base_color=[0.5, 0.5, 0.55, 1]))
+        self.table = b.build_static(name="table")
+        self.walls = []
+        for i, c in enumerate(BIN_CENTERS):
+            b = self.scene.create_actor_builder()
+            hs, t, h = BIN_HALF_SIZE, WALL_THICKNESS, WALL_HEIGHT
+            for dx, dy, sx, sy in ((hs + t / 2, 0, t / 2, hs + t), (-hs - t / 2, 0, t / 2, hs + t),
+                                   (0, hs + t / 2, hs, t / 2), (0, -hs - t / 2, hs, t / 2)):
+                b.add_box_collision(sapien.Pose([dx, dy, h / 2]), [sx, sy, h / 2], material=self.wood)
+                b.add_box_visual(sapien.Pose([dx, dy, h / 2]), [sx, sy, h / 2],
+                                 material=sapien.render.RenderMaterial(base_color=[0.3, 0.3, 0.8, 1]))
+            b.set_initial_pose(sapien.Pose(list(c)))
+            self.walls.append(b.build_static(name=f"bin{i}"))
+        self.static_entities = set(self.walls)
+        self.cameras = [TopDownCamera(self.scene, center=c, name=f"cam{i}", rgb=self.rgb) for i, c in enumerate(BIN_CENTERS)]
+        self.gripper = ParallelGripper(self.scene, park=(0.0, 0.55, 0.35))
+        self.objects: list[SimObject] = []
+        self._ghosts: dict = {}
+        self._cooked: dict = {}
+        self.put_back_count = 0
+
+    def _shapes(self, spec: ObjectSpec):
+        """Convex collision shapes of a spec, and the triangles for its visual."""
+        out = []
+        for part in spec.parts:
+            s = physx.PhysxCollisionShapeConvexMesh(np.asarray(part, np.float32), np.ones(3, np.float32), self.wood)
+            s.set_density(spec.density)
+            out.append(s)
+        return out
+
+    def _render_shapes(self, spec: ObjectSpec, shapes):
+        mat = sapien.render.RenderMaterial(base_color=list(spec.color))
+        rs = []
+        for s in shapes:
+            v = np.asarray(s.get_vertices(), np.float32)
+            t = np.asarray(s.get_triangles(), np.uint32)
+            n = np.zeros_like(v)
+            rs.append(sapien.render.RenderShapeTriangleMesh(v, t, n, np.zeros((len(v), 2), np.float32), mat))
+        return rs
+
+    def add_object(self, catalogue_id: int, pose: sapien.Pose) -> SimObject:
+        spec = self.catalogue[catalogue_id]
+        e = sapien.Entity()
+        e.set_name(f"{spec.name}_{len(self.objects)}")
+        body = physx.PhysxRigidDynamicComponent()
+        shapes = self._shapes(spec)
+        for s in shapes:
+            body.attach(s)
+        e.add_component(body)
+        rb = sapien.render.RenderBodyComponent()
+        for r in self._render_shapes(spec, shapes):
+            rb.attach(r)
+        e.add_component(rb)
+        e.set_pose(pose)
+        self.scene.add_entity(e)
+        obj = SimObject(spec, catalogue_id, e)
+        self.objects.append(obj)
+        return obj
+
+    def ghost(self, catalogue_id: int, k: int) -> sapien.Entity:
+        """The ``k``-th render-only copy of an object type (for demonstrated goal images)."""
+        key = (catalogue_id, k)
+        if key not in self._ghosts:
+            spec = self.catalogue[catalogue_id]
+            e = sapien.Entity()
+            rb = sapien.render.RenderBodyComponent()
+            shapes = self._shapes(spec)
+            for r in self._render_shapes(spec, shapes):
+                rb.attach(r)
+            e.add_component(rb)
+            e.set_pose(sapien.Pose([0, 0, -5]))
+            self.scene.add_entity(e)
+            self._ghosts[key] = e
+        return self._ghosts[key]
+
+    def hide_ghosts(self):
+        for e in self._ghosts.values():
+            e.set_pose(sapien.Pose([0, 0, -5]))
+
+    # ---------------------------------------------------------------- state
+    def bin_pose(self, obj: SimObject, bin_index: int | None = None):
+        """Object pose ``(x, y, z, theta, tilt)`` in a bin's frame (its own bin by default)."""
+        p = obj.entity.get_pose()
+        if bin_index is None:
+            bin_index = self.which_bin(obj)
+        c = BIN_CENTERS[max(bin_index, 0)]
+        yaw, tilt = _yaw_tilt(p.q)
+        return (float(p.p[0] - c[0]), float(p.p[1] - c[1]), float(p.p[2] - c[2]), yaw, tilt)
+
+    def which_bin(self, obj: SimObject, margin: float = 0.0) -> int:
+        """Index of the bin whose inner area holds the object's origin (below 20 cm), or -1."""
+        p = obj.entity.get_pose().p
+        for i, c in enumerate(BIN_CENTERS):
+            if abs(p[0] - c[0]) < BIN_HALF_SIZE - margin and abs(p[1] - c[1]) < BIN_HALF_SIZE - margin and -0.01 < p[2] < 0.2:
+                return i
+        return -1
+
+    def objects_in(self, bin_index: int) -> list:
+        return [o for o in self.objects if self.which_bin(o) == bin_index]
+
+    def settle(self, *, max_time: float = 1.0, min_time: float = 0.05, speed: float = 0.002):
+        """Step until every object is at rest (or ``max_time``)."""
+        n_min = int(min_time / self.timestep)
+        for i in range(int(max_time / self.timestep)):
+            self.scene.step()
+            if i >= n_min and i % 5 == 0:
+                if all(np.linalg.norm(o.body.linear_velocity) < speed and np.linalg.norm(o.body.angular_velocity) < 0.05
+                       for o in self.objects):
+                    return i + 1
+        return int(max_time / self.timestep)
+
+    def _free_spot(self, bin_index, spec, rng, placed, tries=30):
+        c = BIN_CENTERS[bin_index]
+        r = spec.radius
+        lim = BIN_HALF_SIZE - r - 0.004
+        for _ in range(tries):
+            x, y = rng.uniform(-lim, lim, 2)
+            if all((x - px) ** 2 + (y - py) ** 2 > (r + pr + 0.003) ** 2 for px, py, pr in placed):
+                return float(x), float(y), True
+        x, y = rng.uniform(-lim, lim, 2)
+        return float(x), float(y), False
+
+    def _placed_circles(self, bin_index):
+        out = []
+        for o in self.objects_in(bin_index):
+            x, y, *_ = self.bin_pose(o, bin_index)
+            out.append((x, y, o.spec.radius))
+        return out
+
+    def spawn(self, bin_index: int, catalogue_ids, rng: np.random.Generator, *, settle: bool = True):
+        """Add objects to a bin, resting flat with uniform random yaw; overlapping ones drop onto the pile."""
+        placed = self._placed_circles(bin_index)
+        c = BIN_CENTERS[bin_index]
+        drop_z = 0.0
+        new = []
+        for cid in catalogue_ids:
+            spec = self.catalogue[int(cid)]
+            x, y, free = self._free_spot(bin_index, spec, rng, placed)
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            if free:
+                z = 0.0005
+                placed.append((x, y, spec.radius))
+            else:
+                drop_z += spec.height + 0.005
+                z = 0.045 + drop_z
+            new.append(self.add_object(int(cid), sapien.Pose([c[0] + x, c[1] + y, c[2] + z], _quat_yaw(yaw))))
+        if settle:
+            self.settle(max_time=1.5 if drop_z > 0 else 0.3)
+        return new
+
+    def put_back(self, obj: SimObject, bin_index: int, rng: np.random.Generator):
+        """Put an object that left the bins (or is unstable) back, resting flat at a free spot."""
+        spec = obj.spec
+        x, y, free = self._free_spot(bin_index, spec, rng, self._placed_circles(bin_index))
+        c = BIN_CENTERS[bin_index]
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        z = 0.0005 if free else 0.05 + spec.height
+        obj.body.set_linear_velocity([0, 0, 0])
+        obj.body.set_angular_velocity([0, 0, 0])
+        obj.entity.set_pose(sapien.Pose([c[0] + x, c[1] + y, c[2] + z], _quat_yaw(yaw)))
+        self.put_back_count += 1
+
+    def stray_objects(self, max_tilt: float | None = None) -> list:
+        """Objects outside both bins, moving after settling, or (optionally) tilted beyond ``max_tilt``."""
+        out = []
+        for o in self.objects:
+            if self.which_bin(o) < 0 or np.linalg.norm(o.body.linear_velocity) > 0.05:
+                out.append(o)
+            elif max_tilt is not None and self.bin_pose(o)[4] > max_tilt:
+                out.append(o)
+        return out
+
+    # ---------------------------------------------------------------- images
+    def render(self, bin_index: int, *, rng: np.random.Generator, update: bool = True) -> np.ndarray:
+        return self.cameras[bin_index].capture(noise=self.noise, rng=rng, update=update)
+
+    def render_both(self, *, rng: np.random.Generator):
+        self.scene.update_render()
+        return [cam.capture(noise=self.noise, rng=rng, update=False) for cam in self.cameras]
+
+    def render_layout(self, bin_index: int, layout, *, rng: np.random.Generator, keep_existing: bool = False) -> np.ndarray:
+        """Demonstrate a goal: set objects at ``layout`` poses in a bin, take the image, restore the bin.
+
+        ``layout`` is a list of ``(catalogue_id, x, y, theta)`` in the bin frame. The objects are
+        render-only copies resting flat, so the real bin state is untouched (restored exactly).
+        """
+        hidden = []
+        if not keep_existing:
+            for o in self.objects_in(bin_index):
+                if o.render_body is not None and o.render_body.visibility > 0:
+                    o.render_body.visibility = 0.0
+                    hidden.append(o)
+        counts: dict = {}
+        c = BIN_CENTERS[bin_index]
+        for cid, x, y, th in layout:
+            k = counts.get(cid, 0)
+            counts[cid] = k + 1
+            self.ghost(int(cid), k).set_pose(sapien.Pose([c[0] + x, c[1] + y, c[2]], _quat_yaw(th)))
+        img = self.render(bin_index, rng=rng)
+        self.hide_ghosts()
+        for o in hidden:
+            o.render_body.visibility = 1.0
+        return img

@@ -1,0 +1,201 @@
+"""An oracle pick-and-place policy from ground truth (tests, demos, the upper bound in evaluations).
+
+:func:`oracle_action` reads the true object poses of a :class:`~torchrl_pp.envs.cell.Cell`
+and returns the action ``(grasp_pose, primitive, place_pose)``: grasp a free object whose type
+the goal still lacks (else the highest free object) at a parallel-face grasp of its shape,
+and place it so that it lands on its goal pose (else at a free spot). :class:`PickPlaceEnv`
+computes it after every step and exposes it as the observation keys
+``oracle_grasp_pose``/``oracle_grasp_primitive``/``oracle_place_pose``, so :class:`OraclePolicy`
+(which only copies those keys into the action) works unbatched, in ``SerialEnv`` and in
+``ParallelEnv``.
+
+Examples:
+    >>> # doctest: +SKIP
+    >>> env = PickPlaceEnv(seed=0)
+    >>> td = env.rollout(3, OraclePolicy())
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_pp import keys as K
+from torchrl_pp.geometry import BIN_HALF_SIZE, metric_to_pixel
+
+from .cell import WALL_HEIGHT
+from .gripper import FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH, OPENINGS, PALM_HALF
+
+__all__ = ["oracle_action", "OraclePolicy", "jaws_inside", "ORACLE_GRASP_POSE", "ORACLE_GRASP_PRIMITIVE",
+           "ORACLE_PLACE_POSE"]
+
+ORACLE_GRASP_POSE = "oracle_grasp_pose"
+ORACLE_GRASP_PRIMITIVE = "oracle_grasp_primitive"
+ORACLE_PLACE_POSE = "oracle_place_pose"
+
+MAX_REACH = OPENINGS[-1] / 2 + FINGER_THICKNESS + 0.002  # m: jaw reach from the TCP
+CLEARANCE = 0.004  # m: free space wanted on each side of the object inside the opening
+
+
+def jaws_inside(x: float, y: float, theta: float, opening: float, *, z: float | None = None, margin: float = 0.0) -> bool:
+    """Whether the open finger pads at bin-frame ``(x, y, theta)`` lie inside the bin.
+
+    With the TCP height ``z`` given, the palm's footprint is checked too when the palm would
+    come down below the wall top.
+    """
+    c, s = math.cos(theta), math.sin(theta)
+    lim = BIN_HALF_SIZE - margin
+    corners = [(u, v) for u in (-(opening / 2 + FINGER_THICKNESS), opening / 2 + FINGER_THICKNESS)
+               for v in (-FINGER_WIDTH / 2, FINGER_WIDTH / 2)]
+    if z is not None and z + FINGER_LENGTH < WALL_HEIGHT + 0.003:
+        corners += [(u, v) for u in (-PALM_HALF[0], PALM_HALF[0]) for v in (-PALM_HALF[1], PALM_HALF[1])]
+    for u, v in corners:
+        px, py = x + c * u - s * v, y + s * u + c * v
+        if abs(px) > lim or abs(py) > lim:
+            return False
+    return True
+
+
+def _wrap_half(theta: float) -> float:
+    """Wrap to [-pi/2, pi/2): a parallel gripper is the same after a half turn."""
+    return (theta + math.pi / 2) % math.pi - math.pi / 2
+
+
+def _pad_clear(height, gx, gy, gth, opening, z_tip, *, margin=0.002, tol=0.003) -> bool:
+    """No height under the open pads' footprints (plus ``margin``) rises above the fingertips.
+
+    ``height`` is the grasp bin's heightmap ``(H, W)`` (invalid pixels 0 are ignored).
+    """
+    c, s = math.cos(gth), math.sin(gth)
+    us = np.linspace(-margin, FINGER_THICKNESS + margin, 5)
+    vs = np.linspace(-FINGER_WIDTH / 2 - margin, FINGER_WIDTH / 2 + margin, 7)
+    H, W = height.shape
+    for sign in (-1.0, 1.0):
+        u = sign * (opening / 2 + us)
+        uu, vv = np.meshgrid(u, vs)
+        px, py = gx + c * uu - s * vv, gy + s * uu + c * vv
+        r, col = metric_to_pixel(px, py, size=H)
+        r = np.clip(np.round(r).astype(int), 0, H - 1)
+        col = np.clip(np.round(col).astype(int), 0, W - 1)
+        if float(height[r, col].max()) > z_tip + tol:
+            return False
+    return True
+
+
+def oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.random.Generator, height=None):
+    """The oracle action for the cell's current state.
+
+    Args:
+        cell: the :class:`~torchrl_pp.envs.cell.Cell`.
+        grasp_bin, place_bin: bin indices.
+        goal_objects: the current goal's objects as ``(catalogue_id, x, y, theta)`` (place-bin frame).
+        rng: generator for the free-spot fallback.
+        height: the grasp bin's current heightmap ``(H, W)`` for the jaw clearance test.
+
+    Returns:
+        ``(grasp_pose (4,), primitive, place_pose (4,), catalogue_id)`` as numpy/int; the
+        catalogue id is -1 (and the poses a harmless unsafe default) when nothing is graspable.
+    """
+    objs = cell.objects_in(grasp_bin)
+    poses = {id(o): cell.bin_pose(o, grasp_bin) for o in objs}
+    place_objs = [(o, cell.bin_pose(o, place_bin)) for o in cell.objects_in(place_bin)]
+    # goal slots not yet filled by an object of that type
+    unfilled = []
+    for g in goal_objects:
+        cid, gx, gy, gth = g
+        if not any(o.catalogue_id == cid and math.hypot(p[0] - gx, p[1] - gy) < 0.01 for o, p in place_objs):
+            unfilled.append(g)
+    wanted = {g[0] for g in unfilled}
+    cands = []
+    for o in objs:
+        x, y, z, th, tilt = poses[id(o)]
+        if tilt > math.radians(20):
+            continue
+        top = z + o.spec.height
+        covered = any(
+            p2 is not poses[id(o)] and p2[2] > z + 0.5 * o.spec.height
+            and math.hypot(p2[0] - x, p2[1] - y) < 0.8 * (o.spec.radius + o2.spec.radius)
+            for o2 in objs if o2 is not o for p2 in [poses[id(o2)]])
+        if covered:
+            continue
+        cands.append(((o.catalogue_id in wanted), top, o))
+    cands.sort(key=lambda t: (not t[0], -t[1]))
+    for _, _, o in cands:
+        x, y, z, th, _ = poses[id(o)]
+        c, s = math.cos(th), math.sin(th)
+        grasps = list(o.spec.grasps)
+        if o.spec.any_angle:
+            grasps = [type(g)(g.x, g.y, g.angle + a, g.width) for g in grasps for a in np.linspace(0, math.pi, 6, endpoint=False)]
+        elif o.spec.symmetry > 1:  # the same grasp on the symmetric copies of the shape
+            rots = [2 * math.pi * k / o.spec.symmetry for k in range(o.spec.symmetry)]
+            grasps = [type(g)(math.cos(a) * g.x - math.sin(a) * g.y, math.sin(a) * g.x + math.cos(a) * g.y,
+                              g.angle + a, g.width) for g in grasps for a in rots]
+        for g in grasps:
+            for opening in [w for w in OPENINGS if w >= g.width + 2 * CLEARANCE]:
+                act = _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height)
+                if act is not None:
+                    return act
+    return np.array([0.0, 0.0, 0.3, 0.0], np.float32), 0, np.array([0.0, 0.0, 0.3, 0.0], np.float32), -1
+
+
+def _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height):
+    """One oracle grasp candidate with its place; ``None`` when unsafe or blocked."""
+    prim = OPENINGS.index(opening)
+    gx, gy = x + c * g.x - s * g.y, y + s * g.x + c * g.y
+    gth = _wrap_half(th + g.angle)
+    h_obj = o.spec.top_height(g.x, g.y)
+    depth = min(0.012, max(h_obj - 0.004, 0.5 * h_obj))
+    gz = z + h_obj - depth
+    if not jaws_inside(gx, gy, gth, opening, z=gz, margin=0.002):
+        return None
+    if height is not None and not _pad_clear(height, gx, gy, gth, opening, gz):
+        return None
+    dz = gz - z  # TCP above the object's bottom
+    target = None
+    for gcid, tx, ty, tth in unfilled:
+        if gcid == o.catalogue_id:
+            target = (tx, ty, tth)
+            break
+    if target is None:  # no goal slot for this type: a free spot away from the walls
+        tx, ty, _free = cell._free_spot(place_bin, o.spec, rng, cell._placed_circles(place_bin))
+        lim = BIN_HALF_SIZE - MAX_REACH
+        target = (float(np.clip(tx, -lim, lim)), float(np.clip(ty, -lim, lim)), float(rng.uniform(-math.pi, math.pi)))
+    tx, ty, tth = target
+    dth = tth - th
+    cr, sr = math.cos(dth), math.sin(dth)
+    rx, ry = gx - x, gy - y
+    px, py = tx + cr * rx - sr * ry, ty + sr * rx + cr * ry
+    pth = gth + dth
+    pth = math.atan2(math.sin(pth), math.cos(pth))  # place yaw in [-pi, pi]: the held object turns with it
+    if not jaws_inside(px, py, pth, opening, z=max(dz - 0.003, 0.0), margin=0.0):
+        return None
+    grasp_pose = np.array([gx, gy, gz, gth], dtype=np.float32)
+    place_pose = np.array([px, py, max(dz - 0.003, 0.0), pth], dtype=np.float32)
+    return grasp_pose, prim, place_pose, o.catalogue_id
+
+
+class OraclePolicy(TensorDictModuleBase):
+    """A TorchRL policy that copies the env's ground-truth oracle action into the action keys.
+
+    Works for any batch size (unbatched, ``SerialEnv``, ``ParallelEnv``) since the env writes the
+    oracle's action into its observations.
+
+    Examples:
+        >>> # doctest: +SKIP
+        >>> from torchrl_pp.envs import PickPlaceEnv, OraclePolicy
+        >>> env = PickPlaceEnv(seed=0)
+        >>> env.rollout(2, OraclePolicy())["next", "reward"].shape
+        torch.Size([2, 1])
+    """
+
+    in_keys = [ORACLE_GRASP_POSE, ORACLE_GRASP_PRIMITIVE, ORACLE_PLACE_POSE]
+    out_keys = [K.GRASP_POSE, K.GRASP_PRIMITIVE, K.PLACE_POSE]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(K.GRASP_POSE, tensordict.get(ORACLE_GRASP_POSE).clone())
+        tensordict.set(K.GRASP_PRIMITIVE, tensordict.get(ORACLE_GRASP_PRIMITIVE).clone())
+        tensordict.set(K.PLACE_POSE, tensordict.get(ORACLE_PLACE_POSE).clone())
+        return tensordict

@@ -1,0 +1,415 @@
+"""``PickPlaceEnv``: the two-bin SAPIEN cell as a TorchRL environment, one step = one pick-and-place."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_pp import keys as K
+from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE
+
+from .camera import DepthNoise
+from .cell import BIN_CENTERS, Cell
+from .goals import Goal, GoalDatabase, GoalObject, load_layout
+from .gripper import OPENINGS
+from .metrics import TOPPLE_TILT, is_toppled, placement_error
+from .objects import make_object_set
+from .oracle import ORACLE_GRASP_POSE, ORACLE_GRASP_PRIMITIVE, ORACLE_PLACE_POSE, jaws_inside, oracle_action
+
+__all__ = ["PickPlaceEnv", "GOAL_MODES", "OBJECTS_PUT_BACK", "GRASP_BIN"]
+
+GOAL_MODES = ("database", "layout", "random", "none")
+OBJECTS_PUT_BACK = "objects_put_back"  # () int64: cumulative count of objects put back into a bin
+GRASP_BIN = "grasp_bin"                # () int64: index of the bin grasped from (diagnostic)
+_MAX_Z = 0.15
+
+
+class PickPlaceEnv(EnvBase):
+    """Self-supervised pick-and-place in a two-bin cell (Berscheid et al., RA-L 2020).
+
+    **Task**: grasp one object from the grasp bin and place it in the place bin so that the
+    place bin looks like the goal image. One step is one whole pick-and-place action.
+
+    **Randomisations**: object types (uniform from the object set), positions (uniform in the
+    bin, resting flat; overlapping ones are dropped onto a pile), yaw (uniform), depth-camera
+    noise (1 mm, invalid pixels at edges, camera jitter; ``noise=False`` switches it off),
+    goals (database: a previously seen place-bin state; random: one object type of the grasp
+    bin at a uniform free pose; layout: given demonstrations).
+
+    **Success conditions**: grasp success (the reward) = finger width after lifting > 5 mm
+    and unchanged within 3 mm; place success = the released object rests inside the place
+    bin; placement error = ground-truth translation (mm) and symmetry-aware rotation (deg)
+    error of the placed object against the nearest goal object of its type (nan without one);
+    toppled = the placed object's z axis tilts more than 25 deg.
+
+    **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin is empty or
+    after ``max_failed_grasps`` failed grasps in a row; ``bin_episode`` then increments.
+    Objects that leave the bins (or keep moving) are put back into the grasp bin and counted
+    (``objects_put_back``). The env never terminates; ``max_steps`` truncates.
+
+    Units and frames are those of :mod:`torchrl_pp.geometry` (metres, radians, bin frames,
+    heightmaps ``(C, 110, 110)`` with row 0 = +y); keys are those of :mod:`torchrl_pp.keys`.
+    Actions: ``("action", "grasp_pose")`` ``(x, y, z, theta)`` in the grasp bin's frame (z is the
+    TCP = fingertip height target; the descent stops earlier on contact),
+    ``("action", "grasp_primitive")`` an index into :data:`~torchrl_pp.envs.gripper.OPENINGS`,
+    ``("action", "place_pose")`` in the place bin's frame (z: lowest TCP height; stops on contact).
+    Unsafe actions (jaws outside the bin, z out of ``[0, 0.15]``, the approach hitting a bin wall)
+    are refused: nothing moves and ``action_safe`` is False. Non-finite values or a primitive out of
+    range raise ``ValueError``.
+
+    Extra observation keys: ``oracle_grasp_pose``, ``oracle_grasp_primitive``, ``oracle_place_pose``
+    (the ground-truth oracle's action for the current state, used by
+    :class:`~torchrl_pp.envs.oracle.OraclePolicy`), ``objects_put_back``, ``grasp_bin``.
+
+    Args:
+        object_set: ``"primitives"``, ``"screws"``, ``"unknown"`` or a folder of meshes.
+        num_objects: objects per reset (all in the first grasp bin); an int or ``(low, high)``.
+        goal_mode: one of :data:`GOAL_MODES`.
+        layouts: goal layouts for ``goal_mode="layout"``: lists of
+            :class:`~torchrl_pp.envs.goals.GoalObject` or layout file paths.
+        noise: the depth noise model; ``True`` (default model), ``False`` (off) or a
+            :class:`~torchrl_pp.envs.camera.DepthNoise`.
+        rgb: add three colour channels to every image (``C = 4``).
+        max_failed_grasps: failed grasps in a row that swap the bins (12, as the paper's code).
+        max_steps: truncate after this many steps (``None``: never).
+        seed: seed; the same seed gives bitwise-identical images and poses.
+        device: torch device of the outputs.
+
+    Examples:
+        >>> from torchrl_pp.envs import PickPlaceEnv, OraclePolicy
+        >>> env = PickPlaceEnv(num_objects=3, noise=False, seed=0)
+        >>> td = env.rollout(2, OraclePolicy())
+        >>> td["next", "reward"].shape
+        torch.Size([2, 1])
+        >>> env.configure(object_set="screws", num_objects=10)  # applied at the next reset
+    """
+
+    batch_locked = True
+
+    def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
+                 noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
+                 seed: int | None = 0, device="cpu", goal_capacity: int = 256):
+        super().__init__(device=device, batch_size=torch.Size([]))
+        self.rgb = bool(rgb)
+        self.channels = 4 if self.rgb else 1
+        self.max_failed_grasps = int(max_failed_grasps)
+        self.max_steps = max_steps
+        self._config = {}
+        self.configure(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts, noise=noise)
+        self._apply_config()
+        self.goal_db = GoalDatabase(capacity=goal_capacity)
+        self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise)
+        self._make_specs()
+        self._seed = 0 if seed is None else int(seed)
+        self.rng = np.random.default_rng(self._seed)
+        self._built = False
+
+    # ------------------------------------------------------------------ configuration
+    def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None) -> None:
+        """Set options for the next reset (callable through ``SerialEnv``/``ParallelEnv`` workers).
+
+        Args:
+            object_set: a set name or mesh folder.
+            num_objects: an int or ``(low, high)`` inclusive range.
+            goal_mode: one of :data:`GOAL_MODES`.
+            layouts: layouts for ``goal_mode="layout"`` (lists of GoalObject/tuples or file paths).
+            noise: bool or :class:`DepthNoise`.
+        """
+        if goal_mode is not None and goal_mode not in GOAL_MODES:
+            raise ValueError(f"goal_mode must be one of {GOAL_MODES}, got {goal_mode!r}")
+        if num_objects is not None:
+            lo, hi = (num_objects, num_objects) if isinstance(num_objects, int) else tuple(num_objects)
+            if not (0 <= lo <= hi <= 40):
+                raise ValueError(f"num_objects must be within 0..40, got {num_objects!r}")
+        for k, v in dict(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts,
+                         noise=noise).items():
+            if v is not None:
+                self._config[k] = v
+
+    def _apply_config(self):
+        cfg = self._config
+        if "object_set" in cfg:
+            cat = make_object_set(cfg.pop("object_set"))
+            if getattr(self, "catalogue", None) is not None and len(cat) > len(self.catalogue) and hasattr(self, "cell"):
+                pass
+            self.catalogue = cat
+            self.names = {o.name: i for i, o in enumerate(cat)}
+            if hasattr(self, "cell"):
+                self.cell.catalogue = cat
+        if "num_objects" in cfg:
+            n = cfg.pop("num_objects")
+            self.num_objects = (n, n) if isinstance(n, int) else tuple(int(v) for v in n)
+        if "goal_mode" in cfg:
+            self.goal_mode = cfg.pop("goal_mode")
+        if "noise" in cfg:
+            n = cfg.pop("noise")
+            self.noise = n if isinstance(n, DepthNoise) else DepthNoise(enabled=bool(n))
+            if hasattr(self, "cell"):
+                self.cell.noise = self.noise
+        if "layouts" in cfg:
+            self.layouts = [self._resolve_layout(lay) for lay in (cfg.pop("layouts") or [])]
+        if not hasattr(self, "layouts"):
+            self.layouts = []
+        if self.goal_mode == "layout" and not self.layouts:
+            raise ValueError("goal_mode='layout' needs layouts=[...]")
+
+    def _resolve_layout(self, lay):
+        if isinstance(lay, (str,)) or hasattr(lay, "__fspath__"):
+            lay = load_layout(lay)
+        out = []
+        for o in lay:
+            o = o if isinstance(o, GoalObject) else GoalObject(*o)
+            if o.name not in self.names:
+                raise ValueError(f"layout object {o.name!r} is not in the object set ({', '.join(self.names)})")
+            out.append((self.names[o.name], float(o.x), float(o.y), float(o.theta)))
+        return out
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self):
+        img = (self.channels, CANVAS, CANVAS)
+        f32 = torch.float32
+        obs = {
+            K.GRASP_IMAGE: Unbounded(img, dtype=f32),
+            K.PLACE_IMAGE: Unbounded(img, dtype=f32),
+            K.GOAL_IMAGE: Unbounded(img, dtype=f32),
+            K.PIXEL_SIZE: Unbounded((1,), dtype=f32),
+            K.RESULT_IMAGE: Unbounded(img, dtype=f32),
+            K.GRASP_SUCCESS: Categorical(2, (1,), dtype=torch.bool),
+            K.PLACE_SUCCESS: Categorical(2, (1,), dtype=torch.bool),
+            K.ACTION_SAFE: Categorical(2, (1,), dtype=torch.bool),
+            K.BIN_EPISODE: Unbounded((), dtype=torch.int64),
+            K.BIN_STEP: Unbounded((), dtype=torch.int64),
+            K.PLACE_ERROR_MM: Unbounded((1,), dtype=f32),
+            K.PLACE_ERROR_DEG: Unbounded((1,), dtype=f32),
+            K.TOPPLED: Categorical(2, (1,), dtype=torch.bool),
+            K.OBJECT_ID: Unbounded((), dtype=torch.int64),
+            ORACLE_GRASP_POSE: Unbounded((4,), dtype=f32),
+            ORACLE_GRASP_PRIMITIVE: Unbounded((), dtype=torch.int64),
+            ORACLE_PLACE_POSE: Unbounded((4,), dtype=f32),
+            OBJECTS_PUT_BACK: Unbounded((), dtype=torch.int64),
+            GRASP_BIN: Unbounded((), dtype=torch.int64),
+        }
+        self.observation_spec = Composite(obs, shape=())
+        lo = torch.tensor([-BIN_HALF_SIZE, -BIN_HALF_SIZE, 0.0, -math.pi])
+        hi = torch.tensor([BIN_HALF_SIZE, BIN_HALF_SIZE, _MAX_Z, math.pi])
+        self.action_spec = Composite(
+            {K.ACTION: Composite({
+                "grasp_pose": Bounded(lo, hi, (4,), dtype=f32),
+                "grasp_primitive": Categorical(len(OPENINGS), (), dtype=torch.int64),
+                "place_pose": Bounded(lo, hi, (4,), dtype=f32),
+            }, shape=())}, shape=())
+        self.reward_spec = Composite({K.REWARD: Unbounded((1,), dtype=f32)}, shape=())
+        self.done_spec = Composite({
+            "done": Categorical(2, (1,), dtype=torch.bool),
+            "terminated": Categorical(2, (1,), dtype=torch.bool),
+            "truncated": Categorical(2, (1,), dtype=torch.bool),
+        }, shape=())
+
+    # ------------------------------------------------------------------ seeding / reset
+    def _set_seed(self, seed: int | None):
+        self._seed = 0 if seed is None else int(seed)
+        self.rng = np.random.default_rng(self._seed)
+        return seed
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._apply_config()
+        self.cell.catalogue = self.catalogue
+        self.cell.noise = self.noise
+        self.cell.build(seed=self._seed)
+        self.goal_db.clear()
+        lo, hi = self.num_objects
+        n = int(self.rng.integers(lo, hi + 1))
+        ids = self.rng.integers(0, len(self.catalogue), n) if n else []
+        self.grasp_bin, self.place_bin = 0, 1
+        self.cell.spawn(self.grasp_bin, [int(i) for i in ids], self.rng)
+        self.bin_episode = 0
+        self.bin_step = 0
+        self.failed_in_row = 0
+        self.steps = 0
+        self._layout_images = {}
+        self._images = self.cell.render_both(rng=self.rng)
+        self._choose_goal()
+        self._oracle = self._compute_oracle()
+        return self._observation(result=self._images[self.place_bin], diag=None, reset=True)
+
+    # ------------------------------------------------------------------ goals / oracle
+    def _bin_objects(self, b):
+        return tuple((o.catalogue_id, *self.cell.bin_pose(o, b)[:2], self.cell.bin_pose(o, b)[3]) for o in self.cell.objects_in(b))
+
+    def _choose_goal(self):
+        mode = self.goal_mode
+        if mode == "none":
+            self.goal = Goal(np.zeros((self.channels, CANVAS, CANVAS), np.float32), (), "none")
+        elif mode == "database":
+            if len(self.goal_db):
+                self.goal = self.goal_db.sample(self.rng)
+            else:
+                self.goal = Goal(self._images[self.place_bin], self._bin_objects(self.place_bin), "database")
+        elif mode == "layout":
+            k = int(self.rng.integers(len(self.layouts)))
+            key = (k, self.place_bin)
+            if key not in self._layout_images:
+                self._layout_images[key] = self.cell.render_layout(self.place_bin, self.layouts[k], rng=self.rng)
+            self.goal = Goal(self._layout_images[key], tuple(self.layouts[k]), "layout")
+        else:  # random: one object type of the grasp bin at a free pose of the place bin
+            objs = self.cell.objects_in(self.grasp_bin)
+            if not objs:
+                self.goal = Goal(self._images[self.place_bin], (), "random")
+                return
+            o = objs[int(self.rng.integers(len(objs)))]
+            x, y, _ = self.cell._free_spot(self.place_bin, o.spec, self.rng, self.cell._placed_circles(self.place_bin))
+            lim = BIN_HALF_SIZE - o.spec.radius - 0.02
+            x, y = float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim))
+            th = float(self.rng.uniform(-math.pi, math.pi))
+            lay = [(o.catalogue_id, x, y, th)]
+            img = self.cell.render_layout(self.place_bin, lay, rng=self.rng, keep_existing=True)
+            self.goal = Goal(img, tuple(lay), "random")
+
+    def _unfilled_goal(self):
+        """Goal objects that no object of their type occupies yet (within 1 cm)."""
+        here = [(o.catalogue_id, self.cell.bin_pose(o, self.place_bin)) for o in self.cell.objects_in(self.place_bin)]
+        return [g for g in self.goal.objects
+                if not any(cid == g[0] and math.hypot(p[0] - g[1], p[1] - g[2]) < 0.01 for cid, p in here)]
+
+    def _compute_oracle(self):
+        return oracle_action(self.cell, self.grasp_bin, self.place_bin, self.goal.objects, self.rng,
+                             height=self._images[self.grasp_bin][0])
+
+    def oracle(self):
+        """The ground-truth oracle action for the current state: ``(grasp_pose, primitive, place_pose, object_id)``."""
+        return self._oracle
+
+    # ------------------------------------------------------------------ step
+    def _check_action(self, gp, prim, pp):
+        if not (np.isfinite(gp).all() and np.isfinite(pp).all()):
+            raise ValueError(f"action poses must be finite, got grasp {gp.tolist()} place {pp.tolist()}")
+        if not 0 <= prim < len(OPENINGS):
+            raise ValueError(f"grasp_primitive must be in 0..{len(OPENINGS) - 1}, got {prim}")
+        opening = OPENINGS[prim]
+        safe = (jaws_inside(gp[0], gp[1], gp[3], opening, z=gp[2]) and jaws_inside(pp[0], pp[1], pp[3], opening, z=pp[2])
+                and 0.0 <= gp[2] <= _MAX_Z and 0.0 <= pp[2] <= _MAX_Z)
+        return bool(safe)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        gp = tensordict.get(K.GRASP_POSE).detach().cpu().double().numpy().reshape(-1)
+        pp = tensordict.get(K.PLACE_POSE).detach().cpu().double().numpy().reshape(-1)
+        prim = int(tensordict.get(K.GRASP_PRIMITIVE).reshape(-1)[0])
+        if gp.shape != (4,) or pp.shape != (4,):
+            raise ValueError(f"grasp_pose and place_pose must have shape (4,), got {gp.shape} and {pp.shape}")
+        safe = self._check_action(gp, prim, pp)
+        self._unfilled = self._unfilled_goal()
+        diag = self._execute(gp, prim, pp) if safe else None
+        if diag is None:
+            diag = dict(safe=False, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
+        self.steps += 1
+        # bookkeeping of the finished action
+        out_episode, out_step = self.bin_episode, self.bin_step
+        result = self._images_result if diag["safe"] else self._images[self.place_bin]
+        out_grasp_bin = self.grasp_bin
+        self.bin_step += 1
+        self.failed_in_row = 0 if diag["grasp"] else self.failed_in_row + 1
+        if diag["safe"]:
+            self.goal_db.add(result, self._bin_objects(self.place_bin))
+        if not self.cell.objects_in(self.grasp_bin) or self.failed_in_row >= self.max_failed_grasps:
+            self.grasp_bin, self.place_bin = self.place_bin, self.grasp_bin
+            self.bin_episode += 1
+            self.bin_step = 0
+            self.failed_in_row = 0
+        self._choose_goal()
+        self._oracle = self._compute_oracle()
+        td = self._observation(result=result, diag=diag, reset=False)
+        td.set(K.BIN_EPISODE, torch.tensor(out_episode, dtype=torch.int64))
+        td.set(K.BIN_STEP, torch.tensor(out_step, dtype=torch.int64))
+        td.set(GRASP_BIN, torch.tensor(out_grasp_bin, dtype=torch.int64))
+        td.set(K.REWARD, torch.tensor([float(diag["grasp"])], dtype=torch.float32))
+        trunc = self.max_steps is not None and self.steps >= self.max_steps
+        td.set("terminated", torch.zeros(1, dtype=torch.bool))
+        td.set("truncated", torch.tensor([trunc]))
+        td.set("done", torch.tensor([trunc]))
+        return td
+
+    def _execute(self, gp, prim, pp) -> dict | None:
+        cell, g = self.cell, self.cell.gripper
+        opening = OPENINGS[prim]
+        gc, pc = BIN_CENTERS[self.grasp_bin], BIN_CENTERS[self.place_bin]
+        res = g.grasp(gc[0] + gp[0], gc[1] + gp[1], gc[2] + gp[2], gp[3], opening, obstacles=set(cell.walls))
+        if res["collided"]:
+            g.go_park()
+            cell.settle(max_time=0.3)
+            self._images = cell.render_both(rng=self.rng)
+            return None
+        held = None
+        if res["success"]:
+            ent = g.held_entity({o.entity for o in cell.objects})
+            held = next((o for o in cell.objects if o.entity is ent), None)
+            g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening)
+        else:
+            g.open(opening)
+        g.go_park()
+        cell.settle(max_time=0.4, min_time=0.02)
+        diag = dict(safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
+                    toppled=False, obj=-1 if held is None else held.catalogue_id)
+        if held is not None:
+            in_place = cell.which_bin(held) == self.place_bin
+            x, y, z, th, tilt = cell.bin_pose(held, self.place_bin)
+            diag["place"] = bool(in_place and np.linalg.norm(held.body.linear_velocity) < 0.02)
+            diag["toppled"] = is_toppled(tilt)
+            cands = [placement_error((x, y, th), (gx, gy, gth), symmetry=held.spec.symmetry)
+                     for cid, gx, gy, gth in self._unfilled if cid == held.catalogue_id]
+            if cands and in_place:
+                diag["err_mm"], diag["err_deg"] = min(cands)
+        self._images = cell.render_both(rng=self.rng)
+        result = self._images[self.place_bin]
+        stray = cell.stray_objects(max_tilt=TOPPLE_TILT)
+        if stray:
+            for o in stray:
+                cell.put_back(o, self.grasp_bin, self.rng)
+            cell.settle(max_time=0.6)
+            self._images = cell.render_both(rng=self.rng)
+        self._images_result = result
+        return diag
+
+    def _observation(self, *, result, diag, reset) -> TensorDictBase:
+        gpose, gprim, ppose, _ = self._oracle
+        d = diag or dict(safe=True, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
+        t = torch.from_numpy
+        td = TensorDict({
+            K.GRASP_IMAGE: t(np.ascontiguousarray(self._images[self.grasp_bin])),
+            K.PLACE_IMAGE: t(np.ascontiguousarray(self._images[self.place_bin])),
+            K.GOAL_IMAGE: t(np.ascontiguousarray(self.goal.image, dtype=np.float32)),
+            K.PIXEL_SIZE: torch.tensor([PIXEL_SIZE], dtype=torch.float32),
+            K.RESULT_IMAGE: t(np.ascontiguousarray(result)),
+            K.GRASP_SUCCESS: torch.tensor([d["grasp"]]),
+            K.PLACE_SUCCESS: torch.tensor([d["place"]]),
+            K.ACTION_SAFE: torch.tensor([d["safe"]]),
+            K.BIN_EPISODE: torch.tensor(self.bin_episode, dtype=torch.int64),
+            K.BIN_STEP: torch.tensor(self.bin_step, dtype=torch.int64),
+            K.PLACE_ERROR_MM: torch.tensor([d["err_mm"]], dtype=torch.float32),
+            K.PLACE_ERROR_DEG: torch.tensor([d["err_deg"]], dtype=torch.float32),
+            K.TOPPLED: torch.tensor([d["toppled"]]),
+            K.OBJECT_ID: torch.tensor(d["obj"], dtype=torch.int64),
+            ORACLE_GRASP_POSE: t(np.asarray(gpose, np.float32)),
+            ORACLE_GRASP_PRIMITIVE: torch.tensor(int(gprim), dtype=torch.int64),
+            ORACLE_PLACE_POSE: t(np.asarray(ppose, np.float32)),
+            OBJECTS_PUT_BACK: torch.tensor(self.cell.put_back_count, dtype=torch.int64),
+            GRASP_BIN: torch.tensor(self.grasp_bin, dtype=torch.int64),
+        }, batch_size=[], device=self.device)
+        if reset:
+            td.set("done", torch.zeros(1, dtype=torch.bool))
+            td.set("terminated", torch.zeros(1, dtype=torch.bool))
+            td.set("truncated", torch.zeros(1, dtype=torch.bool))
+        return td
+
+    # ------------------------------------------------------------------ ground truth
+    def object_poses(self, bin_index: int | None = None) -> list:
+        """Ground truth: ``(name, bin, x, y, z, theta, tilt)`` of every object (bin frame)."""
+        out = []
+        for o in self.cell.objects:
+            b = self.cell.which_bin(o)
+            if bin_index is None or b == bin_index:
+                out.append((o.name, b, *self.cell.bin_pose(o, b if b >= 0 else 0)))
+        return out

@@ -1,0 +1,112 @@
+"""The SAPIEN cell: heightmaps, noise, gripper physics, goal demonstration."""
+import math
+
+import numpy as np
+import pytest
+import sapien
+
+from torchrl_pp.envs.camera import DepthNoise
+from torchrl_pp.envs.cell import BIN_CENTERS, WALL_HEIGHT, Cell
+from torchrl_pp.envs.gripper import OPENINGS
+from torchrl_pp.envs.objects import make_object_set
+from torchrl_pp.geometry import PIXEL_SIZE, metric_to_pixel
+
+
+@pytest.fixture(scope="module")
+def cell():
+    c = Cell(catalogue=make_object_set("primitives"), noise=DepthNoise(enabled=False))
+    c.build(seed=0)
+    return c
+
+
+def _fresh(cell):
+    cell.build(seed=0)
+    return cell
+
+
+def test_heightmap_of_known_box(cell):
+    _fresh(cell)
+    # a 40 mm cube (catalogue 0), axis-aligned, centred at bin-frame (0.05, 0.03)
+    cell.add_object(0, sapien.Pose([BIN_CENTERS[0][0] + 0.05, BIN_CENTERS[0][1] + 0.03, 0.0]))
+    img = cell.render(0, rng=np.random.default_rng(0))
+    assert img.shape == (1, 110, 110) and img.dtype == np.float32
+    h = img[0]
+    r, c = metric_to_pixel(0.05, 0.03)  # row 0 = +y, column 0 = -x
+    assert h[int(round(r)), int(round(c))] == pytest.approx(0.040, abs=1e-5)  # noise off: exact height
+    inner = h[20:90, 20:90]
+    rows, cols = np.nonzero(inner > 0.02)
+    rows, cols = rows + 20, cols + 20
+    half_px = 0.020 / PIXEL_SIZE
+    assert rows.min() == int(math.ceil(r - half_px)) and rows.max() == int(math.floor(r + half_px))
+    assert cols.min() == int(math.ceil(c - half_px)) and cols.max() == int(math.floor(c + half_px))
+    assert abs(h[55, 30]) < 1e-6  # floor: exactly 0
+    assert h[14, 55] == pytest.approx(WALL_HEIGHT, abs=1e-5)  # the +y wall (y = 0.12..0.13)
+    # the other bin is empty
+    assert cell.render(1, rng=np.random.default_rng(0))[0, 20:90, 20:90].max() < 1e-6
+
+
+def test_noise_model(cell):
+    _fresh(cell)
+    cell.add_object(1, sapien.Pose([BIN_CENTERS[0][0], 0.0, 0.0]))
+    exact = cell.render(0, rng=np.random.default_rng(0))[0]
+    cell.noise = DepthNoise()
+    try:
+        a = cell.render(0, rng=np.random.default_rng(1))[0]
+        b = cell.render(0, rng=np.random.default_rng(1))[0]
+    finally:
+        cell.noise = DepthNoise(enabled=False)
+    np.testing.assert_array_equal(a, b)  # seeded
+    floor = a[40:70, 30:45]
+    valid = floor != 0
+    assert 0.0005 < floor[valid].std() < 0.002  # ~1 mm noise
+    edges = np.abs(np.diff(exact, axis=1)) > 0.008
+    assert (a == 0).sum() > 20 and (a[:, 1:][edges] == 0).mean() > 0.2  # invalid pixels at edges
+
+
+def test_oracle_grasp_isolated_cube_and_place(cell):
+    _fresh(cell)
+    o = cell.spawn(0, [0], np.random.default_rng(3))[0]
+    x, y, z, th, _ = cell.bin_pose(o, 0)
+    c = BIN_CENTERS[0]
+    res = cell.gripper.grasp(c[0] + x, c[1] + y, 0.028, th, OPENINGS[1], obstacles=set(cell.walls))
+    assert res["success"] and not res["collided"]
+    assert res["width"] == pytest.approx(0.040, abs=0.0015)
+    assert o.entity.get_pose().p[2] > 0.08  # lifted by friction, not teleported
+    p = BIN_CENTERS[1]
+    cell.gripper.place(p[0] + 0.02, p[1] - 0.01, 0.025, th, OPENINGS[1])
+    cell.gripper.go_park()
+    cell.settle()
+    assert cell.which_bin(o) == 1
+    x2, y2, *_ = cell.bin_pose(o, 1)
+    assert math.hypot(x2 - 0.02, y2 + 0.01) < 0.002
+
+
+def test_grasp_beside_object_fails(cell):
+    _fresh(cell)
+    o = cell.spawn(0, [0], np.random.default_rng(4))[0]
+    x, y, *_ = cell.bin_pose(o, 0)
+    c = BIN_CENTERS[0]
+    tx = x + (0.08 if x < 0 else -0.08)
+    res = cell.gripper.grasp(c[0] + tx, c[1] + y, 0.02, 0.0, OPENINGS[0], obstacles=set(cell.walls))
+    assert not res["success"] and res["width"] < 0.005
+
+
+def test_wall_collision_is_reported(cell):
+    _fresh(cell)
+    c = BIN_CENTERS[0]
+    # the right finger comes down on the +x wall (x = 0.12..0.13)
+    res = cell.gripper.grasp(c[0] + 0.11, c[1], 0.02, 0.0, OPENINGS[0], obstacles=set(cell.walls))
+    assert res["collided"] and not res["success"]
+
+
+def test_layout_demonstration_restores_bin(cell):
+    _fresh(cell)
+    cell.spawn(1, [2, 3], np.random.default_rng(0))
+    before = cell.render(1, rng=np.random.default_rng(0))
+    goal = cell.render_layout(1, [(0, 0.05, -0.04, 0.0), (0, -0.05, 0.04, math.pi / 4)], rng=np.random.default_rng(0))
+    after = cell.render(1, rng=np.random.default_rng(0))
+    np.testing.assert_array_equal(before, after)
+    r, c = metric_to_pixel(0.05, -0.04)
+    assert goal[0, int(round(r)), int(round(c))] == pytest.approx(0.04, abs=1e-5)
+    assert (np.abs(goal[0, 20:90, 20:90] - 0.04) < 1e-4).sum() > 2 * 100  # two cubes, the old objects hidden
+    assert (np.abs(goal[0, 20:90, 20:90] - 0.03) < 1e-4).sum() == 0  # cylinder (30 mm) is gone

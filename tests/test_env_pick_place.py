@@ -1,0 +1,133 @@
+"""PickPlaceEnv: specs (unbatched, SerialEnv, ParallelEnv), oracle, safety, determinism, resets."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_pp import keys as K
+from torchrl_pp.envs import OraclePolicy, PickPlaceEnv
+from torchrl_pp.envs.goals import GoalObject
+
+
+def make_env(**kw):
+    kw.setdefault("num_objects", 3)
+    kw.setdefault("noise", False)
+    kw.setdefault("seed", 0)
+    return PickPlaceEnv(**kw)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env(goal_mode="random")
+
+
+def test_check_env_specs_unbatched(env):
+    check_env_specs(env, seed=0)
+
+
+def test_oracle_isolated_pick_place_and_bin_swap(env):
+    env.configure(num_objects=3, goal_mode="random")
+    env.set_seed(1)
+    td = env.rollout(5, OraclePolicy(), break_when_any_done=False)
+    nxt = td["next"]
+    assert nxt[K.REWARD].shape == (5, 1)
+    assert nxt[K.GRASP_SUCCESS][:3].all() and nxt[K.PLACE_SUCCESS][:3].all() and nxt[K.ACTION_SAFE].all()
+    err = nxt[K.PLACE_ERROR_MM][:3, 0]
+    assert torch.isfinite(err).all() and err.max() < 3.0, err
+    assert (nxt[K.PLACE_ERROR_DEG][:3, 0] < 3.0).all()
+    assert not nxt[K.TOPPLED].any()
+    # the grasp bin is empty after three actions: roles swap, a new place-bin episode starts
+    assert nxt[K.BIN_EPISODE].tolist()[:4] == [0, 0, 0, 1]
+    assert nxt[K.BIN_STEP].tolist()[:4] == [0, 1, 2, 0]
+    assert nxt["grasp_bin"].tolist()[:4] == [0, 0, 0, 1]
+    # result image = the place bin after the action = next step's place image (no put-back here)
+    torch.testing.assert_close(nxt[K.RESULT_IMAGE][0], td[K.PLACE_IMAGE][1])
+    assert (nxt[K.OBJECT_ID][:3] >= 0).all()
+
+
+def test_unsafe_action_is_refused(env):
+    td = env.reset()
+    td[K.GRASP_POSE] = torch.tensor([0.115, 0.0, 0.02, 0.0])  # jaws outside the grasp bin
+    td[K.GRASP_PRIMITIVE] = torch.tensor(3)
+    td[K.PLACE_POSE] = torch.tensor([0.0, 0.0, 0.02, 0.0])
+    before = env.object_poses()
+    out = env.step(td)["next"]
+    assert not out[K.ACTION_SAFE].item() and out[K.REWARD].item() == 0.0
+    assert env.object_poses() == before
+    torch.testing.assert_close(out[K.GRASP_IMAGE], td[K.GRASP_IMAGE])
+
+
+def test_bad_input_raises_one_line(env):
+    td = env.reset()
+    td = OraclePolicy()(td)
+    bad = td.clone()
+    bad[K.GRASP_POSE] = torch.tensor([math.nan, 0.0, 0.02, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        env.step(bad)
+    bad = td.clone()
+    bad[K.GRASP_PRIMITIVE] = torch.tensor(7)
+    with pytest.raises(ValueError, match="grasp_primitive") as e:
+        env.step(bad)
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match="goal_mode"):
+        env.configure(goal_mode="dream")
+
+
+def test_layout_goal_and_symmetric_error(env):
+    env.configure(num_objects=1, goal_mode="layout", layouts=[[GoalObject("cube", 0.03, -0.02, 0.3)]],
+                  object_set="primitives")
+    env.set_seed(2)
+    td = env.reset()
+    cube = env.catalogue.index(next(o for o in env.catalogue if o.name == "cube"))
+    # one object of a random type; make the oracle place a cube: respawn configuration with only cubes
+    if env.object_poses(0)[0][0] != "cube":
+        pytest.skip("seed did not draw a cube")
+    goal = td[K.GOAL_IMAGE][0]
+    assert goal.max() == pytest.approx(0.04, abs=1e-4)
+    out = env.step(OraclePolicy()(td))["next"]
+    assert out[K.OBJECT_ID].item() == cube
+    assert out[K.PLACE_ERROR_MM].item() < 1.5 and out[K.PLACE_ERROR_DEG].item() < 1.5
+    env.configure(goal_mode="random", layouts=[])
+
+
+def test_same_seed_same_images_and_poses():
+    a, b = make_env(seed=7, noise=True, num_objects=4), make_env(seed=7, noise=True, num_objects=4)
+    ra = a.rollout(3, OraclePolicy(), break_when_any_done=False)
+    rb = b.rollout(3, OraclePolicy(), break_when_any_done=False)
+    for key in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE, ("next", K.RESULT_IMAGE), K.GRASP_POSE, K.PLACE_POSE):
+        assert torch.equal(ra[key], rb[key]), key
+    assert a.object_poses() == b.object_poses()
+    # a reset with the same seed reproduces the first observation
+    a.set_seed(7)
+    assert torch.equal(a.reset()[K.GRASP_IMAGE], ra[K.GRASP_IMAGE][0])
+    c = make_env(seed=8, noise=True, num_objects=4)
+    assert not torch.equal(c.reset()[K.GRASP_IMAGE], ra[K.GRASP_IMAGE][0])
+
+
+def test_serial_env_specs_and_configure():
+    env = SerialEnv(2, make_env)
+    try:
+        check_env_specs(env, seed=0)
+        env.configure(num_objects=2)
+        td = env.reset()
+        assert td[K.GRASP_IMAGE].shape == (2, 1, 110, 110)
+        out = env.step(OraclePolicy()(td))["next"]
+        assert out[K.GRASP_SUCCESS].all()
+    finally:
+        env.close()
+
+
+def test_parallel_env_specs_and_oracle():
+    env = ParallelEnv(2, make_env, mp_start_method="fork")
+    try:
+        check_env_specs(env, seed=0)
+        env.configure(object_set="screws", num_objects=4)
+        td = env.reset()
+        out = env.step(OraclePolicy()(td))["next"]
+        assert out[K.GRASP_SUCCESS].all(), out[K.GRASP_SUCCESS]
+        assert (out[K.OBJECT_ID] == 0).all()  # the screws set has one type
+    finally:
+        env.close()

@@ -1,0 +1,303 @@
+"""The paper's sample types (§III-C): each transform produces what its definition says."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+from torchrl_pp import geometry
+from torchrl_pp import keys as K
+from torchrl_pp.buffer import TrainingSampler, TransitionStore, make_transition_buffer
+from torchrl_pp.keys import SampleType
+from torchrl_pp.samples import (
+    PLACE_VALID,
+    AugmentedHindsightSample,
+    FurtherHindsightSample,
+    GoalSample,
+    GraspOnlySample,
+    HindsightSample,
+    NegativeForesightSample,
+    OtherHindsightSample,
+    jiggle_poses,
+    make_synthetic_transitions,
+    sample_jiggle,
+)
+
+
+@pytest.fixture(scope="module")
+def data():
+    # 5 bin episodes of 4 steps, some failed grasps, stored in a shuffled order so nothing
+    # can rely on storage order matching time order
+    td = make_synthetic_transitions(20, steps_per_episode=4, success_rate=0.8, clutter=1, seed=3)
+    perm = torch.randperm(20, generator=torch.Generator().manual_seed(0))
+    return td[perm].clone()
+
+
+def crop(images, poses):
+    return geometry.crop_windows(images, poses)
+
+
+def test_hindsight_is_the_measured_pair(data):
+    out = HindsightSample(log_p=math.log(0.3))(data.clone())
+    pose = data[K.PLACE_POSE]
+    torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], pose))
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], pose))
+    torch.testing.assert_close(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], data[K.GRASP_POSE]))
+    assert out.batch_size == data.batch_size
+    assert (out[K.CONTRASTIVE_LABEL] == 1).all()
+    assert (out[K.SAMPLE_TYPE] == SampleType.HINDSIGHT).all()
+    torch.testing.assert_close(out[K.LOG_P], torch.full((20, 1), math.log(0.3)))
+    succ = data["next", K.GRASP_SUCCESS]
+    assert (out[K.GRASP_LABEL] == succ.float()).all()
+    # failed grasps train the Grasp NN only
+    assert (out[PLACE_VALID] == succ).all() and not succ.all()
+    assert (out[K.PRIMITIVE] == data[K.GRASP_PRIMITIVE]).all()
+    # the target differs from the place-before where an object was placed
+    assert ((out[K.TARGET_WINDOW] - out[K.PLACE_WINDOW]).abs().amax((1, 2, 3)) > 0.005)[succ.flatten()].all()
+
+
+@pytest.mark.parametrize("t_bin", [None, 1, 2])
+def test_further_hindsight_same_episode_later_in_time(data, t_bin):
+    tr = FurtherHindsightSample(source=data, t_bin=t_bin, seed=0)
+    tr.partner_key = "partner"
+    ep, st = data["next", K.BIN_EPISODE], data["next", K.BIN_STEP]
+    seen_offsets = set()
+    for _ in range(10):
+        out = tr(data.clone())
+        j = out["partner"]
+        has = j >= 0
+        # a partner exists exactly when a later step is within reach
+        max_step = torch.stack([st[ep == e].max() for e in ep])
+        reach = max_step - st
+        expect = reach >= 1
+        assert (has == expect).all()
+        assert (out[PLACE_VALID].flatten() == (has & data["next", K.GRASP_SUCCESS].flatten())).all()
+        jj = j[has]
+        assert (ep[jj] == ep[has]).all(), "partner from another bin episode"
+        off = st[jj] - st[has]
+        assert (off >= 1).all(), "partner not later in time"
+        if t_bin is not None:
+            assert (off <= t_bin).all()
+        seen_offsets.update(off.tolist())
+        # target: the later result, cut at this transition's place pose
+        torch.testing.assert_close(out[K.TARGET_WINDOW][has],
+                                   crop(data["next", K.RESULT_IMAGE][jj], data[K.PLACE_POSE][has]))
+        torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE]))
+        assert (out[K.CONTRASTIVE_LABEL] == 1).all()
+    assert seen_offsets == set(range(1, (3 if t_bin is None else t_bin) + 1))
+
+
+def test_further_hindsight_from_memmap_store(tmp_path, data):
+    store = TransitionStore(tmp_path / "store", capacity=64)
+    store.extend(data)
+    tr = FurtherHindsightSample(source=store, seed=0)
+    tr.partner_key = "partner"
+    out = tr(data.clone())
+    j = out["partner"]
+    stored = store.storage[j.clamp_min(0)]
+    has = j >= 0
+    assert (stored["next", K.BIN_EPISODE][has] == data["next", K.BIN_EPISODE][has]).all()
+    assert (stored["next", K.BIN_STEP][has] > data["next", K.BIN_STEP][has]).all()
+
+
+@pytest.mark.parametrize("variant", [0, 1, 2])
+def test_negative_foresight_variants(data, variant):
+    probs = [0.0, 0.0, 0.0]
+    probs[variant] = 1.0
+    out = NegativeForesightSample(variant_probs=probs)(data.clone())
+    before = crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE])
+    after = crop(data["next", K.RESULT_IMAGE], data[K.PLACE_POSE])
+    expect = {0: (before, before), 1: (after, after), 2: (after, before)}[variant]
+    torch.testing.assert_close(out[K.PLACE_WINDOW], expect[0])
+    torch.testing.assert_close(out[K.TARGET_WINDOW], expect[1])
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+    assert (out[K.SAMPLE_TYPE] == SampleType.NEGATIVE_FORESIGHT).all()
+
+
+def test_negative_foresight_mixes_variants(data):
+    tr = NegativeForesightSample(variant_key="variant", seed=0)
+    big = torch.cat([data] * 10).clone()
+    v = tr(big)["variant"]
+    counts = torch.bincount(v, minlength=3).float() / v.numel()
+    assert (counts > 0.1).all()
+
+
+def test_jiggle_never_below_minimum():
+    j = sample_jiggle(200_000, generator=torch.Generator().manual_seed(0))
+    trans_mm = j[:, :2].norm(dim=1) * 1000
+    rot_deg = j[:, 2].abs().rad2deg()
+    # the paper: at least 1 mm or 3 deg; these defaults give both on every draw
+    assert float(trans_mm.min()) >= 1.0
+    assert float(rot_deg.min()) >= 3.0
+    assert float(j[:, :2].abs().min()) >= 0.001 - 1e-7 and float(j[:, 2].abs().min()) >= 0.06 - 1e-6
+    assert float(j[:, :2].abs().max()) <= 0.05 + 1e-7 and float(j[:, 2].abs().max()) <= 1.5 + 1e-6
+    # triangular with mode 6 mm: the median magnitude sits between min and max, near the mode
+    med = float(j[:, 0].abs().median())
+    assert 0.006 < med < 0.025
+    # both signs
+    assert (j > 0).any(0).all() and (j < 0).any(0).all()
+
+
+def test_augmented_hindsight_windows_at_the_jiggled_pose(data):
+    tr = AugmentedHindsightSample(jiggle_key="jiggle", seed=1)
+    out = tr(data.clone())
+    jig = out["jiggle"]
+    pose = data[K.PLACE_POSE]
+    jp = jiggle_poses(pose, jig)
+    torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], jp))
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], jp))
+    # measured on the poses themselves: no jiggled negative closer than 1 mm and 3 deg
+    d_mm = (jp[:, :2] - pose[:, :2]).norm(dim=1) * 1000
+    d_deg = (jp[:, 3] - pose[:, 3]).abs().rad2deg()
+    assert (d_mm >= 1.0).all() and (d_deg >= 3.0).all()
+    # the offset is in the pose frame: rotating back recovers (dx, dy)
+    c, s = torch.cos(pose[:, 3]), torch.sin(pose[:, 3])
+    d = jp[:, :2] - pose[:, :2]
+    local = torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1)
+    torch.testing.assert_close(local, jig[:, :2], atol=1e-6, rtol=0)
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+
+
+def test_augmented_hindsight_rejects_too_small_minimum():
+    with pytest.raises(ValueError):
+        AugmentedHindsightSample(minimum=(0.0005, 0.0005, 0.03), mode=(0.006, 0.006, 0.32))
+
+
+def test_goal_sample_and_confident_learning(data):
+    g = GoalSample(start_epoch=5, loss_threshold=0.7)
+    out = g(data.clone())
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data[K.GOAL_IMAGE], data[K.PLACE_POSE]))
+    torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE]))
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+    ep, st = data["next", K.BIN_EPISODE], data["next", K.BIN_STEP]
+    prob = torch.full((20,), 0.2)
+    prob[:3] = 0.9  # judged real: -log(1 - 0.9) = 2.3 > 0.7
+    prob[3] = 0.45  # -log(0.55) = 0.6 < 0.7: stays
+    assert g.update_confident(bin_episode=ep, bin_step=st, probability=prob, epoch=4) == 0  # too early
+    assert g.update_confident(bin_episode=ep, bin_step=st, probability=prob, epoch=5) == 3
+    excl = g.is_excluded(ep, st)
+    assert excl.tolist() == [True] * 3 + [False] * 17
+    out = g(data.clone())
+    assert not out[PLACE_VALID][:3].any()
+    # the exclusion set checkpoints with the state_dict, also through the sampler
+    g2 = GoalSample()
+    g2.load_state_dict(g.state_dict())
+    assert g2.is_excluded(ep, st).tolist() == excl.tolist()
+    sampler = TrainingSampler(data, mix={SampleType.GOAL: 1.0}, seed=0)
+    sampler.goal.load_state_dict(g.state_dict())
+    sd = sampler.state_dict()
+    sampler2 = TrainingSampler(data, mix={SampleType.GOAL: 1.0}, seed=0)
+    sampler2.load_state_dict(sd)
+    assert sampler2.goal.num_excluded == 3
+    # excluded goals leave the noise distribution: never drawn again
+    b = sampler2.sample(200)
+    drawn = set(zip(b[K.BIN_EPISODE].tolist(), b[K.BIN_STEP].tolist()))
+    removed = set(zip(ep[:3].tolist(), st[:3].tolist()))
+    assert not drawn & removed
+    assert b[PLACE_VALID].all()
+
+
+def test_other_hindsight_is_an_independent_result(data):
+    tr = OtherHindsightSample(source=data, seed=0)
+    tr.partner_key = "partner"
+    out = tr(data.clone())
+    j = out["partner"]
+    assert (j >= 0).all()
+    ep = data["next", K.BIN_EPISODE]
+    assert (ep[j] != ep).all(), "other hindsight must come from another bin episode"
+    assert data["next", K.GRASP_SUCCESS][j].all(), "its target must show a placed object"
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE][j], data[K.PLACE_POSE][j]))
+    torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE]))
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+
+
+def test_grasp_only(data):
+    out = GraspOnlySample()(data.clone())
+    assert not out[PLACE_VALID].any()
+    assert (out[K.GRASP_LABEL] == data["next", K.GRASP_SUCCESS].float()).all()
+    torch.testing.assert_close(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], data[K.GRASP_POSE]))
+
+
+def test_set_keys_renames(data):
+    td = data.clone()
+    td.rename_key_(K.PLACE_IMAGE, "depth_place")
+    out = HindsightSample().set_keys(place_image="depth_place", target_window="tw")(td)
+    assert "tw" in out.keys() and K.TARGET_WINDOW not in out.keys()
+    with pytest.raises(ValueError):
+        HindsightSample().set_keys(nope="x")
+
+
+def test_transforms_inside_a_torchrl_buffer(tmp_path, data):
+    # the transforms keep the batch size, so they can sit in a TensorDictReplayBuffer
+    rb = TensorDictReplayBuffer(storage=LazyMemmapStorage(50, scratch_dir=tmp_path / "s"),
+                                transform=AugmentedHindsightSample(seed=0), batch_size=8)
+    rb.extend(data)
+    s = rb.sample()
+    assert s[K.TARGET_WINDOW].shape == (8, 1, 32, 32) and (s[K.CONTRASTIVE_LABEL] == 0).all()
+    assert "index" in s.keys()
+
+
+def test_sampler_mix_types_and_log_p(data):
+    mix = {"hindsight": 0.3, SampleType.FURTHER_HINDSIGHT: 0.1, SampleType.NEGATIVE_FORESIGHT: 0.1,
+           SampleType.AUGMENTED_HINDSIGHT: 0.3, SampleType.GOAL: 0.1, SampleType.OTHER_HINDSIGHT: 0.1}
+    s = TrainingSampler(data, mix=mix, seed=0)
+    b = s.sample(50)
+    assert b.batch_size == (50,)
+    counts = torch.bincount(b[K.SAMPLE_TYPE], minlength=7).tolist()
+    assert counts == [15, 5, 5, 15, 5, 5, 0]
+    for t, w in mix.items():
+        t = SampleType[t.upper()] if isinstance(t, str) else t
+        lp = b[K.LOG_P][b[K.SAMPLE_TYPE] == t]
+        torch.testing.assert_close(lp, torch.full_like(lp, math.log(w)))
+    # labels follow the type; place-trained types come from successful grasps only
+    lab = b[K.CONTRASTIVE_LABEL].flatten()
+    assert (lab == torch.tensor([SampleType(int(t)).label for t in b[K.SAMPLE_TYPE]])).all()
+    succ = data["next", K.GRASP_SUCCESS].flatten()
+    non_h = b[K.SAMPLE_TYPE] != SampleType.HINDSIGHT
+    assert succ[b["index"][non_h]].all()
+    assert b[PLACE_VALID][non_h].all()
+
+
+def test_sampler_renormalises_unavailable_types():
+    # one step per bin episode: no further hindsight exists, its share goes to the others
+    data = make_synthetic_transitions(8, steps_per_episode=1, seed=0)
+    s = TrainingSampler(data, mix={SampleType.HINDSIGHT: 0.5, SampleType.FURTHER_HINDSIGHT: 0.25,
+                                   SampleType.GOAL: 0.25}, seed=0)
+    b = s.sample(30)
+    assert (b[K.SAMPLE_TYPE] != SampleType.FURTHER_HINDSIGHT).all()
+    lp = b[K.LOG_P][b[K.SAMPLE_TYPE] == SampleType.HINDSIGHT]
+    torch.testing.assert_close(lp, torch.full_like(lp, math.log(2 / 3)))
+    assert s.probabilities()[SampleType.FURTHER_HINDSIGHT] == 0.0
+
+
+def test_store_survives_and_resumes(tmp_path):
+    folder = tmp_path / "buffer"
+    store = TransitionStore(folder, capacity=100)
+    store.extend(make_synthetic_transitions(6, steps_per_episode=3, seed=0))
+    store.extend(make_synthetic_transitions(4, steps_per_episode=2, seed=1))
+    del store
+    again = TransitionStore(folder, capacity=100)
+    assert len(again) == 10
+    again.extend(make_synthetic_transitions(2, seed=2))
+    assert len(TransitionStore(folder, capacity=100)) == 12
+    assert len(make_transition_buffer(folder, max_size=100, resume=False)) == 0
+    b = TrainingSampler(again, seed=0).sample(16)
+    assert b[K.PLACE_WINDOW].shape == (16, 1, 32, 32)
+
+
+def test_apply_confident_learning_with_a_model(data):
+    from tensordict.nn import TensorDictModule
+
+    class Real(torch.nn.Module):  # judges every pair real
+        def forward(self, w):
+            return torch.full((w.shape[0], 1), 5.0)
+
+    model = TensorDictModule(Real(), in_keys=[K.GRASP_WINDOW], out_keys=[K.MERGE_REWARD])
+    s = TrainingSampler(data, mix={SampleType.GOAL: 1.0, SampleType.HINDSIGHT: 1.0}, seed=0)
+    n_succ = int(data["next", K.GRASP_SUCCESS].sum())
+    assert s.apply_confident_learning(model, threshold=0.7, max_samples=1000) == n_succ
+    b = s.sample(20)  # no goal left: all hindsight now
+    assert (b[K.SAMPLE_TYPE] == SampleType.HINDSIGHT).all()

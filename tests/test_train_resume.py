@@ -1,0 +1,59 @@
+"""A training run killed with SIGKILL resumes from its checkpoint and loses no stored transition."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+pytest.importorskip("sapien")
+
+from torchrl_pp.buffer import TransitionStore  # noqa: E402
+from torchrl_pp.keys import GRASP_IMAGE  # noqa: E402
+from torchrl_pp.model_io import load_model  # noqa: E402
+
+TOTAL = 36
+ARGS = [f"collect.total_actions={TOTAL}", "collect.actions_per_batch=4", "exploration.bootstrap_actions=28",
+        "train.min_transitions=8", "train.updates_per_batch=1", "train.batch_size=8", "policy.rotations=3",
+        "policy.proposals=4", "policy.width=0.25", "checkpoint.every_actions=8", "logger.backend=csv",
+        "logger.picture_every=1000000"]
+
+
+def _run(*args, **kw):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "torchrl_pp", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, **kw)
+
+
+def test_sigkill_then_resume(tmp_path):
+    run = tmp_path / "run"
+    proc = _run("train", "quickstart", *ARGS, "--run-dir", str(run), "--no-eval")
+    deadline = time.time() + 240
+    # wait for a scheduled checkpoint and some transitions after it, then kill without warning
+    while time.time() < deadline:
+        ckpts = sorted((run / "checkpoints").glob("checkpoint-*")) if (run / "checkpoints").exists() else []
+        if ckpts and int(ckpts[-1].name.split("-")[-1]) >= 16:
+            break
+        assert proc.poll() is None, proc.stdout.read()
+        time.sleep(0.2)
+    else:
+        proc.kill()
+        pytest.fail("no checkpoint within the time limit")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = TransitionStore(run / "buffer", capacity=100000)
+    n_killed = len(before)
+    assert 16 <= n_killed < TOTAL
+    kept = before[:n_killed][GRASP_IMAGE].clone()
+    del before
+
+    proc = _run("resume", str(run), "--no-eval")
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    after = TransitionStore(run / "buffer", capacity=100000)
+    assert len(after) == TOTAL  # exactly the recipe's actions: nothing lost, nothing collected twice
+    assert torch.equal(after[:n_killed][GRASP_IMAGE], kept)
+    info = load_model(run).info
+    assert info["actions"] == TOTAL and info["updates"] > 0

@@ -1,0 +1,415 @@
+"""The transition store and the training-batch sampler that mixes the paper's sample types.
+
+Transitions (one per env step, keys of :mod:`torchrl_pp.keys`) are stored once, raw, in a
+TorchRL :class:`~torchrl.data.TensorDictReplayBuffer` on a
+:class:`~torchrl.data.LazyMemmapStorage` in a folder: the images are memory-mapped files
+there, so the data outlives the process, and :func:`save_transition_buffer` (TorchRL's
+``dumps``) writes the small metadata (length, write cursor) that lets
+:func:`make_transition_buffer` resume from the same folder.
+
+Training batches are made by :class:`TrainingSampler`: for each sample type of a configurable
+mix it draws source transitions among those eligible for the type (e.g. successful grasps
+with a later step in their bin episode for further hindsight), runs the type's transform
+from :mod:`torchrl_pp.samples` on them and concatenates the results. The mixer is its own
+sampling wrapper rather than a transform inside the buffer because it changes the batch
+composition (TorchRL's ``TensorDictReplayBuffer`` writes ``"index"`` after the transforms
+and needs the batch size unchanged; REFERENCE §6).
+
+How ``p(i)`` of eq. 1 is obtained: the NCE correction ``y = z - log p(i)`` uses the
+probability with which the sampler produces a sample of ``i``'s type, i.e. the type's
+share of the batch: ``p(i) = w_t / sum_{t' available} w_t'`` with ``w`` the configured mix
+weights, renormalised over the types that have eligible sources at that moment (early in a
+run, before any bin episode has a second step, further hindsight has none). Counts per
+type are fixed by largest-remainder rounding, so the realised share equals ``p(i)`` up to
+rounding and every batch has the same composition.
+
+Examples:
+    >>> import tempfile
+    >>> from torchrl_pp.buffer import make_transition_buffer, save_transition_buffer, TrainingSampler
+    >>> from torchrl_pp.samples import make_synthetic_transitions
+    >>> folder = tempfile.mkdtemp()
+    >>> rb = make_transition_buffer(folder, max_size=100)
+    >>> _ = rb.extend(make_synthetic_transitions(12, steps_per_episode=3, seed=0))
+    >>> save_transition_buffer(rb, folder)
+    >>> len(make_transition_buffer(folder, max_size=100))  # resumed from the folder
+    12
+    >>> mixer = TrainingSampler(rb, seed=0)
+    >>> batch = mixer.sample(16)
+    >>> batch["place_window"].shape
+    torch.Size([16, 1, 32, 32])
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Mapping
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+from torchrl_pp import keys as K
+from torchrl_pp.keys import SampleType
+from torchrl_pp.samples import (
+    PLACE_VALID,
+    SAMPLE_TRANSFORMS,
+    TRAINING_KEYS,
+    GoalSample,
+    SampleTransform,
+    TransitionIndex,
+    _generator,
+)
+
+__all__ = ["DEFAULT_MIX", "TransitionStore", "make_transition_buffer", "save_transition_buffer", "TrainingSampler"]
+
+#: Default mix weights (normalised by the mixer). The paper gives no proportions; this
+#: keeps ~40 % positives (the loss's per-sample weights 1 + 3 * label then balance the
+#: classes) and spends most negatives on the precise ones (jiggles), which set the accuracy.
+DEFAULT_MIX: dict[SampleType, float] = {
+    SampleType.HINDSIGHT: 0.3,
+    SampleType.FURTHER_HINDSIGHT: 0.1,
+    SampleType.NEGATIVE_FORESIGHT: 0.1,
+    SampleType.AUGMENTED_HINDSIGHT: 0.3,
+    SampleType.GOAL: 0.1,
+    SampleType.OTHER_HINDSIGHT: 0.1,
+    SampleType.GRASP_ONLY: 0.0,
+}
+
+_METADATA = "buffer_metadata.json"
+
+
+def make_transition_buffer(
+    path: str | Path,
+    *,
+    max_size: int = 100_000,
+    resume: bool = True,
+    batch_size: int | None = None,
+    **kwargs,
+) -> TensorDictReplayBuffer:
+    """The transition store: a ``TensorDictReplayBuffer`` on ``LazyMemmapStorage`` in ``path``.
+
+    Args:
+        path: folder of the store (images under ``path/storage``). Created if missing.
+        max_size: capacity in transitions (older ones are overwritten round-robin).
+        resume: load the length and cursor saved by :func:`save_transition_buffer` when the
+            folder has them; ``False`` starts empty (existing files are overwritten).
+        batch_size: default batch of ``rb.sample()`` (the mixer passes its own).
+        **kwargs: passed to ``TensorDictReplayBuffer`` (e.g. ``sampler``, ``transform``).
+
+    Returns:
+        the replay buffer; ``extend`` it with transitions, ``save_transition_buffer`` it to
+        make the additions resumable.
+
+    Examples:
+        >>> import tempfile
+        >>> rb = make_transition_buffer(tempfile.mkdtemp(), max_size=10)
+        >>> len(rb)
+        0
+    """
+    path = Path(path).absolute()
+    path.mkdir(parents=True, exist_ok=True)
+    storage = LazyMemmapStorage(max_size, scratch_dir=path / "storage", existsok=True, auto_cleanup=False)
+    rb = TensorDictReplayBuffer(storage=storage, batch_size=batch_size, **kwargs)
+    if resume and (path / _METADATA).exists():
+        rb.loads(path)
+    return rb
+
+
+def save_transition_buffer(rb: TensorDictReplayBuffer, path: str | Path) -> None:
+    """Write the buffer's metadata (and sampler/writer state) so it resumes from ``path``.
+
+    The transitions themselves are already on disk (memory-mapped); this is cheap, call it
+    after each collection round or with every checkpoint.
+    """
+    rb.dumps(Path(path).absolute())
+
+
+class TransitionStore:
+    """The run's transition store: :func:`make_transition_buffer` plus flushing on every extend.
+
+    Args:
+        path: folder of the store (created if missing).
+        capacity: transitions held (round-robin overwrite beyond).
+        resume: reopen what a previous process stored in ``path``.
+        autoflush: write the metadata after each :meth:`extend` (cheap: the memmaps are
+            already in place), so a crash loses nothing that ``extend`` returned.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_pp.buffer import TransitionStore
+        >>> from torchrl_pp.samples import make_synthetic_transitions
+        >>> folder = tempfile.mkdtemp()
+        >>> store = TransitionStore(folder, capacity=50)
+        >>> store.extend(make_synthetic_transitions(5, seed=0))
+        >>> len(TransitionStore(folder, capacity=50))
+        5
+    """
+
+    def __init__(self, path: str | Path, *, capacity: int = 100_000, resume: bool = True, autoflush: bool = True):
+        self.path = Path(path).absolute()
+        self.capacity = int(capacity)
+        self.autoflush = autoflush
+        self.buffer = make_transition_buffer(self.path, max_size=self.capacity, resume=resume)
+        self.version = 0  # bumped on every extend
+
+    @property
+    def storage(self):
+        return self.buffer.storage
+
+    def extend(self, transitions: TensorDictBase) -> None:
+        """Append transitions (batch dim = transitions; extra batch dims are flattened)."""
+        transitions = transitions.reshape(-1)
+        # the replay buffer writes "index" into what it stores: keep the caller's td clean
+        self.buffer.extend(transitions.exclude("index").clone(False))
+        self.version += 1
+        if self.autoflush:
+            self.flush()
+
+    def flush(self) -> None:
+        """Make the current content resumable (:func:`save_transition_buffer`)."""
+        if len(self.buffer):
+            save_transition_buffer(self.buffer, self.path)
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def __getitem__(self, index):
+        return self.buffer.storage[index]
+
+
+def _as_type(t) -> SampleType:
+    if isinstance(t, str):
+        try:
+            return SampleType[t.upper()]
+        except KeyError:
+            raise ValueError(f"unknown sample type {t!r}; known: {[x.name.lower() for x in SampleType]}") from None
+    return SampleType(t)
+
+
+def _largest_remainder(weights: torch.Tensor, total: int) -> torch.Tensor:
+    """Integer counts summing to ``total``, proportional to ``weights`` (Hamilton's method)."""
+    exact = weights / weights.sum() * total
+    counts = exact.floor().long()
+    rest = total - int(counts.sum())
+    if rest > 0:
+        order = torch.argsort(exact - counts, descending=True, stable=True)
+        counts[order[:rest]] += 1
+    return counts
+
+
+class TrainingSampler(torch.nn.Module):
+    """Draws training batches with a configurable mix of the paper's sample types.
+
+    Each sample carries :data:`~torchrl_pp.keys.SAMPLE_TYPE` and
+    :data:`~torchrl_pp.keys.LOG_P` ``= log p(i)``, ``p(i)`` being the share of its type in
+    the batch (see the module docstring), plus ``"index"`` (the storage index of its source
+    transition) and, at the root, ``bin_episode`` / ``bin_step`` of the source (the goal
+    type's confident-learning hook takes those).
+
+    Args:
+        source: the transition store (a replay buffer from :func:`make_transition_buffer`,
+            a TorchRL storage or a TensorDict of transitions).
+        mix: ``{SampleType or its name ("hindsight", ...): weight}``; missing types get 0.
+            Defaults to :data:`DEFAULT_MIX`.
+        transforms: ``{SampleType: SampleTransform}`` to override the default transform of a
+            type (e.g. another jiggle range, ``FurtherHindsightSample(t_bin=3)``).
+        batch_size: default batch size of :meth:`sample`.
+        shuffle: shuffle the concatenated batch (types come out grouped otherwise).
+        seed: seeds the index draws and every default transform.
+
+    Examples:
+        >>> from torchrl_pp.buffer import TrainingSampler
+        >>> from torchrl_pp.keys import SampleType
+        >>> from torchrl_pp.samples import make_synthetic_transitions
+        >>> data = make_synthetic_transitions(8, steps_per_episode=2, seed=0)
+        >>> m = TrainingSampler(data, mix={SampleType.HINDSIGHT: 1, SampleType.AUGMENTED_HINDSIGHT: 3}, seed=0)
+        >>> b = m.sample(8)
+        >>> sorted(b["sample_type"].tolist())
+        [0, 0, 3, 3, 3, 3, 3, 3]
+        >>> round(float(b["log_p"][b["sample_type"] == 0][0]), 4) == round(math.log(0.25), 4)
+        True
+    """
+
+    def __init__(
+        self,
+        source,
+        *,
+        mix: Mapping[SampleType, float] | None = None,
+        transforms: Mapping[SampleType, SampleTransform] | None = None,
+        batch_size: int = 64,
+        shuffle: bool = True,
+        seed: int | None = None,
+    ):
+        super().__init__()
+        self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
+        mix = dict(DEFAULT_MIX if mix is None else mix)
+        self.mix = {_as_type(t): float(w) for t, w in mix.items() if float(w) > 0}
+        if not self.mix:
+            raise ValueError("the mix needs at least one type with a positive weight")
+        self.batch_size = int(batch_size)
+        self.shuffle = shuffle
+        self.generator = _generator(seed)
+        transforms = dict(transforms or {})
+        self.sample_transforms = torch.nn.ModuleDict()
+        for i, t in enumerate(self.mix):
+            tr = transforms.get(t)
+            if tr is None:
+                tr = SAMPLE_TRANSFORMS[t](seed=None if seed is None else seed + 1 + i)
+            if hasattr(tr, "set_source"):
+                tr.set_source(self.index)
+                tr.auto_refresh = False  # refreshed once per batch here
+            self.sample_transforms[t.name] = tr
+        self.last_counts: dict[SampleType, int] = {}
+
+    def transform(self, sample_type: SampleType) -> SampleTransform:
+        """The transform of one type (e.g. ``mixer.transform(SampleType.GOAL).update_confident``)."""
+        return self.sample_transforms[SampleType(sample_type).name]
+
+    @property
+    def goal(self) -> GoalSample | None:
+        """The goal transform, whose :meth:`~torchrl_pp.samples.GoalSample.update_confident` the trainer calls."""
+        return self.sample_transforms[SampleType.GOAL.name] if SampleType.GOAL.name in self.sample_transforms else None
+
+    def update_confident(self, batch: TensorDictBase, probability: torch.Tensor, *, epoch: int) -> int:
+        """Confident-learning hook on a training batch: ``probability`` is the model's ``xi`` per sample.
+
+        Only the batch's goal samples are considered. Returns the number of goals removed.
+        """
+        if self.goal is None:
+            return 0
+        m = batch.get(K.SAMPLE_TYPE) == int(SampleType.GOAL)
+        if not bool(m.any()):
+            return 0
+        p = probability.reshape(probability.shape[0], -1)[:, 0]
+        return self.goal.update_confident(bin_episode=batch.get(K.BIN_EPISODE)[m],
+                                          bin_step=batch.get(K.BIN_STEP)[m],
+                                          probability=p[m], epoch=epoch)
+
+    @torch.no_grad()
+    def apply_confident_learning(self, model, *, threshold: float | None = None, max_samples: int = 256,
+                                 epoch: int | None = None, merge_reward_key=K.MERGE_REWARD) -> int:
+        """Run the model on goal samples and remove those it already judges real (paper §III-C).
+
+        Draws up to ``max_samples`` goal samples still in the noise distribution, evaluates
+        ``xi = sigmoid(merge logit)`` in eval mode and passes it to
+        :meth:`~torchrl_pp.samples.GoalSample.update_confident`.
+
+        Args:
+            model: the training graph (a TensorDict module reading the windows and writing
+                :data:`~torchrl_pp.keys.MERGE_REWARD`) or a :class:`~torchrl_pp.nets.PickPlaceNets`.
+            threshold: overrides the goal transform's ``loss_threshold`` (0.7).
+            max_samples: goal samples evaluated per call.
+            epoch: passed on (``None``: the caller already decided it is time).
+            merge_reward_key: where the model writes the merge logit.
+
+        Returns:
+            the number of goal samples newly removed.
+        """
+        goal = self.goal
+        if goal is None:
+            return 0
+        from tensordict.nn import TensorDictModuleBase
+
+        if not isinstance(model, TensorDictModuleBase):
+            from torchrl_pp.nets import make_training_graph
+
+            model = make_training_graph(model)
+        if threshold is not None:
+            goal.loss_threshold = float(threshold)
+        self.index.refresh()
+        pool = torch.nonzero(goal.eligible(self.index), as_tuple=False).flatten()
+        if pool.numel() == 0:
+            return 0
+        idx = pool[torch.randperm(pool.numel(), generator=self.generator)[:max_samples]]
+        src = self.index.data()[idx]
+        td = goal(src)
+        was_training = model.training
+        model.eval()
+        try:
+            out = model(td.select(goal.tensor_keys.grasp_window, goal.tensor_keys.place_window,
+                                  goal.tensor_keys.target_window))
+        finally:
+            model.train(was_training)
+        xi = torch.sigmoid(out.get(merge_reward_key).reshape(-1))
+        valid = td.get(goal.tensor_keys.place_valid).reshape(-1)
+        return goal.update_confident(bin_episode=td.get(goal.tensor_keys.bin_episode)[valid],
+                                     bin_step=td.get(goal.tensor_keys.bin_step)[valid],
+                                     probability=xi[valid], epoch=epoch)
+
+    def get_extra_state(self):
+        return {"generator": None if self.generator is None else self.generator.get_state()}
+
+    def set_extra_state(self, state):
+        if state.get("generator") is not None:
+            if self.generator is None:
+                self.generator = torch.Generator()
+            self.generator.set_state(state["generator"])
+
+    def probabilities(self) -> dict[SampleType, float]:
+        """``p(i)`` per type with the current store (types without eligible sources get 0)."""
+        self.index.refresh()
+        avail = self._available()
+        w = torch.tensor([self.mix[t] if avail[t] is not None else 0.0 for t in self.mix])
+        w = w / w.sum().clamp_min(1e-12)
+        return {t: float(p) for t, p in zip(self.mix, w)}
+
+    def _available(self):
+        out = {}
+        for t in self.mix:
+            elig = self.transform(t).eligible(self.index)
+            idx = torch.nonzero(elig, as_tuple=False).flatten()
+            out[t] = idx if idx.numel() else None
+        return out
+
+    @torch.no_grad()
+    def sample(self, batch_size: int | None = None) -> TensorDictBase:
+        """Draw one training batch.
+
+        Returns:
+            a TensorDict of ``batch_size`` samples with the keys of
+            :data:`~torchrl_pp.samples.TRAINING_KEYS`, ``"index"``, ``bin_episode`` and
+            ``bin_step``.
+        """
+        B = self.batch_size if batch_size is None else int(batch_size)
+        self.index.refresh()
+        if len(self.index) == 0:
+            raise RuntimeError("the transition store is empty")
+        avail = self._available()
+        types = [t for t in self.mix if avail[t] is not None]
+        if not types:
+            raise RuntimeError("no sample type has eligible transitions")
+        w = torch.tensor([self.mix[t] for t in types])
+        counts = _largest_remainder(w, B)
+        p = w / w.sum()
+        data = self.index.data()
+        parts = []
+        self.last_counts = {}
+        for t, n, pt in zip(types, counts.tolist(), p.tolist()):
+            if n == 0:
+                continue
+            pool = avail[t]
+            idx = pool[torch.randint(0, pool.numel(), (n,), generator=self.generator)]
+            src = data[idx]  # gathers (copies) only these transitions from the memmap
+            tr = self.transform(t)
+            tr.log_p = math.log(pt)
+            out = tr(src)
+            keys = [getattr(tr.tensor_keys, k) for k in ("grasp_window", "place_window", "target_window",
+                    "grasp_label", "contrastive_label", "sample_type", "log_p", "primitive", "place_valid")]
+            part = out.select(*keys)
+            part.set("index", idx)
+            part.set(K.BIN_EPISODE, src.get(tr.tensor_keys.bin_episode).reshape(n))
+            part.set(K.BIN_STEP, src.get(tr.tensor_keys.bin_step).reshape(n))
+            parts.append(part)
+            self.last_counts[t] = n
+        batch = torch.cat(parts, 0)
+        if self.shuffle:
+            batch = batch[torch.randperm(B, generator=self.generator)]
+        return batch
+
+    def __iter__(self):
+        while True:
+            yield self.sample()
+
+
+# keep the public names the docs refer to importable from here too
+__all__ += ["PLACE_VALID", "TRAINING_KEYS"]

@@ -1,0 +1,523 @@
+"""Fully-convolutional pick-and-place inference, as the paper's Fig. 4 (§III-D).
+
+The grasp image and the (place-before, goal) pair are rotated over a set of angles
+(:func:`torchrl_pp.geometry.default_rotations`, 37 by default); the Grasp and Place FCNNs
+run over the whole rotated canvases and give the reward maps ``psi`` (``A x P x 40 x 40``,
+stride 2) and ``xi_p`` (``A x 79 x 79``); ``N`` grasps and ``N`` places are sampled without
+replacement with ``p ∝ psi^alpha`` and ``p ∝ xi_p^alpha``; the Merge NN scores all
+``N x N`` pairs from ``z_g - z_p``; a selection function picks one pair by ``psi * xi``.
+
+Two implementations give the same result (``tests/test_inference.py`` checks it):
+
+* ``fast=False`` ("dense"): the paper's recipe literally, every head at every cell.
+* ``fast=True``: computes less, exactly:
+
+  1. **Unsafe cells are never computed.** A cell whose jaws would leave the bin can never
+     be chosen; the trunk and reward branch run only on the bounding box of each
+     rotation's safe cells (a valid-conv output at a cell depends only on its window, so a
+     sub-canvas gives the same numbers there).
+  2. **Embeddings only at proposals.** ``z_g``/``z_p`` are needed at the ``N`` sampled
+     cells only, so the embedding branch (the most expensive part of the Place NN) runs on
+     ``N`` crops of the trunk features already computed for the reward maps (12x12 grasp,
+     20x20 place), not on the whole canvas: the trunk runs once for both branches.
+  3. **BatchNorm folded into the next conv** (exact for valid convs), no Dropout layers.
+  4. Optional ``precision="bfloat16"`` autocast (3x the matmul rate on AVX512_BF16 CPUs);
+     not bit-equal to float32: ``bench/bench_inference.py`` reports how often the chosen
+     action differs.
+
+Sampling without replacement ∝ ``psi^alpha`` uses the Gumbel-top-k trick on
+``alpha * log(sigmoid(logit))``: exact, and it never underflows as ``psi^6`` would.
+
+Examples:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
+    >>> from torchrl_pp.inference import PickPlacePolicy
+    >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=5, num_proposals=10)
+    >>> obs = TensorDict({k: torch.rand(1, 110, 110) * 0.02 for k in
+    ...                   ("grasp_image", "place_image", "goal_image")}, [])
+    >>> out = policy(obs)
+    >>> out["action", "grasp_pose"].shape, out["action", "grasp_primitive"].dtype
+    (torch.Size([4]), torch.int64)
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_pp import geometry as geo
+from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
+from torchrl_pp.nets import FCNN, MergeNet, fold_batchnorm
+
+__all__ = [
+    "PickPlacePolicy",
+    "DEFAULT_OPENINGS",
+    "PSI",
+    "XI_P",
+    "XI",
+    "PICK_PLACE_SCORE",
+    "jaws_inside_bin",
+    "safe_grasp_mask",
+    "safe_place_mask",
+    "gumbel_topk",
+    "SELECTIONS",
+    "EXPLORATIONS",
+]
+
+DEFAULT_OPENINGS = (0.025, 0.050, 0.070, 0.086)  # m: the screw model's pre-shaped openings
+JAW_THICKNESS = 0.010  # m: finger extent along the closing direction (outside the opening)
+JAW_LENGTH = 0.020     # m: finger extent across the closing direction
+
+# Diagnostics the policy writes next to the action (root keys, shape (1,), float32).
+PSI = "psi"                            # grasp reward sigmoid of the chosen grasp
+XI_P = "xi_p"                          # Place-NN pre-estimate of the chosen place
+XI = "xi"                              # Merge-NN place reward of the chosen pair
+PICK_PLACE_SCORE = "pick_place_score"  # psi * xi of the chosen pair
+
+SELECTIONS = ("greedy", "sample", "random")
+EXPLORATIONS = (None, "random", "random_grasp", "random_place")
+
+
+# --- safety -----------------------------------------------------------------------------------
+
+
+def jaws_inside_bin(poses: torch.Tensor, opening: float, *, jaw_thickness: float = JAW_THICKNESS,
+                    jaw_length: float = JAW_LENGTH, bin_half_size: float = geo.BIN_HALF_SIZE) -> torch.Tensor:
+    """Whether both jaws of a gripper opened to ``opening`` at ``(x, y, ..., theta)`` lie in the bin.
+
+    The jaws span ``±(opening/2 + jaw_thickness)`` along the gripper x (closing direction)
+    and ``±jaw_length/2`` along gripper y; the bin is ``|x|, |y| <= bin_half_size``. Both are
+    convex, so checking the four outer corners is exact.
+
+    Examples:
+        >>> import torch
+        >>> jaws_inside_bin(torch.tensor([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]), 0.086).tolist()
+        [True, False]
+    """
+    x, y, th = poses[..., 0], poses[..., 1], poses[..., -1]
+    hx, hy = opening / 2 + jaw_thickness, jaw_length / 2
+    c, s = torch.cos(th), torch.sin(th)
+    ok = torch.ones_like(x, dtype=torch.bool)
+    for sx in (-1.0, 1.0):
+        for sy in (-1.0, 1.0):
+            px = x + c * sx * hx - s * sy * hy
+            py = y + s * sx * hx + c * sy * hy
+            ok &= (px.abs() <= bin_half_size) & (py.abs() <= bin_half_size)
+    return ok
+
+
+def _cell_poses(angles, h, w, *, stride, size, pixel_size, window=geo.WINDOW):
+    A = angles.numel()
+    a = angles.view(A, 1, 1).expand(A, h, w)
+    r = torch.arange(h, dtype=torch.float32).view(1, h, 1).expand(A, h, w)
+    c = torch.arange(w, dtype=torch.float32).view(1, 1, w).expand(A, h, w)
+    return geo.cell_to_pose(a, r, c, stride=stride, window=window, size=size, pixel_size=pixel_size)
+
+
+def _map_size(size: int, stride: int, window: int = geo.WINDOW) -> int:
+    return (size - window) // stride + 1
+
+
+def safe_grasp_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size: float = geo.PIXEL_SIZE,
+                    openings: Sequence[float] = DEFAULT_OPENINGS, stride: int = geo.GRASP_STRIDE,
+                    **jaw_kwargs) -> torch.Tensor:
+    """``(A, P, h, w)`` bool: grasp cells whose jaws (per primitive opening) stay in the bin.
+
+    Examples:
+        >>> m = safe_grasp_mask(geo.default_rotations(37))
+        >>> m.shape, bool(m[:, 0].float().mean() > m[:, 3].float().mean())
+        (torch.Size([37, 4, 40, 40]), True)
+    """
+    h = _map_size(size, stride)
+    poses = _cell_poses(angles, h, h, stride=stride, size=size, pixel_size=pixel_size)
+    return torch.stack([jaws_inside_bin(poses, o, **jaw_kwargs) for o in openings], 1)
+
+
+def safe_place_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size: float = geo.PIXEL_SIZE,
+                    opening: float = max(DEFAULT_OPENINGS), **jaw_kwargs) -> torch.Tensor:
+    """``(A, h, w)`` bool: place cells whose jaws, opened to ``opening`` to release, stay in the bin."""
+    h = _map_size(size, 1)
+    poses = _cell_poses(angles, h, h, stride=1, size=size, pixel_size=pixel_size)
+    return jaws_inside_bin(poses, opening, **jaw_kwargs)
+
+
+# --- sampling -----------------------------------------------------------------------------------
+
+
+def gumbel_topk(logp: torch.Tensor, k: int, *, generator: torch.Generator | None = None,
+                noise: bool = True) -> torch.Tensor:
+    """Indices of ``k`` draws without replacement from ``softmax(logp)`` (1-D; ``-inf`` = excluded).
+
+    Gumbel-top-k: ``argtop_k(logp + G)`` with i.i.d. Gumbel ``G`` is distributed exactly as
+    sequential sampling without replacement. ``noise=False`` gives the plain top-k.
+
+    Examples:
+        >>> import torch
+        >>> gumbel_topk(torch.tensor([0.0, -float("inf"), 0.0]), 2).sort().values.tolist()
+        [0, 2]
+    """
+    k = min(k, int(torch.isfinite(logp).sum()))
+    if k == 0:
+        raise ValueError("no admissible cell to sample from (every cell is unsafe?)")
+    if noise:
+        u = torch.rand(logp.shape, generator=generator, dtype=torch.float64).clamp_(1e-300, 1.0 - 1e-16)
+        logp = logp.double() - torch.log(-torch.log(u))
+    return torch.topk(logp, k).indices
+
+
+# --- the policy ---------------------------------------------------------------------------------
+
+
+class PickPlacePolicy(TensorDictModuleBase):
+    """The paper's pick-and-place inference (Fig. 4) as a TorchRL policy.
+
+    Reads the grasp-bin, place-bin and goal images, writes the env's action keys
+    (``("action", "grasp_pose")`` ``(4,)`` float32 ``x, y, z, theta``,
+    ``("action", "grasp_primitive")`` ``()`` int64, ``("action", "place_pose")`` ``(4,)``)
+    and diagnostics (``psi``, ``xi_p``, ``xi``, ``pick_place_score``, each ``(1,)``). Batch
+    shapes ``()`` and ``(B, ...)`` both work (each element is planned on its own). Always in
+    eval mode (BatchNorm running statistics, no Dropout) under ``torch.inference_mode``; the
+    nets may be the trainer's: their training flags are restored and, with ``fast=True``,
+    BatchNorm is re-folded from the current weights at every call (a few ms), so the
+    policy never acts on stale weights.
+
+    Args:
+        nets: a :class:`~torchrl_pp.nets.PickPlaceNets` (or any module with ``grasp``,
+            ``place``, ``merge`` FCNN-like nets: ``trunk``/``reward``/``embedding``,
+            ``stride``, ``window``, ``trunk_window``).
+        rotations: number of angles (``geometry.default_rotations``) or a 1-D tensor of them.
+        num_proposals: ``N`` grasps and ``N`` places (200). ``1`` is the paper's "separated"
+            baseline: with ``selection="greedy"`` it takes the best grasp and the best place
+            independently (top-1, no sampling).
+        alpha: proposal sharpness, ``p ∝ psi^alpha`` (6).
+        selection: ``"greedy"`` (argmax ``psi * xi``), ``"sample"`` (∝ ``psi * xi``) or
+            ``"random"`` (uniform over the ``N x N`` pairs). A plain attribute: an
+            exploration module may switch it between calls.
+        exploration: ``None``; ``"random"`` (uniformly random safe grasp, primitive and place,
+            the nets are not run); ``"random_grasp"`` / ``"random_place"`` (that half uniformly
+            random, the other from the nets and the Merge NN). A plain attribute too.
+        fast: the exact fast path (module docstring) or the dense reference.
+        precision: ``"float32"`` or ``"bfloat16"`` (autocast on the fast path's convolutions).
+        openings: pre-shaped gripper openings in metres, one per primitive.
+        place_opening: opening used for the place safety check (the gripper opens to
+            release); default the largest opening (conservative).
+        jaw_thickness, jaw_length: jaw extent outside the opening and across it (m).
+        bin_half_size: half inner side of the bin (m).
+        mask_unsafe: exclude unsafe cells (the fast path's saving 1 needs it).
+        pixel_size: metres per pixel of the images.
+        generator: a ``torch.Generator`` for all randomness (``None``: global RNG).
+        keep_maps: keep the maps and proposals of the last call in :attr:`last` (for
+            :mod:`torchrl_pp.pictures`).
+        buckets: fast path: rotations are batched in this many groups of similar
+            safe-cell box shape (a speed knob only; the result does not depend on it).
+        *_key: tensordict keys read and written.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
+        >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=3, num_proposals=4)
+        >>> obs = TensorDict({k: torch.rand(2, 1, 110, 110) * 0.02 for k in
+        ...                   ("grasp_image", "place_image", "goal_image")}, [2])
+        >>> out = policy(obs)
+        >>> out["action", "place_pose"].shape, out["pick_place_score"].shape
+        (torch.Size([2, 4]), torch.Size([2, 1]))
+        >>> policy.selection = "sample"; policy.exploration = "random"
+        >>> policy(obs)["action", "grasp_primitive"].shape
+        torch.Size([2])
+    """
+
+    def __init__(
+        self,
+        nets,
+        *,
+        rotations: int | torch.Tensor = 37,
+        num_proposals: int = 200,
+        alpha: float = 6.0,
+        selection: str = "greedy",
+        exploration: str | None = None,
+        fast: bool = True,
+        precision: str = "float32",
+        openings: Sequence[float] = DEFAULT_OPENINGS,
+        place_opening: float | None = None,
+        jaw_thickness: float = JAW_THICKNESS,
+        jaw_length: float = JAW_LENGTH,
+        bin_half_size: float = geo.BIN_HALF_SIZE,
+        mask_unsafe: bool = True,
+        pixel_size: float = geo.PIXEL_SIZE,
+        generator: torch.Generator | None = None,
+        keep_maps: bool = False,
+        buckets: int = 4,
+        grasp_image_key=GRASP_IMAGE,
+        place_image_key=PLACE_IMAGE,
+        goal_image_key=GOAL_IMAGE,
+        grasp_pose_key=GRASP_POSE,
+        grasp_primitive_key=GRASP_PRIMITIVE,
+        place_pose_key=PLACE_POSE,
+        psi_key=PSI,
+        xi_p_key=XI_P,
+        xi_key=XI,
+        score_key=PICK_PLACE_SCORE,
+    ):
+        super().__init__()
+        self.nets = nets
+        self.angles = geo.default_rotations(rotations) if isinstance(rotations, int) else torch.as_tensor(rotations).float()
+        self.num_proposals = int(num_proposals)
+        self.alpha = float(alpha)
+        self.selection = selection
+        self.exploration = exploration
+        self.fast = fast
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be float32 or bfloat16, got {precision!r}")
+        self.precision = precision
+        self.openings = tuple(float(o) for o in openings)
+        primitives = getattr(getattr(nets, "config", None), "primitives", len(self.openings))
+        if len(self.openings) != primitives:
+            raise ValueError(f"{len(self.openings)} openings for {primitives} grasp primitives")
+        self.place_opening = float(max(self.openings) if place_opening is None else place_opening)
+        self.jaw_kwargs = dict(jaw_thickness=jaw_thickness, jaw_length=jaw_length, bin_half_size=bin_half_size)
+        self.mask_unsafe = mask_unsafe
+        self.pixel_size = pixel_size
+        self.generator = generator
+        self.keep_maps = keep_maps
+        self.buckets = int(buckets)
+        self.last: list[dict] | None = None
+        self._mask_cache: dict = {}
+        self.image_keys = (grasp_image_key, place_image_key, goal_image_key)
+        self.action_keys = (grasp_pose_key, grasp_primitive_key, place_pose_key)
+        self.info_keys = (psi_key, xi_p_key, xi_key, score_key)
+        self.in_keys = list(self.image_keys)
+        self.out_keys = list(self.action_keys) + list(self.info_keys)
+
+    # -- masks ---------------------------------------------------------------------------------
+
+    def masks(self, size: int):
+        """``(grasp (A, P, h, w), place (A, h, w))`` bool safe-cell masks for ``size x size`` images."""
+        key = (size, self.angles.numel())
+        if key not in self._mask_cache:
+            gs = self.nets.grasp.stride
+            if self.mask_unsafe:
+                g = safe_grasp_mask(self.angles, size=size, pixel_size=self.pixel_size, openings=self.openings,
+                                    stride=gs, **self.jaw_kwargs)
+                p = safe_place_mask(self.angles, size=size, pixel_size=self.pixel_size,
+                                    opening=self.place_opening, **self.jaw_kwargs)
+            else:
+                hg, hp = _map_size(size, gs), _map_size(size, 1)
+                g = torch.ones(self.angles.numel(), len(self.openings), hg, hg, dtype=torch.bool)
+                p = torch.ones(self.angles.numel(), hp, hp, dtype=torch.bool)
+            self._mask_cache[key] = (g, p)
+        return self._mask_cache[key]
+
+    # -- maps ----------------------------------------------------------------------------------
+
+    def _autocast(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.fast and self.precision == "bfloat16")
+
+    @staticmethod
+    def _dense_maps(net, canvas):
+        """Every head at every cell: reward logits (A, R, h, w), embedding maps (A, E, h, w)."""
+        t = net.trunk(canvas)
+        return net.reward(t).float(), net.embedding(t).float()
+
+    @staticmethod
+    def _fast_maps(net, canvas, cell_mask, n_out, buckets: int = 4):
+        """Reward logits on each rotation's safe-cell bounding box only (-inf elsewhere).
+
+        Returns the logits (A, R, h, w) and, per rotation, (trunk features, r0, c0) for the
+        embedding crops. Rotations are grouped into ``buckets`` batches of similar box shape
+        (each padded to its bucket's largest box): a batch of 8-16 images runs 2-3x faster
+        per image in oneDNN than one image at a time, which outweighs the padding.
+        """
+        A, h, w = cell_mask.shape
+        s, win = net.stride, net.window
+        logits = torch.full((A, n_out, h, w), -math.inf)
+        feats = [None] * A
+        rows_any, cols_any = cell_mask.any(2), cell_mask.any(1)
+        boxes = []
+        for a in range(A):
+            rr, cc = rows_any[a].nonzero().flatten(), cols_any[a].nonzero().flatten()
+            if rr.numel():
+                boxes.append((a, int(rr[0]), int(rr[-1]) + 1, int(cc[0]), int(cc[-1]) + 1))
+        # Boxes change smoothly with the angle (tall near 0, wide near ±pi/2): bucket by aspect.
+        boxes.sort(key=lambda b: (b[2] - b[1]) - (b[4] - b[3]))
+        k = max(1, min(buckets, len(boxes)))
+        for g in range(k):
+            items = boxes[g * len(boxes) // k:(g + 1) * len(boxes) // k]
+            if not items:
+                continue
+            bh = max(b[2] - b[1] for b in items)
+            bw = max(b[4] - b[3] for b in items)
+            # Grow each box to the bucket's shape, shifting it to stay inside the map.
+            items = [(a, min(r0, h - bh), min(c0, w - bw)) for a, r0, _, c0, _ in items]
+            ih, iw = s * (bh - 1) + win, s * (bw - 1) + win
+            x = torch.stack([canvas[a, :, s * r0:s * r0 + ih, s * c0:s * c0 + iw] for a, r0, c0 in items])
+            t = net.trunk(x.contiguous(memory_format=torch.channels_last))
+            r = net.reward(t).float()
+            for j, (a, r0, c0) in enumerate(items):
+                logits[a, :, r0:r0 + bh, c0:c0 + bw] = r[j]
+                feats[a] = (t[j], r0, c0)
+        return logits, feats
+
+    @staticmethod
+    def _fast_embeddings(net, feats, cells):
+        """Embedding branch on the trunk-feature crops of ``cells`` (n, 3) = (a, r, c) -> (n, E)."""
+        tw = net.trunk_window
+        crops = []
+        for a, r, c in cells.tolist():
+            t, r0, c0 = feats[a]
+            crops.append(t[:, r - r0:r - r0 + tw, c - c0:c - c0 + tw])
+        x = torch.stack(crops).contiguous(memory_format=torch.channels_last)
+        return net.embedding(x).float().flatten(1)
+
+    # -- one observation -----------------------------------------------------------------------
+
+    def plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
+        """Plan one action from unbatched ``(C, H, W)`` images; returns a dict of tensors.
+
+        Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
+        ``xi_p``, ``xi``, ``score`` (1,), ``grasp_cell`` (a, p, r, c), ``place_cell``
+        (a, r, c); with ``keep_maps`` also ``grasp_logits`` (A, P, h, w), ``place_logits``
+        (A, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) / ``place_proposals``
+        (n, 3) cells, their poses, and ``merge_logits`` (n_g, n_p).
+        """
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
+        if self.exploration not in EXPLORATIONS:
+            raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {self.exploration!r}")
+        gen = self.generator
+        size = grasp_image.shape[-1]
+        gmask, pmask = self.masks(size)
+        A, P, hg, wg = gmask.shape
+        hp, wp = pmask.shape[-2:]
+        gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge
+        N, out = self.num_proposals, {}
+
+        if self.exploration == "random":  # the paper's initial random data collection: no nets
+            gi = gumbel_topk(torch.where(gmask.flatten(), 0.0, -math.inf), 1, generator=gen)
+            pi = gumbel_topk(torch.where(pmask.flatten(), 0.0, -math.inf), 1, generator=gen)
+            nan = torch.full((1,), math.nan)
+            return self._finish(grasp_image, place_image, gi[0], pi[0], (A, P, hg, wg), (A, hp, wp),
+                                nan, nan, nan, nan, out)
+
+        gcanvas = geo.rotate_images(grasp_image[None].float(), self.angles, pixel_size=self.pixel_size)[0]
+        pg = torch.cat([place_image, goal_image], 0)[None].float()
+        pcanvas = geo.rotate_images(pg, self.angles, pixel_size=self.pixel_size)[0]
+
+        with self._autocast():
+            if self.fast:
+                gnet_f, pnet_f, mnet_f = fold_batchnorm(gnet), fold_batchnorm(pnet), fold_batchnorm(mnet)
+                glog, gfeats = self._fast_maps(gnet_f, gcanvas, gmask.any(1), P, self.buckets)
+                plog, pfeats = self._fast_maps(pnet_f, pcanvas, pmask, 1, self.buckets)
+                plog = plog[:, 0]
+            else:
+                gnet_f, pnet_f, mnet_f = gnet, pnet, mnet
+                glog, gemb = self._dense_maps(gnet, gcanvas)
+                plog, pemb = self._dense_maps(pnet, pcanvas)
+                plog = plog[:, 0]
+        glog = torch.where(gmask, glog, -math.inf)
+        plog = torch.where(pmask, plog, -math.inf)
+
+        # Proposals ∝ psi^alpha, xi_p^alpha (log-space); uniform for a random half.
+        separated = N == 1 and self.selection == "greedy"
+        g_lp = torch.where(gmask, 0.0, -math.inf) if self.exploration == "random_grasp" else self.alpha * F.logsigmoid(glog)
+        p_lp = torch.where(pmask, 0.0, -math.inf) if self.exploration == "random_place" else self.alpha * F.logsigmoid(plog)
+        ng = 1 if self.exploration == "random_grasp" else N
+        np_ = 1 if self.exploration == "random_place" else N
+        # Separated (N=1, greedy): the best cell, ranked by the logit itself (sigmoid saturates).
+        g_top = separated and self.exploration != "random_grasp"
+        p_top = separated and self.exploration != "random_place"
+        gi = gumbel_topk(glog.flatten() if g_top else g_lp.flatten(), ng, generator=gen, noise=not g_top)
+        pi = gumbel_topk(plog.flatten() if p_top else p_lp.flatten(), np_, generator=gen, noise=not p_top)
+        gcells = torch.stack(torch.unravel_index(gi, (A, P, hg, wg)), -1)  # (n, 4) a, p, r, c
+        pcells = torch.stack(torch.unravel_index(pi, (A, hp, wp)), -1)      # (n, 3) a, r, c
+
+        with self._autocast():
+            if self.fast:
+                # Primitives share a cell's embedding: compute each (a, r, c) once.
+                ucells, inv = torch.unique(gcells[:, [0, 2, 3]], dim=0, return_inverse=True)
+                zg = self._fast_embeddings(gnet_f, gfeats, ucells)[inv]
+                zp = self._fast_embeddings(pnet_f, pfeats, pcells)
+            else:
+                zg = gemb[gcells[:, 0], :, gcells[:, 2], gcells[:, 3]]
+                zp = pemb[pcells[:, 0], :, pcells[:, 1], pcells[:, 2]]
+            merge = mnet_f(zg[:, None, :], zp[None, :, :])[..., 0].float()  # (n_g, n_p)
+
+        psi = torch.sigmoid(glog.flatten()[gi])  # (n_g,)
+        score = psi[:, None] * torch.sigmoid(merge)
+        flat = score.flatten()
+        if self.selection == "greedy":
+            # log(psi * xi) in float64: float32 psi * xi rounds to exactly 1.0 for confident
+            # pairs, and ties would then be broken by float noise.
+            log_score = F.logsigmoid(glog.flatten()[gi].double())[:, None] + F.logsigmoid(merge.double())
+            k = int(torch.argmax(log_score.flatten()))
+        elif self.selection == "sample":
+            k = int(torch.multinomial(flat.double().clamp_min(0) + 1e-300, 1, generator=gen))
+        else:
+            k = int(torch.randint(flat.numel(), (1,), generator=gen))
+        i, j = divmod(k, score.shape[1])
+        if self.keep_maps:
+            out.update(grasp_logits=glog, place_logits=plog, grasp_proposals=gcells, place_proposals=pcells,
+                       merge_logits=merge, angles=self.angles.clone())
+        return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (A, hp, wp),
+                            psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
+                            torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
+
+    def cell_poses(self, cells: torch.Tensor, *, grasp: bool, size: int) -> torch.Tensor:
+        """``(n, 4)`` grasp cells (a, p, r, c) or ``(n, 3)`` place cells (a, r, c) -> ``(n, 3)`` x, y, theta."""
+        a, r, c = (cells[:, 0], cells[:, 2], cells[:, 3]) if grasp else (cells[:, 0], cells[:, 1], cells[:, 2])
+        stride = self.nets.grasp.stride if grasp else 1
+        return geo.cell_to_pose(self.angles[a], r.float(), c.float(), stride=stride, size=size,
+                                pixel_size=self.pixel_size)
+
+    def _finish(self, grasp_image, place_image, gflat, pflat, gshape, pshape, psi, xi_p, xi, score, out):
+        size = grasp_image.shape[-1]
+        gcell = torch.stack(torch.unravel_index(gflat, gshape))
+        pcell = torch.stack(torch.unravel_index(pflat, pshape))
+        gxyt = self.cell_poses(gcell[None], grasp=True, size=size)
+        pxyt = self.cell_poses(pcell[None], grasp=False, size=size)
+        # z from the unrotated images (geometry's conventions: median patch height + offset).
+        gz = geo.grasp_height(grasp_image[None].float(), gxyt)
+        pz = geo.place_height(place_image[None].float(), pxyt)
+        gpose = torch.stack([gxyt[0, 0], gxyt[0, 1], gz[0], gxyt[0, 2]])
+        ppose = torch.stack([pxyt[0, 0], pxyt[0, 1], pz[0], pxyt[0, 2]])
+        if "grasp_proposals" in out:
+            out["grasp_proposal_poses"] = self.cell_poses(out["grasp_proposals"], grasp=True, size=size)
+            out["place_proposal_poses"] = self.cell_poses(out["place_proposals"], grasp=False, size=size)
+        out.update(grasp_pose=gpose.float(), grasp_primitive=gcell[1].long(), place_pose=ppose.float(),
+                   psi=psi.float(), xi_p=xi_p.float(), xi=xi.float(), score=score.float(),
+                   grasp_cell=gcell, place_cell=pcell)
+        return out
+
+    # -- TensorDict interface ------------------------------------------------------------------
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        gk, pk, ok = self.image_keys
+        g, p, o = tensordict.get(gk), tensordict.get(pk), tensordict.get(ok)
+        lead = tensordict.batch_size
+        flat = [t.reshape(-1, *t.shape[-3:]) for t in (g, p, o)]
+        was_training = [m.training for m in (self.nets.grasp, self.nets.place, self.nets.merge)]
+        try:
+            for m in (self.nets.grasp, self.nets.place, self.nets.merge):
+                m.eval()
+            with torch.inference_mode():
+                plans = [self.plan(flat[0][b], flat[1][b], flat[2][b]) for b in range(flat[0].shape[0])]
+        finally:
+            for m, t in zip((self.nets.grasp, self.nets.place, self.nets.merge), was_training):
+                m.train(t)
+        self.last = plans if self.keep_maps else None
+
+        def stack(name, tail):
+            return torch.stack([pl[name] for pl in plans]).reshape(tuple(lead) + tuple(tail)).clone()
+
+        gpk, gprk, ppk = self.action_keys
+        tensordict.set(gpk, stack("grasp_pose", (4,)))
+        tensordict.set(gprk, stack("grasp_primitive", ()))
+        tensordict.set(ppk, stack("place_pose", (4,)))
+        for key, name in zip(self.info_keys, ("psi", "xi_p", "xi", "score")):
+            tensordict.set(key, stack(name, (1,)))
+        return tensordict

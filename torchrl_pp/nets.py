@@ -1,0 +1,530 @@
+"""Grasp, Place and Merge networks of Berscheid et al. (RA-L 2020, §III-C, Fig. 3).
+
+All three nets return **logits**: the loss applies sigmoid/BCE, the inference sigmoid.
+The two fully-convolutional nets (FCNNs) are built from the authors' block,
+``3x3 valid conv -> LeakyReLU -> BatchNorm -> Dropout``, with a trunk shared by a reward
+branch and an embedding branch (layer sizes: ``REFERENCE.md`` §1). On a ``32 x 32`` window
+both heads are ``1 x 1``; on a whole ``110 x 110`` canvas they give the dense maps of the
+paper's Fig. 4 (grasp ``40 x 40`` at stride 2, place ``79 x 79``).
+
+Every net accepts any number of leading batch dimensions (including none), so the
+:class:`~tensordict.nn.TensorDictModule` wrappers work on batch shapes ``()``, ``(B,)`` or
+``(T, B)`` alike.
+
+Examples:
+    >>> import torch
+    >>> from torchrl_pp.nets import PickPlaceNets
+    >>> nets = PickPlaceNets()
+    >>> psi, zg = nets.grasp(torch.rand(8, 1, 32, 32))
+    >>> xi_p, zp = nets.place(torch.rand(8, 1, 32, 32), torch.rand(8, 1, 32, 32))
+    >>> xi = nets.merge(zg, zp)
+    >>> psi.shape, zg.shape, xi_p.shape, xi.shape
+    (torch.Size([8, 4]), torch.Size([8, 48]), torch.Size([8, 1]), torch.Size([8, 1]))
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from tensordict.nn import TensorDictModule, TensorDictSequential
+
+from torchrl_pp.keys import (
+    GRASP_EMBEDDING,
+    GRASP_REWARD,
+    GRASP_WINDOW,
+    MERGE_REWARD,
+    PLACE_EMBEDDING,
+    PLACE_REWARD,
+    PLACE_WINDOW,
+    TARGET_WINDOW,
+)
+
+__all__ = [
+    "NetConfig",
+    "ConvBlock",
+    "FCNN",
+    "GraspNet",
+    "PlaceNet",
+    "MergeNet",
+    "PickPlaceNets",
+    "make_grasp_module",
+    "make_place_module",
+    "make_merge_module",
+    "make_training_graph",
+    "fold_batchnorm",
+]
+
+
+@dataclass
+class NetConfig:
+    """Configuration of the three nets; the defaults are the paper's (REFERENCE §1).
+
+    Stored in checkpoints (:meth:`PickPlaceNets.checkpoint`) so a net can be rebuilt.
+
+    Args:
+        in_channels: channels **per image** (1 depth, 4 RGBD). The Place NN sees two images.
+        primitives: grasp primitives (pre-shaped openings), one grasp logit each.
+        embedding_size: size of ``z_g`` and ``z_p`` (48).
+        width: multiplier on every hidden channel count (0.25 makes a fast test net).
+        dropout: dropout of trunks and embedding branches (0.35).
+        reward_dropout: dropout of the reward branches (0.5).
+        merge_dropout: dropout of the Merge NN (0.2).
+        negative_slope: LeakyReLU slope. 0.3 is the Keras default, which the authors'
+            Keras code used; PyTorch's default would be 0.01.
+        merge_hidden: hidden sizes of the Merge NN (128, 128, 64).
+
+    Examples:
+        >>> NetConfig(width=0.5).to_dict()["width"]
+        0.5
+    """
+
+    in_channels: int = 1
+    primitives: int = 4
+    embedding_size: int = 48
+    width: float = 1.0
+    dropout: float = 0.35
+    reward_dropout: float = 0.5
+    merge_dropout: float = 0.2
+    negative_slope: float = 0.3
+    merge_hidden: tuple = (128, 128, 64)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NetConfig":
+        d = dict(d)
+        if "merge_hidden" in d:
+            d["merge_hidden"] = tuple(d["merge_hidden"])
+        return cls(**d)
+
+
+def _w(c: int, width: float) -> int:
+    return max(1, int(round(c * width)))
+
+
+class ConvBlock(nn.Sequential):
+    """The authors' block: ``k x k`` valid conv -> LeakyReLU -> BatchNorm -> Dropout.
+
+    BatchNorm after the activation is what the authors' code does; at eval it is an affine
+    map of the *next* conv's input, which :func:`fold_batchnorm` folds into that conv
+    (exact, because valid convolutions have no zero padding for the shift to leak into).
+    """
+
+    def __init__(self, cin: int, cout: int, *, kernel_size: int = 3, stride: int = 1,
+                 negative_slope: float = 0.3, dropout: float = 0.0):
+        super().__init__(
+            nn.Conv2d(cin, cout, kernel_size, stride=stride),
+            nn.LeakyReLU(negative_slope),
+            nn.BatchNorm2d(cout),
+            nn.Dropout(dropout),
+        )
+
+
+def _stack(cin: int, spec: Sequence, *, slope: float, dropout: float, width: float):
+    """Blocks from a spec of ``channels`` or ``(channels, kernel, stride)``; returns (Sequential, cout)."""
+    layers = []
+    for s in spec:
+        c, k, st = (s, 3, 1) if isinstance(s, int) else s
+        c = _w(c, width)
+        layers.append(ConvBlock(cin, c, kernel_size=k, stride=st, negative_slope=slope, dropout=dropout))
+        cin = c
+    return nn.Sequential(*layers), cin
+
+
+class FCNN(nn.Module):
+    """A fully-convolutional net: shared ``trunk``, a ``reward`` and an ``embedding`` branch.
+
+    Each branch ends in a linear ``1 x 1`` conv (the head). :meth:`forward_maps` returns the
+    dense maps; :meth:`forward` expects windows whose maps are ``1 x 1`` and squeezes them.
+
+    Attributes:
+        stride: output-cell stride in input pixels (2 for the Grasp NN, 1 for the Place NN).
+        window: input window side that gives a ``1 x 1`` output (32).
+        trunk_window: trunk-feature side one output cell depends on (12 grasp, 20 place),
+            used by the fast inference to run the embedding branch on proposals only.
+    """
+
+    stride: int = 1
+    window: int = 32
+    trunk_window: int = 1
+
+    def __init__(self, cin: int, trunk_spec, reward_spec, embedding_spec, reward_out: int,
+                 embedding_out: int, *, config: NetConfig):
+        super().__init__()
+        cfg = config
+        self.config = cfg
+        self.trunk, ct = _stack(cin, trunk_spec, slope=cfg.negative_slope, dropout=cfg.dropout, width=cfg.width)
+        rb, cr = _stack(ct, reward_spec, slope=cfg.negative_slope, dropout=cfg.reward_dropout, width=cfg.width)
+        eb, ce = _stack(ct, embedding_spec, slope=cfg.negative_slope, dropout=cfg.dropout, width=cfg.width)
+        self.reward = nn.Sequential(*rb, nn.Conv2d(cr, reward_out, 1))
+        self.embedding = nn.Sequential(*eb, nn.Conv2d(ce, embedding_out, 1))
+        self.in_channels = cin
+
+    def forward_maps(self, x: torch.Tensor):
+        """``(N, C, H, W)`` -> reward logits ``(N, R, h, w)`` and embeddings ``(N, E, h, w)``."""
+        t = self.trunk(x)
+        return self.reward(t), self.embedding(t)
+
+    def _windows(self, x: torch.Tensor):
+        lead = x.shape[:-3]
+        r, e = self.forward_maps(x.reshape(-1, *x.shape[-3:]))
+        if r.shape[-2:] != (1, 1):
+            raise ValueError(
+                f"{type(self).__name__} expects {self.window}x{self.window} windows, got "
+                f"{tuple(x.shape[-2:])}; use forward_maps for whole images"
+            )
+        return r.reshape(*lead, r.shape[1]), e.reshape(*lead, e.shape[1])
+
+
+class GraspNet(FCNN):
+    """Grasp NN: one grasp-reward logit per primitive (psi) and the embedding ``z_g``.
+
+    Trunk 32, 32/s2, 32; reward branch 48, 48, 64, 64, 64, 2x2 48, 1x1 -> P; embedding
+    branch 64, 64, 96, 96, 128, 2x2 128, 1x1 -> 48 (REFERENCE §1).
+
+    Args:
+        config: a :class:`NetConfig` (paper defaults when omitted).
+
+    Examples:
+        >>> import torch
+        >>> net = GraspNet().eval()
+        >>> [t.shape for t in net(torch.rand(2, 1, 32, 32))]
+        [torch.Size([2, 4]), torch.Size([2, 48])]
+        >>> [t.shape for t in net.forward_maps(torch.rand(1, 1, 110, 110))]
+        [torch.Size([1, 4, 40, 40]), torch.Size([1, 48, 40, 40])]
+    """
+
+    stride = 2
+    trunk_window = 12
+
+    def __init__(self, config: NetConfig | None = None):
+        cfg = config or NetConfig()
+        super().__init__(
+            cfg.in_channels,
+            [32, (32, 3, 2), 32],
+            [48, 48, 64, 64, 64, (48, 2, 1)],
+            [64, 64, 96, 96, 128, (128, 2, 1)],
+            cfg.primitives,
+            cfg.embedding_size,
+            config=cfg,
+        )
+
+    def forward(self, window: torch.Tensor):
+        """``(..., C, 32, 32)`` -> ``psi`` logits ``(..., P)``, ``z_g`` ``(..., E)``."""
+        return self._windows(window)
+
+
+class PlaceNet(FCNN):
+    """Place NN: place-before and target/goal stacked on channels -> ``xi_p`` logit and ``z_p``.
+
+    Trunk 6 x 32; reward branch 32, 32, 48 x 6, 64, 2x2 48, 1x1 -> 1; embedding branch
+    48, 48, 64 x 4, 96, 96, 128, 2x2 128, 1x1 -> 48 (REFERENCE §1).
+
+    Args:
+        config: a :class:`NetConfig`; the input has ``2 * config.in_channels`` channels.
+
+    Examples:
+        >>> import torch
+        >>> net = PlaceNet().eval()
+        >>> [t.shape for t in net(torch.rand(2, 1, 32, 32), torch.rand(2, 1, 32, 32))]
+        [torch.Size([2, 1]), torch.Size([2, 48])]
+        >>> [t.shape for t in net.forward_maps(torch.rand(1, 2, 110, 110))]
+        [torch.Size([1, 1, 79, 79]), torch.Size([1, 48, 79, 79])]
+    """
+
+    stride = 1
+    trunk_window = 20
+
+    def __init__(self, config: NetConfig | None = None):
+        cfg = config or NetConfig()
+        super().__init__(
+            2 * cfg.in_channels,
+            [32] * 6,
+            [32, 32] + [48] * 6 + [64, (48, 2, 1)],
+            [48, 48, 64, 64, 64, 64, 96, 96, 128, (128, 2, 1)],
+            1,
+            cfg.embedding_size,
+            config=cfg,
+        )
+
+    def forward(self, place_window: torch.Tensor, target_window: torch.Tensor | None = None):
+        """``(..., C, 32, 32)`` twice (or one pre-stacked ``(..., 2C, 32, 32)``) -> ``(..., 1)``, ``(..., E)``."""
+        x = place_window if target_window is None else torch.cat([place_window, target_window], -3)
+        return self._windows(x)
+
+
+class MergeNet(nn.Module):
+    """Merge NN: ``z_g - z_p`` -> dense 128, 128, 64 (LeakyReLU, BatchNorm, Dropout 0.2) -> 1 logit (xi).
+
+    Args:
+        config: a :class:`NetConfig`.
+
+    Examples:
+        >>> import torch
+        >>> MergeNet().eval()(torch.rand(5, 48), torch.rand(5, 48)).shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(self, config: NetConfig | None = None):
+        super().__init__()
+        cfg = config or NetConfig()
+        self.config = cfg
+        layers, cin = [], cfg.embedding_size
+        for h in cfg.merge_hidden:
+            h = _w(h, cfg.width)
+            layers += [nn.Linear(cin, h), nn.LeakyReLU(cfg.negative_slope), nn.BatchNorm1d(h),
+                       nn.Dropout(cfg.merge_dropout)]
+            cin = h
+        layers.append(nn.Linear(cin, 1))
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, grasp_embedding: torch.Tensor, place_embedding: torch.Tensor) -> torch.Tensor:
+        """``(..., E)`` twice (broadcast) -> ``(..., 1)`` logits."""
+        x = grasp_embedding - place_embedding
+        lead = x.shape[:-1]
+        return self.mlp(x.reshape(-1, x.shape[-1])).reshape(*lead, 1)
+
+
+class PickPlaceNets(nn.Module):
+    """The three nets in one module, rebuildable from its :class:`NetConfig`.
+
+    Args:
+        config: a :class:`NetConfig` or a dict of its fields.
+
+    Examples:
+        >>> nets = PickPlaceNets(NetConfig(width=0.25))
+        >>> ckpt = nets.checkpoint()
+        >>> again = PickPlaceNets.from_checkpoint(ckpt)
+        >>> again.config.width
+        0.25
+    """
+
+    def __init__(self, config: NetConfig | dict | None = None):
+        super().__init__()
+        if isinstance(config, dict):
+            config = NetConfig.from_dict(config)
+        self.config = config or NetConfig()
+        self.grasp = GraspNet(self.config)
+        self.place = PlaceNet(self.config)
+        self.merge = MergeNet(self.config)
+
+    def checkpoint(self) -> dict:
+        """``{"config": dict, "state_dict": ...}``: what :meth:`from_checkpoint` needs."""
+        return {"config": self.config.to_dict(), "state_dict": self.state_dict()}
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict, *, map_location=None) -> "PickPlaceNets":
+        """Rebuild from :meth:`checkpoint`'s dict (or a path to a ``torch.save`` of it)."""
+        if not isinstance(ckpt, dict):
+            ckpt = torch.load(ckpt, map_location=map_location, weights_only=False)
+        nets = cls(ckpt["config"])
+        nets.load_state_dict(ckpt["state_dict"])
+        return nets
+
+
+# --- TensorDict modules ---------------------------------------------------------------------
+
+
+def make_grasp_module(net: GraspNet | None = None, *, config: NetConfig | None = None,
+                      in_key=GRASP_WINDOW, out_keys=(GRASP_REWARD, GRASP_EMBEDDING)) -> TensorDictModule:
+    """The Grasp NN on windows as a :class:`~tensordict.nn.TensorDictModule`.
+
+    Args:
+        net: a :class:`GraspNet` (a new one from ``config`` when omitted).
+        config: used only when ``net`` is omitted.
+        in_key: the window key, ``(..., C, 32, 32)``.
+        out_keys: keys of the psi logits ``(..., P)`` and ``z_g`` ``(..., E)``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> m = make_grasp_module(config=NetConfig(width=0.25))
+        >>> td = m(TensorDict({"grasp_window": torch.rand(3, 1, 32, 32)}, [3]))
+        >>> td["grasp_reward"].shape
+        torch.Size([3, 4])
+    """
+    net = net if net is not None else GraspNet(config)
+    return TensorDictModule(net, in_keys=[in_key], out_keys=list(out_keys))
+
+
+def make_place_module(net: PlaceNet | None = None, *, config: NetConfig | None = None,
+                      in_keys=(PLACE_WINDOW, TARGET_WINDOW),
+                      out_keys=(PLACE_REWARD, PLACE_EMBEDDING)) -> TensorDictModule:
+    """The Place NN on (place-before, target) windows as a TensorDictModule.
+
+    Args:
+        net: a :class:`PlaceNet` (a new one from ``config`` when omitted).
+        config: used only when ``net`` is omitted.
+        in_keys: place-before window and target (result or noise/goal) window keys.
+        out_keys: keys of the xi_p logit ``(..., 1)`` and ``z_p`` ``(..., E)``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> m = make_place_module(config=NetConfig(width=0.25))
+        >>> w = torch.rand(3, 1, 32, 32)
+        >>> m(TensorDict({"place_window": w, "target_window": w}, [3]))["place_reward"].shape
+        torch.Size([3, 1])
+    """
+    net = net if net is not None else PlaceNet(config)
+    return TensorDictModule(net, in_keys=list(in_keys), out_keys=list(out_keys))
+
+
+def make_merge_module(net: MergeNet | None = None, *, config: NetConfig | None = None,
+                      in_keys=(GRASP_EMBEDDING, PLACE_EMBEDDING), out_key=MERGE_REWARD) -> TensorDictModule:
+    """The Merge NN (``z_g - z_p`` -> xi logit) as a TensorDictModule.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> m = make_merge_module()
+        >>> td = TensorDict({"grasp_embedding": torch.rand(3, 48), "place_embedding": torch.rand(3, 48)}, [3])
+        >>> m(td)["merge_reward"].shape
+        torch.Size([3, 1])
+    """
+    net = net if net is not None else MergeNet(config)
+    return TensorDictModule(net, in_keys=list(in_keys), out_keys=[out_key])
+
+
+def make_training_graph(nets: PickPlaceNets | None = None, *, config: NetConfig | None = None,
+                        grasp_window_key=GRASP_WINDOW, place_window_key=PLACE_WINDOW,
+                        target_window_key=TARGET_WINDOW, grasp_reward_key=GRASP_REWARD,
+                        grasp_embedding_key=GRASP_EMBEDDING, place_reward_key=PLACE_REWARD,
+                        place_embedding_key=PLACE_EMBEDDING, merge_reward_key=MERGE_REWARD,
+                        ) -> TensorDictSequential:
+    """Grasp, Place and Merge NN on windows, chained: all heads for the loss.
+
+    Args:
+        nets: a :class:`PickPlaceNets` whose parameters the graph shares (new when omitted).
+        config: used only when ``nets`` is omitted.
+        *_key: the tensordict keys read and written (defaults from :mod:`torchrl_pp.keys`).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> g = make_training_graph(config=NetConfig(width=0.25))
+        >>> w = torch.rand(4, 1, 32, 32)
+        >>> td = g(TensorDict({"grasp_window": w, "place_window": w, "target_window": w}, [4]))
+        >>> td["grasp_reward"].shape, td["place_reward"].shape, td["merge_reward"].shape
+        (torch.Size([4, 4]), torch.Size([4, 1]), torch.Size([4, 1]))
+    """
+    nets = nets if nets is not None else PickPlaceNets(config)
+    return TensorDictSequential(
+        make_grasp_module(nets.grasp, in_key=grasp_window_key, out_keys=(grasp_reward_key, grasp_embedding_key)),
+        make_place_module(nets.place, in_keys=(place_window_key, target_window_key),
+                          out_keys=(place_reward_key, place_embedding_key)),
+        make_merge_module(nets.merge, in_keys=(grasp_embedding_key, place_embedding_key), out_key=merge_reward_key),
+    )
+
+
+# --- eval-time BatchNorm folding --------------------------------------------------------------
+
+
+def _bn_affine(bn: nn.modules.batchnorm._BatchNorm):
+    scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps) if bn.affine else 1.0 / torch.sqrt(bn.running_var + bn.eps)
+    shift = (bn.bias.detach() if bn.affine else 0.0) - bn.running_mean * scale
+    return scale, shift
+
+
+def _fold_into(layer: nn.Module, scale: torch.Tensor, shift: torch.Tensor) -> nn.Module:
+    """A copy of conv/linear ``layer`` computing ``layer(scale * x + shift)`` (per input channel)."""
+    layer = copy.deepcopy(layer)
+    W = layer.weight.detach()
+    shape = (1, -1) + (1,) * (W.dim() - 2)
+    bias = layer.bias.detach() if layer.bias is not None else torch.zeros(W.shape[0])
+    new_bias = bias + (W * shift.view(shape)).sum(dim=tuple(range(1, W.dim())))
+    layer.weight = nn.Parameter(W * scale.view(shape), requires_grad=False)
+    layer.bias = nn.Parameter(new_bias, requires_grad=False)
+    return layer
+
+
+def _fold_sequence(layers, pending=None):
+    """Flatten blocks, drop Dropout, fold each BatchNorm into the next conv/linear.
+
+    Returns (folded layers, pending affine left after the last layer or None).
+    """
+    if isinstance(layers, nn.Module) and not isinstance(layers, nn.Sequential):
+        layers = [layers]  # a custom branch made of one layer
+    flat = []
+    for m in layers:
+        if isinstance(m, (ConvBlock, nn.Sequential)):
+            flat.extend(m)
+        else:
+            flat.append(m)
+    out = []
+    for m in flat:
+        if isinstance(m, nn.Dropout):
+            continue
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            s, b = _bn_affine(m)
+            if pending is not None:  # two BNs in a row: compose
+                s0, b0 = pending
+                s, b = s0 * s, b0 * s + b
+            pending = (s, b)
+            continue
+        if isinstance(m, nn.LeakyReLU):  # acts on a fresh conv output: in place saves a copy
+            out.append(nn.LeakyReLU(m.negative_slope, inplace=True))
+            continue
+        if isinstance(m, (nn.Conv2d, nn.Linear)):
+            if pending is not None:
+                m = _fold_into(m, *pending)
+                pending = None
+            else:
+                m = copy.deepcopy(m)
+                for p in m.parameters():
+                    p.requires_grad_(False)
+        out.append(m)
+    return out, pending
+
+
+class _FoldedFCNN(nn.Module):
+    """Eval-only FCNN with BatchNorm folded into the convs; same interface as :class:`FCNN`."""
+
+    def __init__(self, net: FCNN):
+        super().__init__()
+        self.stride, self.window, self.trunk_window = net.stride, net.window, net.trunk_window
+        trunk, pending = _fold_sequence(net.trunk)
+        # The trunk's last BN is an input affine of *both* branches: fold it into each.
+        reward, _ = _fold_sequence(net.reward, pending)
+        emb, _ = _fold_sequence(net.embedding, pending)
+        self.trunk, self.reward, self.embedding = nn.Sequential(*trunk), nn.Sequential(*reward), nn.Sequential(*emb)
+        self.in_channels = getattr(net, "in_channels", None)
+
+    forward_maps = FCNN.forward_maps
+
+
+class _FoldedMerge(nn.Module):
+    def __init__(self, net: MergeNet):
+        super().__init__()
+        layers, _ = _fold_sequence(net.mlp)
+        self.mlp = nn.Sequential(*layers)
+
+    forward = MergeNet.forward
+
+
+def fold_batchnorm(net: nn.Module) -> nn.Module:
+    """An eval-only copy of a :class:`GraspNet`, :class:`PlaceNet` or :class:`MergeNet` with
+    BatchNorm folded into the following conv/linear and Dropout removed.
+
+    The authors' block puts BatchNorm *after* LeakyReLU, so each BN is an affine map of the
+    next layer's input: ``W (a x + b) + c = (W a) x + (W b + c)``. With valid convolutions
+    (no zero padding) this is exact, up to float rounding.
+
+    Examples:
+        >>> import torch
+        >>> net = GraspNet(NetConfig(width=0.25)).eval()
+        >>> x = torch.rand(2, 1, 40, 40)
+        >>> ref, f = net.forward_maps(x), fold_batchnorm(net).forward_maps(x)
+        >>> bool(torch.allclose(ref[0], f[0], atol=1e-4))
+        True
+    """
+    if isinstance(net, FCNN) or all(hasattr(net, a) for a in ("trunk", "reward", "embedding", "stride")):
+        return _FoldedFCNN(net).eval()
+    if isinstance(net, MergeNet):
+        return _FoldedMerge(net).eval()
+    raise TypeError(f"cannot fold {type(net).__name__}")

@@ -1,0 +1,97 @@
+"""Placement error from images, as the paper measured it (§IV-B), automated with OpenCV.
+
+The paper found "the 2D transformation bringing s'_goal and s'_{t+1; place} in alignment"
+by hand. Here: the placed object is what the goal (resp. the result) adds to the place-bin
+image before the action; its height difference images are aligned by a Euclidean ECC
+(``cv2.findTransformECC``) started from the centroid offset and a set of initial angles,
+keeping the best correlation. The transform's rotation is the rotational error; the
+displacement of the object's centroid is the translational error. A
+rotationally symmetric object aligns at the smallest equivalent angle, so the measure is
+symmetry-aware by construction.
+
+Works on any heightmaps (simulated or recorded); no simulator needed.
+
+Examples:
+    >>> import numpy as np
+    >>> before = np.zeros((110, 110), np.float32)
+    >>> goal = before.copy(); goal[40:52, 40:70] = 0.02
+    >>> result = before.copy(); result[42:54, 40:70] = 0.02   # 2 px = 6.25 mm lower in the image
+    >>> mm, deg = image_placement_error(before, goal, result)
+    >>> round(mm, 2), round(deg, 1)
+    (6.25, 0.0)
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from torchrl_pp import geometry as geo
+
+
+def _object_mask(diff: np.ndarray, threshold: float) -> np.ndarray:
+    import cv2
+
+    mask = (diff > threshold).astype(np.uint8)
+    # keep the largest component: noise and shadows make small specks
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return mask.astype(bool)
+    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == big
+
+
+def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL_SIZE,
+                          threshold: float = 0.003, angles: int = 12) -> tuple[float, float]:
+    """Translation (mm) and rotation (deg) between the object in ``goal`` and in ``result``.
+
+    Args:
+        before: place-bin heightmap before the action, ``(H, W)`` or ``(C, H, W)`` metres.
+        goal: the demonstrated goal heightmap of the same bin.
+        result: the heightmap after the action.
+        pixel_size: metres per pixel.
+        threshold: height (m) an object must add to count as placed.
+        angles: initial angles tried for the ECC alignment (over 360 degrees).
+
+    Returns:
+        ``(mm, deg)``; ``(nan, nan)`` when either image shows no added object or the
+        alignment fails.
+    """
+    import cv2
+
+    def h(a):
+        a = np.asarray(a, dtype=np.float32)
+        return a[0] if a.ndim == 3 else a
+
+    before, goal, result = h(before), h(goal), h(result)
+    dg = np.clip(goal - before, 0, None)
+    dr = np.clip(result - before, 0, None)
+    mg, mr = _object_mask(dg, threshold), _object_mask(dr, threshold)
+    if mg.sum() < 4 or mr.sum() < 4:
+        return float("nan"), float("nan")
+    dg = np.where(mg, dg, 0).astype(np.float32)
+    dr = np.where(mr, dr, 0).astype(np.float32)
+    cg = np.argwhere(mg).mean(0)[::-1]  # (x=col, y=row)
+    cr = np.argwhere(mr).mean(0)[::-1]
+    # warp maps template (goal) coordinates to input (result) coordinates: x_r = R x_g + t
+    best, best_cc = None, -np.inf
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-6)
+    for k in range(angles):
+        a = 2 * math.pi * k / angles
+        R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], np.float32)
+        t = cr - R @ cg
+        warp = np.hstack([R, t[:, None]]).astype(np.float32)
+        try:
+            cc, warp = cv2.findTransformECC(dg, dr, warp, cv2.MOTION_EUCLIDEAN, criteria, None, 3)
+        except cv2.error:
+            continue
+        if cc > best_cc:
+            best_cc, best = cc, warp
+    if best is None:
+        return float("nan"), float("nan")
+    R = best[:, :2]
+    # A rigid motion moves the object's centroid exactly: the centroid offset is the
+    # translation error, free of the ECC's sub-pixel drift on rasterised edges.
+    mm = float(np.linalg.norm(cr - cg)) * pixel_size * 1000
+    deg = abs(math.degrees(math.atan2(R[1, 0], R[0, 0])))
+    return mm, deg

@@ -1,0 +1,915 @@
+"""The paper's training-sample types (Berscheid et al. 2020, §III-C) as replay-buffer transforms.
+
+A stored transition is one pick-and-place action (see :mod:`torchrl_pp.keys`): the three
+before-images, the executed grasp and place poses, and under ``"next"`` the place result,
+grasp success and the place bin's episode id and step. A *training sample* is the triple of
+32x32 gripper-frame windows the three nets read (:data:`~torchrl_pp.keys.GRASP_WINDOW`,
+:data:`~torchrl_pp.keys.PLACE_WINDOW`, :data:`~torchrl_pp.keys.TARGET_WINDOW`) plus its
+labels. Each sample type below is one :class:`~torchrl.envs.transforms.Transform` that maps
+a batch of transitions to a batch of samples of that type, *at sample time*: TorchRL's replay
+buffers call ``forward`` when sampling (and ``inv`` when extending, which these do not use),
+so the transitions are stored once and every epoch sees freshly drawn negatives.
+
+All windows are cut with :func:`torchrl_pp.geometry.crop_windows` at the executed pose (the
+grasp window at the grasp pose of the grasp image, the place windows at the place pose), so
+training and fully-convolutional inference see the same pixels.
+
+Every transform writes, for each transition of its input batch (it never changes the batch
+size, so it can sit inside a :class:`~torchrl.data.TensorDictReplayBuffer`):
+
+* ``grasp_window``, ``grasp_label`` (grasp success), ``primitive``: the Grasp NN's sample;
+* ``place_window``, ``target_window``, ``contrastive_label`` (the NCE class ``C``);
+* ``sample_type`` (a :class:`~torchrl_pp.keys.SampleType`) and ``log_p`` (``log p(i)`` of
+  eq. 1, the transform's :attr:`log_p`; :class:`torchrl_pp.buffer.TrainingSampler` sets it to the
+  log of the type's share of the batch);
+* :data:`PLACE_VALID`: whether the sample may train the Place and Merge NN: only samples of
+  successful grasps do (paper: the place reward is conditioned on the grasped object), and
+  a type whose definition cannot be met for a transition (no later step in the bin episode
+  for further hindsight, a goal removed by confident learning) marks it invalid instead of
+  dropping it, because a buffer transform must keep the batch size. The loss masks on it.
+
+Types that need *other* transitions (further hindsight, other hindsight) read them from a
+``source``: a TorchRL storage, a replay buffer or a plain TensorDict of transitions, through
+a :class:`TransitionIndex` that several transforms can share.
+
+Examples:
+    >>> import torch
+    >>> from torchrl_pp.samples import HindsightSample, make_synthetic_transitions
+    >>> data = make_synthetic_transitions(8, seed=0)
+    >>> out = HindsightSample()(data.clone())
+    >>> out["target_window"].shape, out["contrastive_label"].unique().tolist()
+    (torch.Size([8, 1, 32, 32]), [1.0])
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.envs.transforms import Transform
+
+from torchrl_pp import geometry
+from torchrl_pp import keys as K
+from torchrl_pp.keys import SampleType
+
+__all__ = [
+    "PLACE_VALID",
+    "TRAINING_KEYS",
+    "SampleTransform",
+    "HindsightSample",
+    "FurtherHindsightSample",
+    "NegativeForesightSample",
+    "AugmentedHindsightSample",
+    "GoalSample",
+    "OtherHindsightSample",
+    "GraspOnlySample",
+    "TransitionIndex",
+    "sample_jiggle",
+    "make_synthetic_transitions",
+    "SAMPLE_TRANSFORMS",
+]
+
+#: (1,) bool: the sample trains the Place and Merge NN (successful grasp, definition met).
+#: Not in :mod:`torchrl_pp.keys` (which this module may not edit); configurable like the others.
+PLACE_VALID = "place_valid"
+
+#: The keys every sample transform writes (the mixer keeps only these, plus ``"index"``).
+TRAINING_KEYS = (
+    K.GRASP_WINDOW, K.PLACE_WINDOW, K.TARGET_WINDOW, K.GRASP_LABEL, K.CONTRASTIVE_LABEL,
+    K.SAMPLE_TYPE, K.LOG_P, K.PRIMITIVE, PLACE_VALID,
+)
+
+
+# ------------------------------------------------------------------------------------------
+# helpers
+# ------------------------------------------------------------------------------------------
+
+def _crop(images: torch.Tensor, poses: torch.Tensor, size: int) -> torch.Tensor:
+    if images.shape[0] == 0:
+        return images.new_zeros(0, images.shape[1], size, size)
+    return geometry.crop_windows(images.float(), poses.float(), size=size)
+
+
+def _req(td: TensorDictBase, key) -> torch.Tensor:
+    """``td.get(key)``, raising a clear KeyError (tensordict 0.15's ``get`` returns None)."""
+    v = td.get(key, None)
+    if v is None:
+        raise KeyError(f"missing key {key!r}; present: {sorted(map(str, td.keys(True, True)))} (rename with set_keys)")
+    return v
+
+
+def _flat(t: torch.Tensor) -> torch.Tensor:
+    """Batch-of-scalars view: ``(B,)`` from ``(B,)`` or ``(B, 1)``."""
+    return t.reshape(t.shape[0], -1)[:, 0]
+
+
+def _generator(seed: int | None) -> torch.Generator | None:
+    if seed is None:
+        return None
+    g = torch.Generator()
+    g.manual_seed(int(seed))
+    return g
+
+
+def sample_jiggle(
+    n: int,
+    *,
+    minimum: Sequence[float] = (0.001, 0.001, 0.06),
+    mode: Sequence[float] = (0.006, 0.006, 0.32),
+    maximum: Sequence[float] = (0.05, 0.05, 1.5),
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Draw ``n`` pose perturbations ``(dx, dy, dtheta)`` for augmented hindsight.
+
+    Each component's magnitude is drawn from a triangular distribution on
+    ``[minimum, maximum]`` peaking at ``mode`` (the authors' code: 1 mm / 1 mm / 0.06 rad,
+    6 mm / 6 mm / 0.32 rad, 5 cm / 5 cm / 1.5 rad) and gets a random sign. Every component
+    is at least its minimum, so each jiggle moves at least 1 mm *and* rotates at least
+    0.06 rad = 3.4 deg: stricter than the paper's "at least 1 mm or 3 deg".
+
+    Args:
+        n: number of draws.
+        minimum, mode, maximum: per-component magnitudes (metres, metres, radians); a
+            component with ``maximum == 0`` is not jiggled.
+        generator: torch random generator.
+
+    Returns:
+        ``(n, 3)`` float32 ``(dx, dy, dtheta)`` in the pose frame.
+
+    Examples:
+        >>> j = sample_jiggle(1000)
+        >>> bool((j[:, :2].abs() >= 0.001).all()), bool((j[:, 2].abs() >= 0.06).all())
+        (True, True)
+    """
+    a = torch.tensor(minimum, dtype=torch.float64)
+    c = torch.tensor(mode, dtype=torch.float64)
+    b = torch.tensor(maximum, dtype=torch.float64)
+    if not bool(((a <= c) & (c <= b)).all()):
+        raise ValueError(f"need minimum <= mode <= maximum, got {minimum}, {mode}, {maximum}")
+    u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
+    width = (b - a).clamp_min(1e-12)
+    fc = (c - a) / width
+    lo = a + torch.sqrt(u * width * (c - a))
+    hi = b - torch.sqrt((1 - u) * width * (b - c))
+    mag = torch.where(u < fc, lo, hi).clamp(a, b)
+    mag = torch.where(b > 0, mag, torch.zeros_like(mag))
+    sign = torch.randint(0, 2, (n, 3), generator=generator).to(torch.float64) * 2 - 1
+    return (mag * sign).float()
+
+
+def jiggle_poses(poses: torch.Tensor, jiggle: torch.Tensor) -> torch.Tensor:
+    """Apply pose-frame perturbations ``(dx, dy, dtheta)`` to ``(B, 4)`` poses ``x, y, z, theta``.
+
+    The translation is expressed in the pose's own (gripper) frame, so ``dx`` moves along the
+    closing direction whatever the pose's angle.
+    """
+    out = poses.clone().float()
+    th = out[:, 3]
+    c, s = torch.cos(th), torch.sin(th)
+    out[:, 0] = out[:, 0] + c * jiggle[:, 0] - s * jiggle[:, 1]
+    out[:, 1] = out[:, 1] + s * jiggle[:, 0] + c * jiggle[:, 1]
+    out[:, 3] = th + jiggle[:, 2]
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# access to the other transitions of the store
+# ------------------------------------------------------------------------------------------
+
+class TransitionIndex:
+    """Column view of the stored transitions, for sample types that pair a transition with others.
+
+    Reads only the small per-transition columns (episode, step, success) to decide which
+    transitions can pair, and gathers the images of the chosen partners on demand.
+
+    Args:
+        source: a :class:`~torchrl.data.ReplayBuffer`, a TorchRL storage or a
+            :class:`~tensordict.TensorDictBase` of transitions (batch dim = transitions).
+        bin_episode_key, bin_step_key, grasp_success_key: where the columns live.
+
+    Examples:
+        >>> from torchrl_pp.samples import TransitionIndex, make_synthetic_transitions
+        >>> idx = TransitionIndex(make_synthetic_transitions(6, steps_per_episode=3, seed=0))
+        >>> idx.refresh().later_counts(t_bin=None).tolist()
+        [2, 1, 0, 2, 1, 0]
+    """
+
+    _SPAN = 1 << 32  # step range per episode in the sort key
+
+    def __init__(
+        self,
+        source,
+        *,
+        bin_episode_key: NestedKey = ("next", K.BIN_EPISODE),
+        bin_step_key: NestedKey = ("next", K.BIN_STEP),
+        grasp_success_key: NestedKey = ("next", K.GRASP_SUCCESS),
+    ):
+        self.source = source
+        self.bin_episode_key = bin_episode_key
+        self.bin_step_key = bin_step_key
+        self.grasp_success_key = grasp_success_key
+        self.episode = self.step = self.success = None
+        self._sorted_key = self._order = None
+
+    def data(self) -> TensorDictBase:
+        """The stored transitions as a (memory-mapped, lazily read) TensorDict."""
+        src = self.source
+        storage = getattr(src, "storage", None)
+        if storage is not None and not isinstance(src, TensorDictBase):
+            src = storage  # a replay buffer
+        if isinstance(src, TensorDictBase):
+            return src
+        inner = getattr(src, "_storage", None)  # TorchRL TensorStorage: a TensorDict of memmaps
+        if isinstance(inner, TensorDictBase):
+            # slicing a memmap TensorDict is a view: nothing is read until indexed
+            return inner[: len(src)]
+        return src[: len(src)]
+
+    def __len__(self) -> int:
+        return 0 if self.episode is None else self.episode.shape[0]
+
+    def refresh(self) -> "TransitionIndex":
+        """Re-read the columns (call after the store was extended)."""
+        td = self.data()
+        n = td.shape[0] if len(td.batch_size) else 0
+        if n == 0:
+            self.episode = self.step = torch.zeros(0, dtype=torch.long)
+            self.success = torch.zeros(0, dtype=torch.bool)
+        else:
+            self.episode = _flat(torch.as_tensor(_req(td, self.bin_episode_key))).long().clone()
+            self.step = _flat(torch.as_tensor(_req(td, self.bin_step_key))).long().clone()
+            self.success = _flat(torch.as_tensor(_req(td, self.grasp_success_key))).bool().clone()
+        key = self.episode * self._SPAN + self.step
+        self._sorted_key, self._order = torch.sort(key)
+        return self
+
+    def _later_range(self, episode: torch.Tensor, step: torch.Tensor, t_bin: int | None):
+        """Sorted positions ``[lo, hi)`` of stored steps ``s'`` of ``episode`` with ``step < s' <= step + t_bin``."""
+        span = self._SPAN - 1 if t_bin is None else int(t_bin)
+        base = episode.long() * self._SPAN
+        lo = torch.searchsorted(self._sorted_key, base + step.long(), right=True)
+        hi = torch.searchsorted(self._sorted_key, base + (step.long() + span).clamp_max(self._SPAN - 1), right=True)
+        return lo, hi
+
+    def later_counts(self, *, t_bin: int | None, episode=None, step=None) -> torch.Tensor:
+        """How many stored transitions lie 1..t_bin steps later in the same bin episode."""
+        episode = self.episode if episode is None else episode
+        step = self.step if step is None else step
+        lo, hi = self._later_range(episode, step, t_bin)
+        return hi - lo
+
+    def draw_later(self, episode, step, *, t_bin: int | None, generator=None):
+        """For each (episode, step), a uniformly drawn storage index of a later step (-1: none)."""
+        lo, hi = self._later_range(episode, step, t_bin)
+        count = hi - lo
+        u = torch.rand(count.shape, generator=generator)
+        pos = lo + (u * count).long().clamp_max((count - 1).clamp_min(0))
+        out = torch.full_like(count, -1)
+        ok = count > 0
+        out[ok] = self._order[pos[ok]]
+        return out
+
+    def draw_independent(self, episode, *, generator=None, tries: int = 16):
+        """For each row, a storage index of a successful transition of another bin episode (-1: none)."""
+        cand = torch.nonzero(self.success, as_tuple=False).flatten()
+        out = torch.full(episode.shape, -1, dtype=torch.long)
+        if cand.numel() == 0:
+            return out
+        todo = torch.ones(episode.shape, dtype=torch.bool)
+        for _ in range(tries):  # rejection sampling: few rejections unless one episode dominates
+            if not bool(todo.any()):
+                break
+            pick = cand[torch.randint(0, cand.numel(), (int(todo.sum()),), generator=generator)]
+            good = self.episode[pick] != episode[todo]
+            rows = torch.nonzero(todo, as_tuple=False).flatten()
+            out[rows[good]] = pick[good]
+            todo[rows[good]] = False
+        return out
+
+    def gather(self, index: torch.Tensor, key: NestedKey) -> torch.Tensor:
+        """Read one column at storage indices (``index >= 0``); rows with ``-1`` get zeros."""
+        col = _req(self.data(), key)
+        safe = index.clamp_min(0)
+        out = torch.as_tensor(col[safe]).clone()
+        if bool((index < 0).any()):
+            out[index < 0] = 0
+        return out
+
+
+# ------------------------------------------------------------------------------------------
+# the sample types
+# ------------------------------------------------------------------------------------------
+
+class SampleTransform(Transform):
+    """Base of the sample-type transforms: common keys, the grasp sample and the bookkeeping.
+
+    Subclasses implement :meth:`_place_pair` (place-before window, target window, validity)
+    and may override :meth:`eligible`. Keys are configurable with :meth:`set_keys`, like
+    TorchRL losses (:class:`_AcceptedKeys` lists them with their defaults).
+
+    Args:
+        log_p: ``log p(i)`` written to every sample (eq. 1's correction; 0 means none).
+        window: window side in pixels.
+        seed: seed of this transform's own random generator (``None``: torch's global one).
+    """
+
+    sample_type: SampleType
+
+    @dataclass
+    class _AcceptedKeys:
+        grasp_image: NestedKey = K.GRASP_IMAGE
+        place_image: NestedKey = K.PLACE_IMAGE
+        goal_image: NestedKey = K.GOAL_IMAGE
+        result_image: NestedKey = ("next", K.RESULT_IMAGE)
+        grasp_pose: NestedKey = K.GRASP_POSE
+        grasp_primitive: NestedKey = K.GRASP_PRIMITIVE
+        place_pose: NestedKey = K.PLACE_POSE
+        grasp_success: NestedKey = ("next", K.GRASP_SUCCESS)
+        bin_episode: NestedKey = ("next", K.BIN_EPISODE)
+        bin_step: NestedKey = ("next", K.BIN_STEP)
+        grasp_window: NestedKey = K.GRASP_WINDOW
+        place_window: NestedKey = K.PLACE_WINDOW
+        target_window: NestedKey = K.TARGET_WINDOW
+        grasp_label: NestedKey = K.GRASP_LABEL
+        contrastive_label: NestedKey = K.CONTRASTIVE_LABEL
+        sample_type: NestedKey = K.SAMPLE_TYPE
+        log_p: NestedKey = K.LOG_P
+        primitive: NestedKey = K.PRIMITIVE
+        place_valid: NestedKey = PLACE_VALID
+
+    def __init__(self, *, log_p: float = 0.0, window: int = geometry.WINDOW, seed: int | None = None):
+        super().__init__(in_keys=[], out_keys=[])
+        self.tensor_keys = self._AcceptedKeys()
+        self._sync_keys()
+        self.log_p = float(log_p)
+        self.window = int(window)
+        self.generator = _generator(seed)
+
+    def set_keys(self, **kwargs) -> "SampleTransform":
+        """Rename tensordict keys, e.g. ``set_keys(place_image="depth_place")``."""
+        names = {f.name for f in fields(self._AcceptedKeys)}
+        for k, v in kwargs.items():
+            if k not in names:
+                raise ValueError(f"{k} is not an accepted key; accepted: {sorted(names)}")
+            setattr(self.tensor_keys, k, v if v is not None else getattr(self._AcceptedKeys(), k))
+        self._sync_keys()
+        return self
+
+    def _sync_keys(self):
+        tk = self.tensor_keys
+        self.in_keys = [tk.grasp_image, tk.place_image, tk.grasp_pose, tk.grasp_primitive,
+                        tk.place_pose, tk.grasp_success]
+        self.out_keys = [getattr(tk, k) for k in ("grasp_window", "place_window", "target_window",
+                         "grasp_label", "contrastive_label", "sample_type", "log_p", "primitive",
+                         "place_valid")]
+
+    # -- what subclasses define ------------------------------------------------------------
+    def _place_pair(self, td: TensorDictBase):
+        """Return ``(place_window, target_window, valid)`` for the batch ``td``."""
+        raise NotImplementedError
+
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
+        """Which stored transitions can make a full sample of this type, ``(N,)`` bool.
+
+        :class:`~torchrl_pp.buffer.TrainingSampler` draws sources only among these. The default:
+        successful grasps (Place and Merge NN train on those only).
+        """
+        return index.success.clone()
+
+    # -- Transform API ---------------------------------------------------------------------
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Turn a batch of transitions into samples of this type (written into ``tensordict``)."""
+        tk = self.tensor_keys
+        td = tensordict
+        B = td.shape[0]
+        gsucc = _flat(_req(td, tk.grasp_success)).bool()
+        td.set(tk.grasp_window, _crop(_req(td, tk.grasp_image), _req(td, tk.grasp_pose), self.window))
+        td.set(tk.grasp_label, gsucc.float().unsqueeze(-1))
+        td.set(tk.primitive, _flat(_req(td, tk.grasp_primitive)).long())
+        place_w, target_w, valid = self._place_pair(td)
+        td.set(tk.place_window, place_w)
+        td.set(tk.target_window, target_w)
+        td.set(tk.contrastive_label, torch.full((B, 1), self.sample_type.label))
+        td.set(tk.sample_type, torch.full((B,), int(self.sample_type), dtype=torch.long))
+        td.set(tk.log_p, torch.full((B, 1), self.log_p))
+        td.set(tk.place_valid, (valid & gsucc).unsqueeze(-1))
+        return td
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict  # nothing to do at extend time: transitions are stored raw
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.forward(tensordict)
+
+    def _hindsight_windows(self, td, poses=None):
+        tk = self.tensor_keys
+        poses = _req(td, tk.place_pose) if poses is None else poses
+        return (_crop(_req(td, tk.place_image), poses, self.window),
+                _crop(_req(td, tk.result_image), poses, self.window))
+
+    def extra_repr(self) -> str:
+        return f"type={self.sample_type.name}, log_p={self.log_p:.3f}"
+
+
+class HindsightSample(SampleTransform):
+    """Hindsight (positive, C = 1).
+
+    Paper §III-C: "the real measured pair of (s'_place, s'_{t+1; place}) is the basic positive
+    sample in the data distribution": the place-before window and the place-result window,
+    both at the executed place pose.
+
+    Its sources are *all* transitions: for a failed grasp the sample still trains the Grasp NN
+    (label 0) while :data:`PLACE_VALID` keeps it out of the place terms.
+
+    Examples:
+        >>> from torchrl_pp.samples import HindsightSample, make_synthetic_transitions
+        >>> s = HindsightSample()(make_synthetic_transitions(4, seed=0))
+        >>> s["contrastive_label"].flatten().tolist()
+        [1.0, 1.0, 1.0, 1.0]
+    """
+
+    sample_type = SampleType.HINDSIGHT
+
+    def _place_pair(self, td):
+        before, after = self._hindsight_windows(td)
+        return before, after, torch.ones(td.shape[0], dtype=torch.bool)
+
+    def eligible(self, index):
+        return torch.ones_like(index.success)
+
+
+class FurtherHindsightSample(SampleTransform):
+    """Further hindsight (positive, C = 1).
+
+    Paper §III-C: "If further objects are placed into the same bin for t_bin steps after the
+    current pick-and-place action, the images (s'_place, s'_{t+n; place}) for 1 <= n <= t_bin
+    are used as positive samples as well."
+
+    For transition ``i`` (bin episode ``e``, step ``s``) a partner ``j`` of the *same* bin
+    episode with ``s < step_j <= s + t_bin`` is drawn uniformly among the stored ones, and the
+    target is ``j``'s result window cut at ``i``'s place pose (the object placed by ``i`` seen
+    after the later actions). Without a partner the sample is marked invalid.
+
+    Args:
+        source: the stored transitions (replay buffer, storage, TensorDict) or a shared
+            :class:`TransitionIndex`.
+        t_bin: at most this many later actions (``None``: any later step of the episode).
+        auto_refresh: re-read the source's columns at every call; the mixer switches it off
+            and refreshes once per batch.
+
+    Examples:
+        >>> from torchrl_pp.samples import FurtherHindsightSample, make_synthetic_transitions
+        >>> data = make_synthetic_transitions(6, steps_per_episode=3, seed=0)
+        >>> s = FurtherHindsightSample(source=data)(data.clone())
+        >>> s["place_valid"].flatten().tolist()  # the last step of each episode has no later one
+        [True, True, False, True, True, False]
+    """
+
+    sample_type = SampleType.FURTHER_HINDSIGHT
+
+    def __init__(self, *, source=None, t_bin: int | None = None, auto_refresh: bool = True, **kwargs):
+        super().__init__(**kwargs)
+        if t_bin is not None and t_bin < 1:
+            raise ValueError("t_bin must be >= 1")
+        self.t_bin = t_bin
+        self.auto_refresh = auto_refresh
+        self.index = source if isinstance(source, TransitionIndex) or source is None else TransitionIndex(source)
+        self.partner_key: NestedKey | None = None  # set to a key to record the partner's storage index
+
+    def set_source(self, source) -> "FurtherHindsightSample":
+        self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
+        return self
+
+    def eligible(self, index):
+        return index.success & (index.later_counts(t_bin=self.t_bin) > 0)
+
+    def _place_pair(self, td):
+        if self.index is None:
+            raise RuntimeError("FurtherHindsightSample needs a source of transitions (set_source)")
+        tk = self.tensor_keys
+        if self.auto_refresh or self.index.episode is None:
+            self.index.refresh()
+        ep = _flat(_req(td, tk.bin_episode)).long()
+        st = _flat(_req(td, tk.bin_step)).long()
+        j = self.index.draw_later(ep, st, t_bin=self.t_bin, generator=self.generator)
+        later = self.index.gather(j, tk.result_image)
+        poses = _req(td, tk.place_pose)
+        before = _crop(_req(td, tk.place_image), poses, self.window)
+        target = _crop(later, poses, self.window)
+        if self.partner_key is not None:
+            td.set(self.partner_key, j)
+        return before, target, j >= 0
+
+
+class NegativeForesightSample(SampleTransform):
+    """Negative foresight (negative, C = 0).
+
+    Paper §III-C: "We create negative pairs using either identical images (for both s'_place
+    and s'_{t+1; place}) or positive pairs in the wrong temporal order (s'_{t+1; place},
+    s'_place)."
+
+    Each sample draws one of three variants with probabilities ``variant_probs``: identical
+    before windows ``(before, before)``, identical result windows ``(result, result)``, or the
+    reversed pair ``(result, before)``; all at the executed place pose.
+
+    Args:
+        variant_probs: probabilities of (identical before, identical result, reversed).
+        variant_key: if set, the drawn variant (0, 1, 2) is written there.
+
+    Examples:
+        >>> from torchrl_pp.samples import NegativeForesightSample, make_synthetic_transitions
+        >>> s = NegativeForesightSample(variant_probs=(1.0, 0.0, 0.0))(make_synthetic_transitions(3, seed=0))
+        >>> bool((s["place_window"] == s["target_window"]).all())
+        True
+    """
+
+    sample_type = SampleType.NEGATIVE_FORESIGHT
+    IDENTICAL_BEFORE, IDENTICAL_RESULT, REVERSED = 0, 1, 2
+
+    def __init__(self, *, variant_probs: Sequence[float] = (0.25, 0.25, 0.5),
+                 variant_key: NestedKey | None = None, **kwargs):
+        super().__init__(**kwargs)
+        p = torch.tensor(variant_probs, dtype=torch.float)
+        if p.numel() != 3 or bool((p < 0).any()) or float(p.sum()) <= 0:
+            raise ValueError("variant_probs: three non-negative numbers")
+        self.variant_probs = (p / p.sum()).tolist()
+        self.variant_key = variant_key
+
+    def _place_pair(self, td):
+        before, after = self._hindsight_windows(td)
+        B = td.shape[0]
+        v = torch.multinomial(torch.tensor(self.variant_probs), B, replacement=True, generator=self.generator)
+        m = lambda k: (v == k).view(B, 1, 1, 1)  # noqa: E731
+        place = torch.where(m(self.IDENTICAL_RESULT) | m(self.REVERSED), after, before)
+        target = torch.where(m(self.IDENTICAL_RESULT), after, before)
+        if self.variant_key is not None:
+            td.set(self.variant_key, v)
+        return place, target, torch.ones(B, dtype=torch.bool)
+
+
+class AugmentedHindsightSample(SampleTransform):
+    """Augmented hindsight (negative, C = 0).
+
+    Paper §III-C: "we generate additional negative samples by jiggling the pose of the place
+    images s'. In particular, we jiggle real hindsight images with a minimum displacement of
+    1 mm or 3 deg."
+
+    The executed place pose is perturbed by ``(dx, dy, dtheta)`` in its own frame
+    (:func:`sample_jiggle`: triangular magnitudes, the authors' code's defaults min 1 mm /
+    1 mm / 0.06 rad, mode 6 mm / 6 mm / 0.32 rad, max 5 cm / 5 cm / 1.5 rad, random signs),
+    and *both* hindsight windows are cut at the jiggled pose: the pair is a real before/after
+    pair seen from a pose the object was not placed at, which is what the place reward must
+    score low at inference (where before and goal windows are cut at the same candidate pose).
+    Every component is at least its minimum, so no jiggle is below 1 mm and 3 deg.
+
+    Args:
+        minimum, mode, maximum: jiggle magnitudes per component (m, m, rad).
+        jiggle_key: if set, the drawn ``(dx, dy, dtheta)`` is written there.
+
+    Examples:
+        >>> from torchrl_pp.samples import AugmentedHindsightSample, make_synthetic_transitions
+        >>> s = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
+        >>> bool((s["jiggle"][:, :2].abs() >= 0.001).all())
+        True
+    """
+
+    sample_type = SampleType.AUGMENTED_HINDSIGHT
+
+    def __init__(self, *, minimum: Sequence[float] = (0.001, 0.001, 0.06),
+                 mode: Sequence[float] = (0.006, 0.006, 0.32),
+                 maximum: Sequence[float] = (0.05, 0.05, 1.5),
+                 jiggle_key: NestedKey | None = None, **kwargs):
+        super().__init__(**kwargs)
+        self.minimum, self.mode, self.maximum = tuple(minimum), tuple(mode), tuple(maximum)
+        sample_jiggle(1, minimum=minimum, mode=mode, maximum=maximum)  # validates the ranges
+        if not (self.minimum[0] >= 0.001 or self.minimum[1] >= 0.001 or self.minimum[2] >= math.radians(3)):
+            # the paper's definition; a smaller minimum would allow near-real pairs as negatives
+            raise ValueError("minimum must keep jiggles at least 1 mm or 3 deg")
+        self.jiggle_key = jiggle_key
+
+    def _place_pair(self, td):
+        B = td.shape[0]
+        jig = sample_jiggle(B, minimum=self.minimum, mode=self.mode, maximum=self.maximum,
+                            generator=self.generator)
+        poses = jiggle_poses(_req(td, self.tensor_keys.place_pose), jig)
+        before, after = self._hindsight_windows(td, poses)
+        if self.jiggle_key is not None:
+            td.set(self.jiggle_key, jig)
+        return before, after, torch.ones(B, dtype=torch.bool)
+
+
+class GoalSample(SampleTransform):
+    """Goal (negative, C = 0), with confident learning.
+
+    Paper §III-C: "The goal image pair (s'_place, s'_goal) is used as a negative sample. [...]
+    If a trained classifier predicts a goal image sample to be from the real data
+    distribution with given certainty, we remove the goal image from the noise distribution
+    furthermore." REFERENCE §2: goal samples whose predicted contrastive loss is above 0.7
+    after 100 epochs are removed.
+
+    The pair is the place-before and the demonstrated goal window, at the executed place pose.
+    A goal sample is identified by its transition's ``(bin_episode, bin_step)``; the trainer
+    calls :meth:`update_confident` with the model's place reward on goal samples, and those
+    judged real leave the noise distribution (:meth:`eligible` drops them; a standalone
+    forward marks them invalid). The exclusion set is part of ``state_dict`` (extra state), so
+    it checkpoints with the mixer or any module holding this transform.
+
+    Args:
+        loss_threshold: a goal sample is removed when its contrastive loss as a negative,
+            ``-log(1 - xi)``, exceeds this (0.7, i.e. ``xi > 1 - exp(-0.7) = 0.503``).
+        start_epoch: no removal before this epoch.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_pp.samples import GoalSample
+        >>> g = GoalSample(start_epoch=1)
+        >>> g.update_confident(bin_episode=torch.tensor([3, 4]), bin_step=torch.tensor([0, 0]),
+        ...                    probability=torch.tensor([0.9, 0.1]), epoch=1)
+        1
+        >>> g.is_excluded(torch.tensor([3, 4]), torch.tensor([0, 0])).tolist()
+        [True, False]
+    """
+
+    sample_type = SampleType.GOAL
+
+    def __init__(self, *, loss_threshold: float = 0.7, start_epoch: int = 100, **kwargs):
+        super().__init__(**kwargs)
+        self.loss_threshold = float(loss_threshold)
+        self.start_epoch = int(start_epoch)
+        self._excluded = torch.zeros(0, dtype=torch.long)  # sorted episode * 2**32 + step
+
+    @staticmethod
+    def _ids(bin_episode, bin_step) -> torch.Tensor:
+        return _flat(torch.as_tensor(bin_episode)).long() * TransitionIndex._SPAN + _flat(torch.as_tensor(bin_step)).long()
+
+    @property
+    def num_excluded(self) -> int:
+        return int(self._excluded.numel())
+
+    def is_excluded(self, bin_episode, bin_step) -> torch.Tensor:
+        ids = self._ids(bin_episode, bin_step)
+        if self._excluded.numel() == 0:
+            return torch.zeros(ids.shape, dtype=torch.bool)
+        pos = torch.searchsorted(self._excluded, ids).clamp_max(self._excluded.numel() - 1)
+        return self._excluded[pos] == ids
+
+    def update_confident(self, *, bin_episode, bin_step, probability, epoch: int | None = None) -> int:
+        """Confident-learning hook: remove goal samples the classifier already judges real.
+
+        Args:
+            bin_episode, bin_step: identify the goal samples (``(B,)``); the mixer's batches
+                carry them at the root.
+            probability: the model's place reward ``xi`` for these goal pairs (``(B,)`` or
+                ``(B, 1)``, in ``[0, 1]``; pass ``sigmoid`` of the raw merge logit).
+            epoch: the trainer's epoch; nothing happens before ``start_epoch`` (``None``: the
+                caller decided it is time, no check).
+
+        Returns:
+            the number of newly removed goal samples.
+        """
+        if epoch is not None and epoch < self.start_epoch:
+            return 0
+        p = _flat(torch.as_tensor(probability).detach().float()).clamp(0, 1 - 1e-7)
+        loss = -torch.log1p(-p)
+        ids = self._ids(bin_episode, bin_step)[loss > self.loss_threshold]
+        before = self._excluded.numel()
+        self._excluded = torch.unique(torch.cat([self._excluded, ids]))  # unique sorts
+        return int(self._excluded.numel() - before)
+
+    def get_extra_state(self):
+        return {"excluded": self._excluded.clone()}
+
+    def set_extra_state(self, state):
+        self._excluded = torch.as_tensor(state["excluded"]).long().sort().values
+
+    def eligible(self, index):
+        return index.success & ~self.is_excluded(index.episode, index.step)
+
+    def _place_pair(self, td):
+        tk = self.tensor_keys
+        poses = _req(td, tk.place_pose)
+        before = _crop(_req(td, tk.place_image), poses, self.window)
+        goal = _crop(_req(td, tk.goal_image), poses, self.window)
+        valid = ~self.is_excluded(_req(td, tk.bin_episode), _req(td, tk.bin_step))
+        return before, goal, valid
+
+
+class OtherHindsightSample(SampleTransform):
+    """Other hindsight (negative, C = 0).
+
+    Paper §III-C: "place images of independent actions a_g and a_p are used. In particular,
+    this results in mismatching object types as negative samples."
+
+    The target is the hindsight result window of an independent transition ``j`` (a
+    successful grasp of *another* bin episode, cut at ``j``'s own place pose), paired with
+    ``i``'s grasp and place-before windows. The object in the target was placed by another
+    grasp, so the sample is about the grasp/place match: in the authors' code it trains only
+    the Merge NN (:class:`~torchrl_pp.loss.PickPlaceLoss` gives it place weight 0 by default).
+
+    Args:
+        source: the stored transitions or a shared :class:`TransitionIndex`.
+        auto_refresh: as in :class:`FurtherHindsightSample`.
+
+    Examples:
+        >>> from torchrl_pp.samples import OtherHindsightSample, make_synthetic_transitions
+        >>> data = make_synthetic_transitions(6, steps_per_episode=2, seed=0)
+        >>> s = OtherHindsightSample(source=data, seed=0)(data.clone())
+        >>> bool(s["place_valid"].all())
+        True
+    """
+
+    sample_type = SampleType.OTHER_HINDSIGHT
+
+    def __init__(self, *, source=None, auto_refresh: bool = True, **kwargs):
+        super().__init__(**kwargs)
+        self.auto_refresh = auto_refresh
+        self.index = source if isinstance(source, TransitionIndex) or source is None else TransitionIndex(source)
+        self.partner_key: NestedKey | None = None
+
+    def set_source(self, source) -> "OtherHindsightSample":
+        self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
+        return self
+
+    def eligible(self, index):
+        # needs a successful transition of another episode: true unless a single episode exists
+        ok = index.success.clone()
+        if index.success.any():
+            eps = index.episode[index.success].unique()
+            if eps.numel() == 1:
+                ok &= index.episode != eps[0]
+        return ok
+
+    def _place_pair(self, td):
+        if self.index is None:
+            raise RuntimeError("OtherHindsightSample needs a source of transitions (set_source)")
+        tk = self.tensor_keys
+        if self.auto_refresh or self.index.episode is None:
+            self.index.refresh()
+        j = self.index.draw_independent(_flat(_req(td, tk.bin_episode)).long(), generator=self.generator)
+        other = self.index.gather(j, tk.result_image)
+        other_pose = self.index.gather(j, tk.place_pose)
+        before = _crop(_req(td, tk.place_image), _req(td, tk.place_pose), self.window)
+        target = _crop(other, other_pose, self.window)
+        if self.partner_key is not None:
+            td.set(self.partner_key, j)
+        return before, target, j >= 0
+
+
+class GraspOnlySample(SampleTransform):
+    """Grasp only: a grasp sample for the Grasp NN, without a place pair.
+
+    The paper's Grasp NN trains on all grasps, successful or not; this type also lets
+    grasp-only data (no place) train it. The place windows are zeros and
+    :data:`PLACE_VALID` is False, so the place terms ignore it.
+
+    Examples:
+        >>> from torchrl_pp.samples import GraspOnlySample, make_synthetic_transitions
+        >>> s = GraspOnlySample()(make_synthetic_transitions(2, seed=0))
+        >>> s["place_valid"].flatten().tolist()
+        [False, False]
+    """
+
+    sample_type = SampleType.GRASP_ONLY
+
+    def _place_pair(self, td):
+        B, C = td.shape[0], _req(td, self.tensor_keys.grasp_image).shape[1]
+        z = torch.zeros(B, C, self.window, self.window)
+        return z, z.clone(), torch.zeros(B, dtype=torch.bool)
+
+    def eligible(self, index):
+        return torch.ones_like(index.success)
+
+
+#: SampleType -> transform class.
+SAMPLE_TRANSFORMS = {
+    SampleType.HINDSIGHT: HindsightSample,
+    SampleType.FURTHER_HINDSIGHT: FurtherHindsightSample,
+    SampleType.NEGATIVE_FORESIGHT: NegativeForesightSample,
+    SampleType.AUGMENTED_HINDSIGHT: AugmentedHindsightSample,
+    SampleType.GOAL: GoalSample,
+    SampleType.OTHER_HINDSIGHT: OtherHindsightSample,
+    SampleType.GRASP_ONLY: GraspOnlySample,
+}
+
+
+# ------------------------------------------------------------------------------------------
+# synthetic transitions (tests, examples, benches; no simulator)
+# ------------------------------------------------------------------------------------------
+
+def _draw_box(img: torch.Tensor, x, y, theta, *, length: float, width: float, height: float) -> torch.Tensor:
+    """Add a box (top at ``height``) footprint to a ``(1, H, W)`` heightmap, max-composited."""
+    H, W = img.shape[-2:]
+    rows = torch.arange(H, dtype=torch.float32).view(H, 1).expand(H, W)
+    cols = torch.arange(W, dtype=torch.float32).view(1, W).expand(H, W)
+    px, py = geometry.pixel_to_metric(rows, cols, size=W)
+    dx, dy = px - float(x), py - float(y)
+    c, s = math.cos(float(theta)), math.sin(float(theta))
+    u, v = c * dx + s * dy, -s * dx + c * dy
+    inside = (u.abs() <= length / 2) & (v.abs() <= width / 2)
+    # a tapered top makes the box's orientation and centre visible in the window
+    h = height * (1.0 - 0.3 * (u / (length / 2)).clamp(-1, 1) * (u > 0))
+    return torch.maximum(img, torch.where(inside, h, torch.zeros_like(h)).unsqueeze(0))
+
+
+def make_synthetic_transitions(
+    n: int,
+    *,
+    steps_per_episode: int = 1,
+    success_rate: float = 1.0,
+    clutter: int = 0,
+    size: int = geometry.CANVAS,
+    seed: int | None = None,
+) -> TensorDict:
+    """Transitions with the :mod:`torchrl_pp.keys` layout, from boxes drawn into heightmaps.
+
+    Each action grasps a box (drawn in the grasp image at the grasp pose, aligned with the
+    gripper) and places it: the result image is the place image plus the same box at the place
+    pose. Consecutive actions of a bin episode stack up (each result is the next place image),
+    so further hindsight has real later states. The goal image is the episode's final result.
+
+    Args:
+        n: number of transitions.
+        steps_per_episode: actions per place-bin episode.
+        success_rate: share of successful grasps (failed ones leave the place bin unchanged).
+        clutter: extra random boxes in each episode's initial place bin.
+        size: image side.
+        seed: random seed.
+
+    Examples:
+        >>> td = make_synthetic_transitions(4, steps_per_episode=2, seed=0)
+        >>> td["next", "bin_step"].tolist()
+        [0, 1, 0, 1]
+    """
+    g = _generator(0 if seed is None else seed)
+    rnd = lambda *s: torch.rand(*s, generator=g)  # noqa: E731
+    lim = 0.07
+    grasp_imgs, place_imgs, result_imgs, goal_imgs = [], [], [], []
+    gposes, pposes, prims, succ, eps, steps = [], [], [], [], [], []
+    ep = -1
+    place = None
+    goal_slots = []
+    for i in range(n):
+        k = i % steps_per_episode
+        if k == 0:
+            ep += 1
+            place = torch.zeros(1, size, size)
+            for _ in range(clutter):
+                x, y = (rnd(2) * 2 - 1) * lim
+                place = _draw_box(place, x, y, float(rnd(1)) * math.pi, length=0.02, width=0.015, height=0.015)
+            goal_slots.append([])
+        length = 0.02 + 0.03 * float(rnd(1))
+        width = 0.012 + 0.01 * float(rnd(1))
+        height = 0.01 + 0.03 * float(rnd(1))
+        gx, gy = ((rnd(2) * 2 - 1) * lim).tolist()
+        gth = float((rnd(1) * 2 - 1) * (math.pi / 2 - 0.1))
+        grasp = _draw_box(torch.zeros(1, size, size), gx, gy, gth, length=width, width=length, height=height)
+        px, py = ((rnd(2) * 2 - 1) * lim).tolist()
+        pth = float((rnd(1) * 2 - 1) * (math.pi / 2 - 0.1))
+        ok = bool(rnd(1) < success_rate)
+        result = _draw_box(place, px, py, pth, length=length, width=width, height=height) if ok else place.clone()
+        grasp_imgs.append(grasp)
+        place_imgs.append(place)
+        result_imgs.append(result)
+        goal_slots[-1].append(i)
+        gposes.append([gx, gy, height, gth])
+        pposes.append([px, py, height, pth])
+        prims.append(int(torch.randint(0, 4, (1,), generator=g)))
+        succ.append(ok)
+        eps.append(ep)
+        steps.append(k)
+        place = result
+    for slot in goal_slots:  # the demonstrated goal: the episode's final state
+        for i in slot:
+            goal_imgs.append(result_imgs[slot[-1]])
+    return TensorDict(
+        {
+            K.GRASP_IMAGE: torch.stack(grasp_imgs),
+            K.PLACE_IMAGE: torch.stack(place_imgs),
+            K.GOAL_IMAGE: torch.stack(goal_imgs),
+            K.ACTION: {
+                "grasp_pose": torch.tensor(gposes, dtype=torch.float32),
+                "grasp_primitive": torch.tensor(prims, dtype=torch.long),
+                "place_pose": torch.tensor(pposes, dtype=torch.float32),
+            },
+            "next": {
+                K.RESULT_IMAGE: torch.stack(result_imgs),
+                K.GRASP_SUCCESS: torch.tensor(succ).unsqueeze(-1),
+                K.REWARD: torch.tensor(succ, dtype=torch.float32).unsqueeze(-1),
+                K.BIN_EPISODE: torch.tensor(eps, dtype=torch.long),
+                K.BIN_STEP: torch.tensor(steps, dtype=torch.long),
+            },
+        },
+        batch_size=[n],
+    )
+
+
+def __getattr__(name):
+    # the trainer imports TrainingSampler from here; it lives in torchrl_pp.buffer (no cycle)
+    if name in ("TrainingSampler", "TransitionStore"):
+        from torchrl_pp import buffer
+
+        return getattr(buffer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
