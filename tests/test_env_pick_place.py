@@ -1,4 +1,5 @@
 """PickPlaceEnv: specs (unbatched, SerialEnv, ParallelEnv), oracle, safety, determinism, resets."""
+import functools
 import math
 
 import numpy as np
@@ -77,18 +78,19 @@ def test_bad_input_raises_one_line(env):
 
 
 def test_layout_goal_and_symmetric_error(env):
-    env.configure(num_objects=1, goal_mode="layout", layouts=[[GoalObject("cube", 0.03, -0.02, 0.3)]],
-                  object_set="primitives")
+    env.configure(num_objects=1, goal_mode="random", object_set="primitives")
+    env.set_seed(2)
+    env.reset()
+    name = env.object_poses(0)[0][0]
+    # demonstrate a goal with that object type, then reset with the same seed: same object
+    env.configure(goal_mode="layout", layouts=[[GoalObject(name, 0.03, -0.02, 0.3)]])
     env.set_seed(2)
     td = env.reset()
-    cube = env.catalogue.index(next(o for o in env.catalogue if o.name == "cube"))
-    # one object of a random type; make the oracle place a cube: respawn configuration with only cubes
-    if env.object_poses(0)[0][0] != "cube":
-        pytest.skip("seed did not draw a cube")
-    goal = td[K.GOAL_IMAGE][0]
-    assert goal.max() == pytest.approx(0.04, abs=1e-4)
+    spec = next(o for o in env.catalogue if o.name == name)
+    assert td[K.GOAL_IMAGE][0, 20:90, 20:90].max() == pytest.approx(spec.height, abs=2e-4)
+    assert td[K.PLACE_IMAGE][0, 20:90, 20:90].max() < 1e-6  # the place bin itself is empty
     out = env.step(OraclePolicy()(td))["next"]
-    assert out[K.OBJECT_ID].item() == cube
+    assert out[K.OBJECT_ID].item() == [o.name for o in env.catalogue].index(name)
     assert out[K.PLACE_ERROR_MM].item() < 1.5 and out[K.PLACE_ERROR_DEG].item() < 1.5
     env.configure(goal_mode="random", layouts=[])
 
@@ -121,7 +123,8 @@ def test_serial_env_specs_and_configure():
 
 
 def test_parallel_env_specs_and_oracle():
-    env = ParallelEnv(2, make_env, mp_start_method="fork")
+    # spawn (not fork): a forked SAPIEN/Vulkan context deadlocks
+    env = ParallelEnv(2, functools.partial(PickPlaceEnv, num_objects=3, noise=False, seed=0))
     try:
         check_env_specs(env, seed=0)
         env.configure(object_set="screws", num_objects=4)

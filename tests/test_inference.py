@@ -308,7 +308,28 @@ def test_collector_runs_the_policy():
             return seed
 
     policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=3, num_proposals=4)
-    collector = Collector(ToyEnv(), policy, frames_per_batch=2, total_frames=2)
+    collector = Collector(ToyEnv(), policy, frames_per_batch=2, total_frames=2, auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
     assert batch[GRASP_POSE].shape == (2, 4) and batch[PICK_PLACE_SCORE].shape == (2, 1)
+
+
+def test_fast_path_follows_weight_updates():
+    """The folded copies are rebuilt after an optimiser step (no stale weights)."""
+    torch.manual_seed(0)
+    nets = calibrated(PickPlaceNets(NetConfig(width=0.25)))
+    fast, dense = small_policy(nets, fast=True), small_policy(nets, fast=False)
+    o = obs(64, seed=2, scale=1.0)
+    fast(o.clone())
+    before = fast.last[0]["place_logits"].clone()
+    opt = torch.optim.SGD(nets.parameters(), lr=0.1)
+    nets.train()
+    w = torch.rand(4, 1, 32, 32)
+    (nets.place(w, w)[0].sum() + nets.grasp(w)[0].sum()).backward()
+    opt.step()
+    fast(o.clone())
+    dense(o.clone())
+    gm, pm = fast.masks(64)
+    got, ref = fast.last[0]["place_logits"][pm], dense.last[0]["place_logits"][pm]
+    assert (got - before[pm]).abs().max() > 1.0  # the step changed the maps a lot...
+    torch.testing.assert_close(got, ref, atol=1e-5 * float(ref.abs().max()), rtol=1e-4)  # ...and fast follows

@@ -1,7 +1,6 @@
 """PickPlaceLoss: eq. 1's NCE correction, the masks and weights, and the real graph."""
 from __future__ import annotations
 
-import math
 
 import pytest
 import torch

@@ -5,7 +5,6 @@ import math
 
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from torchrl_pp import geometry

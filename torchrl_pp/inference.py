@@ -183,8 +183,8 @@ class PickPlacePolicy(TensorDictModuleBase):
     shapes ``()`` and ``(B, ...)`` both work (each element is planned on its own). Always in
     eval mode (BatchNorm running statistics, no Dropout) under ``torch.inference_mode``; the
     nets may be the trainer's: their training flags are restored and, with ``fast=True``,
-    BatchNorm is re-folded from the current weights at every call (a few ms), so the
-    policy never acts on stale weights.
+    the BatchNorm-folded copies are rebuilt whenever a weight or statistic has changed
+    (tensor version counters), so the policy never acts on stale weights.
 
     Args:
         nets: a :class:`~torchrl_pp.nets.PickPlaceNets` (or any module with ``grasp``,
@@ -315,6 +315,17 @@ class PickPlacePolicy(TensorDictModuleBase):
 
     # -- maps ----------------------------------------------------------------------------------
 
+    def _folded(self):
+        """BatchNorm-folded copies of the three nets, rebuilt whenever a weight or a running
+        statistic changed (tensor version counters move on every in-place update: optimiser
+        steps, BatchNorm in training, ``load_state_dict``)."""
+        nets = (self.nets.grasp, self.nets.place, self.nets.merge)
+        key = tuple((id(t), t._version) for n in nets for t in (*n.parameters(), *n.buffers()))
+        if getattr(self, "_fold_key", None) != key:
+            self._fold_cache = tuple(fold_batchnorm(n) for n in nets)
+            self._fold_key = key
+        return self._fold_cache
+
     def _autocast(self):
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.fast and self.precision == "bfloat16")
 
@@ -410,7 +421,7 @@ class PickPlacePolicy(TensorDictModuleBase):
 
         with self._autocast():
             if self.fast:
-                gnet_f, pnet_f, mnet_f = fold_batchnorm(gnet), fold_batchnorm(pnet), fold_batchnorm(mnet)
+                gnet_f, pnet_f, mnet_f = self._folded()
                 glog, gfeats = self._fast_maps(gnet_f, gcanvas, gmask.any(1), P, self.buckets)
                 plog, pfeats = self._fast_maps(pnet_f, pcanvas, pmask, 1, self.buckets)
                 plog = plog[:, 0]

@@ -52,6 +52,7 @@ CONTRASTIVE_LABEL = "contrastive_label"  # (1,) float32: C of the paper's NCE (1
 SAMPLE_TYPE = "sample_type"      # () int64: a SampleType
 LOG_P = "log_p"                  # (1,) float32: log p(i) of the sample's type (NCE correction)
 PRIMITIVE = "primitive"          # () int64: grasp primitive of the sample
+PLACE_VALID = "place_valid"      # (1,) bool: the sample may train the Place and Merge NN
 
 # --- network outputs -------------------------------------------------------------------------
 GRASP_REWARD = "grasp_reward"        # (P,) logits of psi per primitive (training: windows)
@@ -108,6 +109,8 @@ KEY_TABLE = [
     (SAMPLE_TYPE, "()", "int64", "SampleType", "sample transforms", "loss, logs"),
     (LOG_P, "(1,)", "float32", "log prob", "sample transforms", "loss"),
     (PRIMITIVE, "()", "int64", "index", "sample transforms", "loss"),
+    (PLACE_VALID, "(1,)", "bool", "", "sample transforms", "loss"),
+    ("index", "()", "int64", "storage index", "sampler", "confident learning"),
     (GRASP_REWARD, "(P,)", "float32", "logit", "Grasp NN", "loss, policy"),
     (GRASP_EMBEDDING, "(48,)", "float32", "", "Grasp NN", "Merge NN"),
     (PLACE_REWARD, "(1,)", "float32", "logit", "Place NN", "loss, policy"),

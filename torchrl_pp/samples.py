@@ -73,8 +73,7 @@ __all__ = [
 ]
 
 #: (1,) bool: the sample trains the Place and Merge NN (successful grasp, definition met).
-#: Not in :mod:`torchrl_pp.keys` (which this module may not edit); configurable like the others.
-PLACE_VALID = "place_valid"
+PLACE_VALID = K.PLACE_VALID
 
 #: The keys every sample transform writes (the mixer keeps only these, plus ``"index"``).
 TRAINING_KEYS = (
@@ -451,7 +450,10 @@ class FurtherHindsightSample(SampleTransform):
     For transition ``i`` (bin episode ``e``, step ``s``) a partner ``j`` of the *same* bin
     episode with ``s < step_j <= s + t_bin`` is drawn uniformly among the stored ones, and the
     target is ``j``'s result window cut at ``i``'s place pose (the object placed by ``i`` seen
-    after the later actions). Without a partner the sample is marked invalid.
+    after the later actions). Without a partner the sample is marked invalid. Here ``n``
+    counts the *later actions* (``n = 1``: the result after the next action), so the
+    paper's ``s_{t+n}`` with ``n = 1`` is plain hindsight and this type covers its
+    ``2 <= n <= t_bin + 1``; time order is ``bin_step``, not storage order.
 
     Args:
         source: the stored transitions (replay buffer, storage, TensorDict) or a shared

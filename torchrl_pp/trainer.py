@@ -93,6 +93,9 @@ def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
     fns = [functools.partial(make_env, cfg_dict, seed=seed + 1000 * i, start_actions=start_actions, share=1 / workers)
            for i in range(workers)]
     if backend in ("multi_sync", "multi_async"):
+        # Policy weights travel to the workers as shared-memory tensors; passing them as file
+        # descriptors trips CPython's fds_to_keep bug (python/cpython#87706) under spawn.
+        torch.multiprocessing.set_sharing_strategy("file_system")
         return Collector(fns, policy, backend="process", num_collectors=workers, sync=backend == "multi_sync",
                          frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False)
     if backend == "ray":
@@ -100,8 +103,11 @@ def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
             import ray  # noqa: F401
         except ImportError:
             raise UserError("collect.backend=ray needs Ray.", "pip install 'torchrl-pp[ray]'")
+        # Ray's default actor asks for a fifth of a GPU, which a CPU-only node never has.
+        remote = {"num_cpus": 1, "num_gpus": cfg.collect.ray_gpus_per_worker, "memory": 2 * 1024**3}
+        init = {"address": cfg.collect.ray_address} if cfg.collect.ray_address else {}
         return Collector(fns, policy, backend="ray", num_collectors=workers, frames_per_batch=frames,
-                         total_frames=remaining, auto_register_policy_transforms=False)
+                         total_frames=remaining, remote_configs=remote, ray_init_config=init)
     raise UserError(f"unknown collect.backend '{backend}'.", "use sync, multi_sync, multi_async or ray")
 
 
@@ -340,13 +346,35 @@ def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: Ru
                      "saved": datetime.now().isoformat(timespec="seconds")})
 
 
+def before_goal_result(before, goal, result, *, scale: int = 3):
+    """A place-before | goal | result strip (RGB uint8), the paper's Fig. 2 layout."""
+    import numpy as np
+
+    from torchrl_pp.pictures import _label, depth_to_rgb
+
+    top = float(max(goal[0].max(), result[0].max(), before[0].max(), 0.01))
+    panels = []
+    for name, img in (("place before", before), ("goal", goal), ("result", result)):
+        pic = depth_to_rgb(img, max_height=top)
+        pic = np.ascontiguousarray(np.kron(pic, np.ones((scale, scale, 1), np.uint8)))
+        panels.append(_label(pic, name))
+        panels.append(np.full((pic.shape[0], 4, 3), 255, np.uint8))
+    return np.concatenate(panels[:-1], 1)
+
+
 def _log_pictures(logger, run_dir: Path, model_policy, batch, step: int) -> None:
     """Heatmaps with proposals on the latest observation, and a before / goal / result triple."""
-    from torchrl_pp.heatmaps import before_goal_result, policy_heatmaps
+    from torchrl_pp.pictures import inference_picture
 
     last = batch[-1]
-    obs = last.select(K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE).clone()
-    log_picture(logger, run_dir, "heatmaps", policy_heatmaps(model_policy, obs), step)
+    imgs = [last[k].float() for k in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)]
+    keep, selection, exploration = model_policy.keep_maps, model_policy.selection, model_policy.exploration
+    model_policy.keep_maps, model_policy.selection, model_policy.exploration = True, "greedy", None
+    try:
+        plan = model_policy.plan(*imgs)
+    finally:
+        model_policy.keep_maps, model_policy.selection, model_policy.exploration = keep, selection, exploration
+    log_picture(logger, run_dir, "heatmaps", inference_picture(plan, *imgs, policy=model_policy), step)
     log_picture(logger, run_dir, "before_goal_result",
                 before_goal_result(last[K.PLACE_IMAGE], last[K.GOAL_IMAGE], last["next", K.RESULT_IMAGE]), step)
 

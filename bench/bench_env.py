@@ -1,0 +1,117 @@
+"""Benchmark of the simulated cell with the ground-truth oracle.
+
+Prints (1) oracle pick-and-place actions per second in one process and in two (ParallelEnv,
+two workers), images rendered every action; (2) oracle placement error over isolated
+placements of each primitive (median / 90th percentile, mm and deg); (3) oracle grasp success
+in clutter.
+
+Examples::
+
+    python bench/bench_env.py                      # full run (a few minutes on 2 cores)
+    python bench/bench_env.py --actions 30 --placements 10 --clutter-actions 40 --no-parallel
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import time
+
+import numpy as np
+import torch
+
+from torchrl_pp import keys as K
+from torchrl_pp.envs import OraclePolicy, PickPlaceEnv
+from torchrl_pp.envs.objects import make_object_set
+
+
+def throughput(actions: int, objects: int, seed: int) -> float:
+    env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed)
+    pol = OraclePolicy()
+    td = env.reset()
+    td = env.step(pol(td))["next"].clone()  # warm-up (first render of the process)
+    t = time.perf_counter()
+    env.rollout(actions, pol, auto_reset=False, tensordict=td, break_when_any_done=False)
+    dt = time.perf_counter() - t
+    env.close()
+    return actions / dt
+
+
+def throughput_parallel(actions: int, objects: int, seed: int, workers: int = 2) -> float:
+    from torchrl.envs import ParallelEnv
+
+    env = ParallelEnv(workers, functools.partial(PickPlaceEnv, num_objects=objects, goal_mode="database"))
+    env.set_seed(seed)
+    pol = OraclePolicy()
+    td = env.reset()
+    td = env.step(pol(td))["next"].clone()
+    t = time.perf_counter()
+    env.rollout(actions, pol, auto_reset=False, tensordict=td, break_when_any_done=False)
+    dt = time.perf_counter() - t
+    env.close()
+    return workers * actions / dt
+
+
+def placement_errors(n: int, seed: int, noise: bool):
+    rows = []
+    for spec in make_object_set("primitives"):
+        env = PickPlaceEnv(object_set=[spec], num_objects=1, goal_mode="random", noise=noise, seed=seed)
+        td = env.rollout(n, OraclePolicy(), break_when_any_done=False)
+        nxt = td["next"]
+        mm = nxt[K.PLACE_ERROR_MM][:, 0].numpy()
+        deg = nxt[K.PLACE_ERROR_DEG][:, 0].numpy()
+        ok = np.isfinite(mm)
+        rows.append((spec.name, int(ok.sum()), float(nxt[K.GRASP_SUCCESS].float().mean()), mm[ok], deg[ok],
+                     int(nxt[K.TOPPLED].sum())))
+        env.close()
+    return rows
+
+
+def clutter(actions: int, objects: int, seed: int):
+    env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed)
+    td = env.rollout(actions, OraclePolicy(), break_when_any_done=False)
+    attempted = td["oracle_grasp_primitive"] >= 0
+    attempted = td["next", K.ACTION_SAFE][:, 0] | (td[K.GRASP_POSE][:, 2] < 0.2)  # the oracle had a target
+    succ = td["next", K.GRASP_SUCCESS][:, 0][attempted]
+    put_back = int(td["next", "objects_put_back"][-1])
+    env.close()
+    return int(attempted.sum()), float(succ.float().mean()) if len(succ) else float("nan"), put_back
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--actions", type=int, default=200, help="actions for the throughput figures")
+    p.add_argument("--objects", type=int, default=10, help="objects in the cell for the throughput figures")
+    p.add_argument("--placements", type=int, default=100, help="isolated placements per primitive")
+    p.add_argument("--clutter-actions", type=int, default=200)
+    p.add_argument("--clutter-objects", type=int, default=20)
+    p.add_argument("--no-parallel", action="store_true", help="skip the two-process figure")
+    p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
+                   help="depth noise in the placement-error runs (the oracle uses ground truth anyway)")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    print(f"torch threads 1; images rendered every action ({a.objects} objects, noise on)")
+    if a.actions > 0:
+        print(f"oracle actions/s, one process:  {throughput(a.actions, a.objects, a.seed):6.1f}")
+        if not a.no_parallel:
+            print(f"oracle actions/s, two processes (ParallelEnv): {throughput_parallel(a.actions, a.objects, a.seed):6.1f}")
+    if a.placements > 0:
+        print(f"\nisolated placements ({a.placements} per primitive): error vs goal, median / p90")
+        print(f"{'object':18s} {'n':>4s} {'grasp':>6s} {'mm med':>7s} {'mm p90':>7s} {'deg med':>8s} {'deg p90':>8s} topple")
+        allmm, alldeg = [], []
+        for name, n, gs, mm, deg, top in placement_errors(a.placements, a.seed, a.noise):
+            allmm.append(mm)
+            alldeg.append(deg)
+            q = (lambda v, k: float(np.percentile(v, k)) if len(v) else float("nan"))
+            print(f"{name:18s} {n:4d} {gs:6.2f} {q(mm, 50):7.3f} {q(mm, 90):7.3f} {q(deg, 50):8.3f} {q(deg, 90):8.3f} {top:5d}")
+        mm, deg = np.concatenate(allmm), np.concatenate(alldeg)
+        print(f"{'all':18s} {len(mm):4d} {'':6s} {np.median(mm):7.3f} {np.percentile(mm, 90):7.3f} "
+              f"{np.median(deg):8.3f} {np.percentile(deg, 90):8.3f}")
+    if a.clutter_actions > 0:
+        n, rate, pb = clutter(a.clutter_actions, a.clutter_objects, a.seed)
+        print(f"\noracle grasp success in clutter ({a.clutter_objects} objects): {rate * 100:.1f}% of {n} attempts "
+              f"({pb} objects put back)")
+
+
+if __name__ == "__main__":
+    main()

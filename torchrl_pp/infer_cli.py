@@ -1,0 +1,32 @@
+"""``torchrl-pp infer CHECKPOINT --grasp IMG --place IMG --goal IMG``: one planned action and its picture."""
+from __future__ import annotations
+
+import json
+
+import torch
+
+from torchrl_pp.images import load_heightmap
+from torchrl_pp.model_io import load_model
+
+
+def infer_cli(args) -> None:
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.pictures import inference_picture, save_png
+
+    model = load_model(args.checkpoint)
+    channels = model.nets.config.in_channels
+    imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
+    pol_cfg = model.recipe.get("policy", {})
+    policy = PickPlacePolicy(model.nets, rotations=int(pol_cfg.get("rotations", 37)),
+                             num_proposals=args.proposals or int(pol_cfg.get("proposals", 200)),
+                             alpha=float(pol_cfg.get("alpha", 6.0)), selection=args.selection, keep_maps=True,
+                             generator=torch.Generator().manual_seed(0))
+    plan = policy.plan(*imgs)
+    save_png(args.out, inference_picture(plan, *imgs, policy=policy))
+    g, p = plan["grasp_pose"].tolist(), plan["place_pose"].tolist()
+    print(json.dumps({
+        "grasp": {"x": g[0], "y": g[1], "z": g[2], "theta": g[3], "primitive": int(plan["grasp_primitive"])},
+        "place": {"x": p[0], "y": p[1], "z": p[2], "theta": p[3]},
+        "psi": float(plan["psi"][0]), "xi": float(plan["xi"][0]), "score": float(plan["score"][0]),
+        "units": "metres and radians in each bin's frame (torchrl_pp.geometry)", "picture": str(args.out),
+    }, indent=2))
