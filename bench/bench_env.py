@@ -69,8 +69,7 @@ def placement_errors(n: int, seed: int, noise: bool):
 def clutter(actions: int, objects: int, seed: int):
     env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed)
     td = env.rollout(actions, OraclePolicy(), break_when_any_done=False)
-    attempted = td["oracle_grasp_primitive"] >= 0
-    attempted = td["next", K.ACTION_SAFE][:, 0] | (td[K.GRASP_POSE][:, 2] < 0.2)  # the oracle had a target
+    attempted = td[K.GRASP_POSE][:, 2] < 0.2  # the oracle found a graspable object (else a parked no-op)
     succ = td["next", K.GRASP_SUCCESS][:, 0][attempted]
     put_back = int(td["next", "objects_put_back"][-1])
     env.close()

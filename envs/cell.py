@@ -260,13 +260,20 @@ class Cell:
         self.put_back_count += 1
 
     def stray_objects(self, max_tilt: float | None = None) -> list:
-        """Objects outside both bins, moving after settling, or (optionally) tilted beyond ``max_tilt``."""
+        """Objects to put back: outside both bins, still moving after settling, or (with
+        ``max_tilt``) toppled beyond ``max_tilt`` with no other object nearby to lean on (lying
+        on its side on the floor or against a wall; objects leaning on a pile are left alone)."""
         out = []
         for o in self.objects:
-            if self.which_bin(o) < 0 or np.linalg.norm(o.body.linear_velocity) > 0.05:
+            b = self.which_bin(o)
+            if b < 0 or np.linalg.norm(o.body.linear_velocity) > 0.05:
                 out.append(o)
-            elif max_tilt is not None and self.bin_pose(o)[4] > max_tilt:
-                out.append(o)
+            elif max_tilt is not None:
+                x, y, z, _, tilt = self.bin_pose(o, b)
+                if tilt > max_tilt and not any(
+                        o2 is not o and math.hypot(x - p2[0], y - p2[1]) < o.spec.radius + o2.spec.radius + 0.01
+                        for o2 in self.objects_in(b) for p2 in [self.bin_pose(o2, b)]):
+                    out.append(o)
         return out
 
     # ---------------------------------------------------------------- images

@@ -80,6 +80,8 @@ XI = "xi"                              # Merge-NN place reward of the chosen pai
 PICK_PLACE_SCORE = "pick_place_score"  # psi * xi of the chosen pair
 
 SELECTIONS = ("greedy", "sample", "random")
+# oneDNN runs small-batch fp32 convs ~2x faster on channels_last inputs (measured here).
+_MEMORY_FORMAT = [torch.channels_last]
 EXPLORATIONS = (None, "random", "random_grasp", "random_place")
 
 
@@ -367,7 +369,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             items = [(a, min(r0, h - bh), min(c0, w - bw)) for a, r0, _, c0, _ in items]
             ih, iw = s * (bh - 1) + win, s * (bw - 1) + win
             x = torch.stack([canvas[a, :, s * r0:s * r0 + ih, s * c0:s * c0 + iw] for a, r0, c0 in items])
-            t = net.trunk(x.contiguous(memory_format=torch.channels_last))
+            t = net.trunk(x.contiguous(memory_format=_MEMORY_FORMAT[0]))
             r = net.reward(t).float()
             for j, (a, r0, c0) in enumerate(items):
                 logits[a, :, r0:r0 + bh, c0:c0 + bw] = r[j]
@@ -382,7 +384,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         for a, r, c in cells.tolist():
             t, r0, c0 = feats[a]
             crops.append(t[:, r - r0:r - r0 + tw, c - c0:c - c0 + tw])
-        x = torch.stack(crops).contiguous(memory_format=torch.channels_last)
+        x = torch.stack(crops).contiguous(memory_format=_MEMORY_FORMAT[0])
         return net.embedding(x).float().flatten(1)
 
     # -- one observation -----------------------------------------------------------------------
