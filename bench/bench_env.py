@@ -69,11 +69,13 @@ def placement_errors(n: int, seed: int, noise: bool):
 def clutter(actions: int, objects: int, seed: int):
     env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed)
     td = env.rollout(actions, OraclePolicy(), break_when_any_done=False)
-    attempted = td[K.GRASP_POSE][:, 2] < 0.2  # the oracle found a graspable object (else a parked no-op)
-    succ = td["next", K.GRASP_SUCCESS][:, 0][attempted]
+    attempted = td[K.GRASP_POSE][:, 2] < 0.2  # the oracle found an object to grasp (else a parked no-op)
+    clean = attempted & ~td["oracle_forced"][:, 0]  # ... and its jaws had clearance on the heightmap
+    ok = td["next", K.GRASP_SUCCESS][:, 0]
     put_back = int(td["next", "objects_put_back"][-1])
     env.close()
-    return int(attempted.sum()), float(succ.float().mean()) if len(succ) else float("nan"), put_back
+    rate = (lambda m: float(ok[m].float().mean()) if m.any() else float("nan"))
+    return int(attempted.sum()), rate(attempted), int(clean.sum()), rate(clean), put_back
 
 
 def main(argv=None):
@@ -107,9 +109,10 @@ def main(argv=None):
         print(f"{'all':18s} {len(mm):4d} {'':6s} {np.median(mm):7.3f} {np.percentile(mm, 90):7.3f} "
               f"{np.median(deg):8.3f} {np.percentile(deg, 90):8.3f}")
     if a.clutter_actions > 0:
-        n, rate, pb = clutter(a.clutter_actions, a.clutter_objects, a.seed)
-        print(f"\noracle grasp success in clutter ({a.clutter_objects} objects): {rate * 100:.1f}% of {n} attempts "
-              f"({pb} objects put back)")
+        n, rate, nc, rate_c, pb = clutter(a.clutter_actions, a.clutter_objects, a.seed)
+        print(f"\noracle grasp success in clutter ({a.clutter_objects} objects, {a.clutter_actions} actions): "
+              f"{rate_c * 100:.1f}% of {nc} clear grasps; {rate * 100:.1f}% of all {n} attempts "
+              f"(incl. blocked ones tried when no grasp was clear); {pb} objects put back")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Inference cost per pick-and-place action: dense (the paper's recipe) vs the exact fast path.
 
-Prints, in one run and on the same random observation: seconds per action for dense
+Prints, in one run and on the same random observation: seconds per action (median of
+interleaved runs, wall and process CPU time) for dense
 float32, fast float32 and (optionally) fast bfloat16, their ratio, the FLOP count of each
 (``torch.utils.flop_counter``), and whether the fast paths choose the same action as
 dense on ``--trials`` random observations with identical RNG seeds.
@@ -15,6 +16,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import torch
@@ -38,13 +40,31 @@ def observation(size: int, channels: int, seed: int):
     return imgs
 
 
-def time_plan(policy, imgs, repeats: int) -> float:
-    with torch.inference_mode():
-        policy.plan(*imgs)  # warm-up (oneDNN primitive creation, mask cache)
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            policy.plan(*imgs)
-    return (time.perf_counter() - t0) / repeats
+def time_plan(policy, imgs):
+    """(wall, process CPU) seconds of one action; CPU time is the steadier number on a shared box."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    policy.plan(*imgs)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def calibrate_batchnorm(nets, imgs, seed=0):
+    """BatchNorm running statistics from windows of the observations, as training would set
+    them. Without this an untrained net is nearly constant on 3 cm heightmaps (activations
+    shrink layer by layer), every proposal ties and the same-action check means nothing."""
+    from torchrl_pp.geometry import crop_windows
+    g = torch.Generator().manual_seed(seed)
+    for m in nets.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = None
+    nets.train()
+    with torch.no_grad():
+        for img in imgs:
+            poses = torch.cat([(torch.rand(64, 2, generator=g) - 0.5) * 0.2, torch.rand(64, 1, generator=g) * 3], 1)
+            w = crop_windows(img[None].expand(64, *img.shape), poses)
+            _, zg = nets.grasp(w)
+            _, zp = nets.place(w, w.roll(1, 0))
+            nets.merge(zg, zp.roll(1, 0))
+    return nets.eval()
 
 
 def flops(policy, imgs) -> float:
@@ -61,16 +81,17 @@ def main(argv=None):
     ap.add_argument("--primitives", type=int, default=4)
     ap.add_argument("--channels", type=int, default=1, help="channels per image (1 depth, 4 RGBD)")
     ap.add_argument("--width", type=float, default=1.0, help="net width multiplier")
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved timed runs per variant (median)")
     ap.add_argument("--trials", type=int, default=3, help="observations for the same-action check")
     ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 fast path")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--png", default=None, help="also save the fast plan's picture (heatmaps, proposals, action)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    nets = PickPlaceNets(NetConfig(in_channels=args.channels, primitives=args.primitives, width=args.width)).eval()
+    nets = PickPlaceNets(NetConfig(in_channels=args.channels, primitives=args.primitives, width=args.width))
     openings = (0.025, 0.05, 0.07, 0.086)[: args.primitives] if args.primitives <= 4 else \
         tuple(0.02 + 0.07 * i / (args.primitives - 1) for i in range(args.primitives))
     kw = dict(rotations=args.rotations, num_proposals=args.proposals, openings=openings)
@@ -79,35 +100,60 @@ def main(argv=None):
         variants["fast bf16"] = dict(fast=True, precision="bfloat16")
     policies = {k: PickPlacePolicy(nets, **kw, **v) for k, v in variants.items()}
     imgs = observation(args.size, args.channels, args.seed)
+    calibrate_batchnorm(nets, imgs)
 
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, rotations {args.rotations}, "
           f"canvas {args.size}, N {args.proposals}, primitives {args.primitives}, width {args.width}")
+    # Interleaved repeats, median per variant: the CPU is shared, and load that comes and
+    # goes then hits every variant alike instead of whichever ran at the wrong moment.
+    for pol in policies.values():
+        pol.plan(*imgs)  # warm-up: oneDNN primitives for each shape, mask cache, BN folding
+    times = {k: [] for k in policies}
+    for _ in range(args.repeats):
+        for name, pol in policies.items():
+            times[name].append(time_plan(pol, imgs))
     res = {}
     for name, pol in policies.items():
-        res[name] = (time_plan(pol, imgs, args.repeats), flops(pol, imgs))
-    base_t, base_f = res["dense fp32"]
-    for name, (t, f) in res.items():
-        print(f"{name:11s}: {t:7.3f} s/action  {f / 1e9:7.1f} GFLOP  "
-              f"speed-up x{base_t / t:5.1f}  ({f / t / 1e9:5.1f} GFLOP/s)")
+        wall = sorted(t for t, _ in times[name])[len(times[name]) // 2]
+        cpu = sorted(c for _, c in times[name])[len(times[name]) // 2]
+        res[name] = ((wall, cpu), flops(pol, imgs))
+    (base_t, base_c), base_f = res["dense fp32"]
+    for name, ((t, c), f) in res.items():
+        print(f"{name:11s}: {t:7.3f} s/action (CPU {c:6.2f} s)  {f / 1e9:6.1f} GFLOP  "
+              f"speed-up x{base_t / t:5.1f} (CPU x{base_c / c:4.1f})  {f / t / 1e9:5.1f} GFLOP/s")
 
     # Same action as dense, same RNG seed, on --trials observations and selection functions.
     same = {k: 0 for k in policies if k != "dense fp32"}
+    err = {k: [] for k in same}
     n = 0
     for trial in range(args.trials):
         obs = observation(args.size, args.channels, 1000 + trial)
         for sel in ("greedy", "sample"):
-            acts = {}
+            acts, maps = {}, {}
             for name, pol in policies.items():
                 pol.selection = sel
                 pol.generator = torch.Generator().manual_seed(trial)
-                with torch.inference_mode():
-                    p = pol.plan(*obs)
+                pol.keep_maps = True
+                p = pol.plan(*obs)
                 acts[name] = (tuple(p["grasp_cell"].tolist()), tuple(p["place_cell"].tolist()))
+                maps[name] = (p["grasp_logits"], p["place_logits"])
             n += 1
             for k in same:
                 same[k] += acts[k] == acts["dense fp32"]
+                for m, ref in zip(maps[k], maps["dense fp32"]):
+                    ok = torch.isfinite(ref)
+                    err[k].append(float((torch.sigmoid(m[ok]) - torch.sigmoid(ref[ok])).abs().max()))
     for k, v in same.items():
-        print(f"{k}: same action as dense in {v}/{n} (observation, selection) cases")
+        if not n:
+            break
+        print(f"{k}: same action as dense in {v}/{n} (observation, selection) cases; "
+              f"max |sigmoid map - dense| {max(err[k]):.2e}")
+    print(f"load average at the end: {os.getloadavg()}")
+    if args.png:
+        from torchrl_pp.pictures import inference_picture, save_png
+        pol = policies["fast fp32"]
+        pol.keep_maps, pol.num_proposals = True, min(80, args.proposals)  # Fig. 6 shows N=80
+        print("picture:", save_png(args.png, inference_picture(pol.plan(*imgs), *imgs, policy=pol)))
 
 
 if __name__ == "__main__":

@@ -30,11 +30,12 @@ from .cell import WALL_HEIGHT
 from .gripper import FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH, OPENINGS, PALM_HALF
 
 __all__ = ["oracle_action", "OraclePolicy", "jaws_inside", "ORACLE_GRASP_POSE", "ORACLE_GRASP_PRIMITIVE",
-           "ORACLE_PLACE_POSE"]
+           "ORACLE_PLACE_POSE", "ORACLE_FORCED"]
 
 ORACLE_GRASP_POSE = "oracle_grasp_pose"
 ORACLE_GRASP_PRIMITIVE = "oracle_grasp_primitive"
 ORACLE_PLACE_POSE = "oracle_place_pose"
+ORACLE_FORCED = "oracle_forced"  # (1,) bool: the oracle found no clear grasp and tries a blocked one
 
 MAX_REACH = OPENINGS[-1] / 2 + FINGER_THICKNESS + 0.002  # m: jaw reach from the TCP
 CLEARANCE = 0.004  # m: free space wanted on each side of the object inside the opening
@@ -64,15 +65,13 @@ def _wrap_half(theta: float) -> float:
     return (theta + math.pi / 2) % math.pi - math.pi / 2
 
 
-def _pad_clear(height, gx, gy, gth, opening, z_tip, *, margin=0.002, tol=0.003) -> bool:
-    """No height under the open pads' footprints (plus ``margin``) rises above the fingertips.
-
-    ``height`` is the grasp bin's heightmap ``(H, W)`` (invalid pixels 0 are ignored).
-    """
+def _pad_height(height, gx, gy, gth, opening, *, margin=0.002) -> float:
+    """Highest point of the heightmap ``(H, W)`` under the open pads' footprints (plus ``margin``)."""
     c, s = math.cos(gth), math.sin(gth)
     us = np.linspace(-margin, FINGER_THICKNESS + margin, 5)
     vs = np.linspace(-FINGER_WIDTH / 2 - margin, FINGER_WIDTH / 2 + margin, 7)
     H, W = height.shape
+    best = -1.0
     for sign in (-1.0, 1.0):
         u = sign * (opening / 2 + us)
         uu, vv = np.meshgrid(u, vs)
@@ -80,12 +79,37 @@ def _pad_clear(height, gx, gy, gth, opening, z_tip, *, margin=0.002, tol=0.003) 
         r, col = metric_to_pixel(px, py, size=H)
         r = np.clip(np.round(r).astype(int), 0, H - 1)
         col = np.clip(np.round(col).astype(int), 0, W - 1)
-        if float(height[r, col].max()) > z_tip + tol:
-            return False
-    return True
+        best = max(best, float(height[r, col].max()))
+    return best
+
+
+def _clear_z(height, gx, gy, gth, opening, gz, top, *, tol=0.003, min_contact=0.005):
+    """The grasp height, raised above whatever lies under the pads; ``None`` if that leaves too little contact."""
+    if height is None:
+        return gz
+    ph = _pad_height(height, gx, gy, gth, opening)
+    if ph <= gz + tol:
+        return gz
+    gz = ph + tol
+    return gz if gz <= top - min_contact else None
 
 
 def oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.random.Generator, height=None):
+    """The oracle action for the cell's current state (see :func:`_oracle_action`).
+
+    When no object passes the jaw-clearance test on the heightmap, the oracle still tries the
+    best remaining grasp (the fingers may meet a neighbour and stop on contact), as a robot
+    would, rather than doing nothing.
+    """
+    act = _oracle_action(cell, grasp_bin, place_bin, goal_objects, rng, height)
+    if act[3] < 0 and height is not None:
+        act = _oracle_action(cell, grasp_bin, place_bin, goal_objects, rng, None, covered_map=height, shuffle=True)
+        return (*act, act[3] >= 0)
+    return (*act, False)
+
+
+def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.random.Generator, height=None,
+                   covered_map=None, shuffle=False):
     """The oracle action for the cell's current state.
 
     Args:
@@ -96,8 +120,10 @@ def oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.ra
         height: the grasp bin's current heightmap ``(H, W)`` for the jaw clearance test.
 
     Returns:
-        ``(grasp_pose (4,), primitive, place_pose (4,), catalogue_id)`` as numpy/int; the
-        catalogue id is -1 (and the poses a harmless unsafe default) when nothing is graspable.
+        ``(grasp_pose (4,), primitive, place_pose (4,), catalogue_id, forced)`` as numpy/int/bool;
+        the catalogue id is -1 (and the poses a harmless unsafe default) when nothing is
+        graspable; ``forced`` is True when no grasp passed the jaw-clearance test and the
+        oracle tries a blocked one (random among the candidates).
     """
     objs = cell.objects_in(grasp_bin)
     poses = {id(o): cell.bin_pose(o, grasp_bin) for o in objs}
@@ -112,19 +138,20 @@ def oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.ra
     cands = []
     for o in objs:
         x, y, z, th, tilt = poses[id(o)]
-        if tilt > math.radians(20):
-            continue
         top = z + o.spec.height
-        covered = any(
-            p2 is not poses[id(o)] and p2[2] > z + 0.5 * o.spec.height
-            and math.hypot(p2[0] - x, p2[1] - y) < 0.8 * (o.spec.radius + o2.spec.radius)
-            for o2 in objs if o2 is not o for p2 in [poses[id(o2)]])
-        if covered:
+        cmap = height if height is not None else covered_map
+        if cmap is not None and _covered(o, grasp_bin, cmap):
             continue
         cands.append(((o.catalogue_id in wanted), top, o))
     cands.sort(key=lambda t: (not t[0], -t[1]))
+    if shuffle:
+        cands = [cands[i] for i in rng.permutation(len(cands))]
     for _, _, o in cands:
-        x, y, z, th, _ = poses[id(o)]
+        x, y, z, th, tilt = poses[id(o)]
+        if tilt > math.radians(20):  # toppled or flipped: a generic grasp on its world footprint
+            for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):
+                return act
+            continue
         c, s = math.cos(th), math.sin(th)
         grasps = list(o.spec.grasps)
         if o.spec.any_angle:
@@ -138,7 +165,62 @@ def oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.ra
                 act = _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height)
                 if act is not None:
                     return act
+        for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):  # fallback: any narrow direction
+            return act
     return np.array([0.0, 0.0, 0.3, 0.0], np.float32), 0, np.array([0.0, 0.0, 0.3, 0.0], np.float32), -1
+
+
+def _world_vertices(o, bin_index):
+    from .cell import BIN_CENTERS
+
+    pose = o.entity.get_pose()
+    R = pose.to_transformation_matrix()[:3, :3]
+    return o.spec.vertices @ R.T + np.asarray(pose.p) - np.asarray(BIN_CENTERS[bin_index])
+
+
+def _covered(o, bin_index, height, tol=0.005) -> bool:
+    """Whether the heightmap rises above the object's top inside its footprint (something lies on it)."""
+    v = _world_vertices(o, bin_index)
+    top = float(v[:, 2].max())
+    ctr = v[:, :2].mean(0)
+    pts = np.concatenate([ctr[None], ctr + 0.6 * (v[:, :2] - ctr)])
+    H, W = height.shape
+    r, c = metric_to_pixel(pts[:, 0], pts[:, 1], size=H)
+    r = np.clip(np.round(r).astype(int), 0, H - 1)
+    c = np.clip(np.round(c).astype(int), 0, W - 1)
+    return bool(height[r, c].max() > top + tol)
+
+
+def _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):
+    """Grasps of an object in any orientation from its true world vertices (narrowest directions first)."""
+    v = _world_vertices(o, grasp_bin)
+    xy, zmax = v[:, :2], float(v[:, 2].max())
+    h = zmax - float(v[:, 2].min())
+    cands = []
+    for a in np.linspace(-math.pi / 2, math.pi / 2, 18, endpoint=False):
+        d = np.array([math.cos(a), math.sin(a)])
+        n = np.array([-d[1], d[0]])
+        sd, sn = xy @ d, xy @ n
+        w = float(sd.max() - sd.min())
+        ctr = 0.5 * (sd.max() + sd.min()) * d + 0.5 * (sn.max() + sn.min()) * n
+        cands.append((w, float(a), ctr))
+    cands.sort(key=lambda t: t[0])
+    for w, a, ctr in cands[:6]:
+        for opening in [q for q in OPENINGS if q >= w + 2 * CLEARANCE]:
+            gz = zmax - min(0.012, 0.5 * h)
+            gx, gy = float(ctr[0]), float(ctr[1])
+            if not jaws_inside(gx, gy, a, opening, z=gz, margin=0.002):
+                continue
+            gz = _clear_z(height, gx, gy, a, opening, gz, zmax)
+            if gz is None:
+                continue
+            tx, ty, _ = cell._free_spot(place_bin, o.spec, rng, cell._placed_circles(place_bin))
+            lim = BIN_HALF_SIZE - MAX_REACH
+            tx, ty = float(np.clip(tx, -lim, lim)), float(np.clip(ty, -lim, lim))
+            pz = max(gz - float(v[:, 2].min()) - 0.003, 0.0)
+            yield (np.array([gx, gy, gz, a], np.float32), OPENINGS.index(opening),
+                   np.array([tx, ty, pz, a], np.float32), o.catalogue_id)
+            return
 
 
 def _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height):
@@ -151,7 +233,8 @@ def _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, heigh
     gz = z + h_obj - depth
     if not jaws_inside(gx, gy, gth, opening, z=gz, margin=0.002):
         return None
-    if height is not None and not _pad_clear(height, gx, gy, gth, opening, gz):
+    gz = _clear_z(height, gx, gy, gth, opening, gz, z + h_obj)
+    if gz is None:
         return None
     dz = gz - z  # TCP above the object's bottom
     target = None

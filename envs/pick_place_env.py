@@ -18,7 +18,8 @@ from .goals import Goal, GoalDatabase, GoalObject, load_layout
 from .gripper import OPENINGS
 from .metrics import TOPPLE_TILT, is_toppled, placement_error
 from .objects import make_object_set
-from .oracle import ORACLE_GRASP_POSE, ORACLE_GRASP_PRIMITIVE, ORACLE_PLACE_POSE, jaws_inside, oracle_action
+from .oracle import (ORACLE_FORCED, ORACLE_GRASP_POSE, ORACLE_GRASP_PRIMITIVE, ORACLE_PLACE_POSE, jaws_inside,
+                     oracle_action)
 
 __all__ = ["PickPlaceEnv", "GOAL_MODES", "OBJECTS_PUT_BACK", "GRASP_BIN"]
 
@@ -63,7 +64,8 @@ class PickPlaceEnv(EnvBase):
 
     Extra observation keys: ``oracle_grasp_pose``, ``oracle_grasp_primitive``, ``oracle_place_pose``
     (the ground-truth oracle's action for the current state, used by
-    :class:`~torchrl_pp.envs.oracle.OraclePolicy`), ``objects_put_back``, ``grasp_bin``.
+    :class:`~torchrl_pp.envs.oracle.OraclePolicy`), ``oracle_forced`` (no clear grasp: the oracle
+    tries a blocked one), ``objects_put_back``, ``grasp_bin``.
 
     Args:
         object_set: ``"primitives"``, ``"screws"``, ``"unknown"`` or a folder of meshes.
@@ -113,7 +115,7 @@ class PickPlaceEnv(EnvBase):
         """Set options for the next reset (callable through ``SerialEnv``/``ParallelEnv`` workers).
 
         Args:
-            object_set: a set name or mesh folder.
+            object_set: a set name, a mesh folder or a list of :class:`~torchrl_pp.envs.objects.ObjectSpec`.
             num_objects: an int or ``(low, high)`` inclusive range.
             goal_mode: one of :data:`GOAL_MODES`.
             layouts: layouts for ``goal_mode="layout"`` (lists of GoalObject/tuples or file paths).
@@ -134,8 +136,8 @@ class PickPlaceEnv(EnvBase):
         cfg = self._config
         if "object_set" in cfg:
             cat = make_object_set(cfg.pop("object_set"))
-            if getattr(self, "catalogue", None) is not None and len(cat) > len(self.catalogue) and hasattr(self, "cell"):
-                pass
+            if not cat:
+                raise ValueError("the object set is empty")
             self.catalogue = cat
             self.names = {o.name: i for i, o in enumerate(cat)}
             if hasattr(self, "cell"):
@@ -190,6 +192,7 @@ class PickPlaceEnv(EnvBase):
             ORACLE_GRASP_POSE: Unbounded((4,), dtype=f32),
             ORACLE_GRASP_PRIMITIVE: Unbounded((), dtype=torch.int64),
             ORACLE_PLACE_POSE: Unbounded((4,), dtype=f32),
+            ORACLE_FORCED: Categorical(2, (1,), dtype=torch.bool),
             OBJECTS_PUT_BACK: Unbounded((), dtype=torch.int64),
             GRASP_BIN: Unbounded((), dtype=torch.int64),
         }
@@ -280,7 +283,7 @@ class PickPlaceEnv(EnvBase):
                              height=self._images[self.grasp_bin][0])
 
     def oracle(self):
-        """The ground-truth oracle action for the current state: ``(grasp_pose, primitive, place_pose, object_id)``."""
+        """The ground-truth oracle action for the current state: ``(grasp_pose, primitive, place_pose, object_id, forced)``."""
         return self._oracle
 
     # ------------------------------------------------------------------ step
@@ -374,7 +377,7 @@ class PickPlaceEnv(EnvBase):
         return diag
 
     def _observation(self, *, result, diag, reset) -> TensorDictBase:
-        gpose, gprim, ppose, _ = self._oracle
+        gpose, gprim, ppose, _, forced = self._oracle
         d = diag or dict(safe=True, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
         t = torch.from_numpy
         td = TensorDict({
@@ -395,6 +398,7 @@ class PickPlaceEnv(EnvBase):
             ORACLE_GRASP_POSE: t(np.asarray(gpose, np.float32)),
             ORACLE_GRASP_PRIMITIVE: torch.tensor(int(gprim), dtype=torch.int64),
             ORACLE_PLACE_POSE: t(np.asarray(ppose, np.float32)),
+            ORACLE_FORCED: torch.tensor([bool(forced)]),
             OBJECTS_PUT_BACK: torch.tensor(self.cell.put_back_count, dtype=torch.int64),
             GRASP_BIN: torch.tensor(self.grasp_bin, dtype=torch.int64),
         }, batch_size=[], device=self.device)

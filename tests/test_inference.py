@@ -259,7 +259,7 @@ def test_pictures(tmp_path):
         r, c = geo.pose_to_cell(torch.cat([pose, angles[a:a + 1]]), stride=1).round().long().tolist()
         logits[a, r, c] = 10.0
     heat = rotation_averaged_map(logits, angles, stride=1)
-    r, c = divmod(int(heat.argmax()), 110)
+    r, c = divmod(int(torch.nan_to_num(heat, -1.0).argmax()), 110)
     x, y = geo.pixel_to_metric(torch.tensor(float(r)), torch.tensor(float(c)))
     assert math.hypot(float(x) - 0.02, float(y) + 0.03) < 2 * geo.PIXEL_SIZE
 

@@ -42,6 +42,7 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Sequence
 
@@ -389,15 +390,34 @@ class PickPlacePolicy(TensorDictModuleBase):
 
     # -- one observation -----------------------------------------------------------------------
 
+    @contextlib.contextmanager
+    def _eval(self):
+        """Eval mode and inference mode for one call; the nets' training flags are restored."""
+        nets = (self.nets.grasp, self.nets.place, self.nets.merge)
+        flags = [m.training for m in nets]
+        try:
+            for m in nets:
+                m.eval()
+            with torch.inference_mode():
+                yield
+        finally:
+            for m, t in zip(nets, flags):
+                m.train(t)
+
     def plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
         """Plan one action from unbatched ``(C, H, W)`` images; returns a dict of tensors.
 
         Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
         ``xi_p``, ``xi``, ``score`` (1,), ``grasp_cell`` (a, p, r, c), ``place_cell``
-        (a, r, c); with ``keep_maps`` also ``grasp_logits`` (A, P, h, w), ``place_logits``
-        (A, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) / ``place_proposals``
-        (n, 3) cells, their poses, and ``merge_logits`` (n_g, n_p).
+        (a, r, c); with ``keep_maps`` also ``angles``, ``grasp_logits`` (A, P, h, w),
+        ``place_logits`` (A, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) /
+        ``place_proposals`` (n, 3) cells, their ``*_proposal_poses`` (n, 3) and
+        ``merge_logits`` (n_g, n_p). Runs in eval and inference mode.
         """
+        with self._eval():
+            return self._plan(grasp_image, place_image, goal_image)
+
+    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
         if self.exploration not in EXPLORATIONS:
@@ -513,15 +533,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         g, p, o = tensordict.get(gk), tensordict.get(pk), tensordict.get(ok)
         lead = tensordict.batch_size
         flat = [t.reshape(-1, *t.shape[-3:]) for t in (g, p, o)]
-        was_training = [m.training for m in (self.nets.grasp, self.nets.place, self.nets.merge)]
-        try:
-            for m in (self.nets.grasp, self.nets.place, self.nets.merge):
-                m.eval()
-            with torch.inference_mode():
-                plans = [self.plan(flat[0][b], flat[1][b], flat[2][b]) for b in range(flat[0].shape[0])]
-        finally:
-            for m, t in zip((self.nets.grasp, self.nets.place, self.nets.merge), was_training):
-                m.train(t)
+        plans = [self.plan(flat[0][b], flat[1][b], flat[2][b]) for b in range(flat[0].shape[0])]
         self.last = plans if self.keep_maps else None
 
         def stack(name, tail):

@@ -5,7 +5,7 @@ TensorBoard ``add_image(..., dataformats="HWC")`` take); :func:`save_png` writes
 
 * :func:`rotation_averaged_map`: a ``psi`` or ``xi_p`` map (one per rotation, in the
   rotated frames) resampled into the bin image's pixels and averaged over rotations, as
-  the paper's Fig. 6 does (max over primitives for ``psi``); unsafe cells count as 0.
+  the paper's Fig. 6 does (max over primitives for ``psi``), over safe cells only.
 * :func:`heatmap_picture`: that map as a blue-to-red heatmap over the depth image, with the
   sampled proposals as white dots.
 * :func:`draw_gripper`: the jaws of a pose as two short lines at ``theta``.
@@ -51,9 +51,9 @@ def rotation_averaged_map(logits: torch.Tensor, angles: torch.Tensor, *, stride:
         size: image side in pixels.
 
     Returns:
-        ``(size, size)`` float map in ``[0, 1]``: pixel ``(r, c)`` is the mean over
-        rotations of the map value at the cell whose window is centred there (bilinear,
-        0 outside the map).
+        ``(size, size)`` float map in ``[0, 1]``: pixel ``(r, c)`` is the mean, over the
+        rotations in which it is a safe cell, of the map value at the cell whose window is
+        centred there (bilinear); NaN where no rotation has a safe cell.
 
     Examples:
         >>> import torch
@@ -61,21 +61,25 @@ def rotation_averaged_map(logits: torch.Tensor, angles: torch.Tensor, *, stride:
         >>> m.shape, round(float(m[55, 55]), 3)
         (torch.Size([110, 110]), 0.5)
     """
-    p = torch.sigmoid(logits.float())
-    if p.dim() == 4:
-        p = p.amax(1)
+    lg = logits.float().amax(1) if logits.dim() == 4 else logits.float()  # best primitive
+    p = torch.sigmoid(lg)
+    valid = (lg > -math.inf).float()
     A, h, w = p.shape
     r, c = torch.meshgrid(torch.arange(size).float(), torch.arange(size).float(), indexing="ij")
     x, y = geo.pixel_to_metric(r, c, size=size, pixel_size=pixel_size)
-    out = torch.zeros(size, size)
+    num, den = torch.zeros(size, size), torch.zeros(size, size)
     for a in range(A):
         pose = torch.stack([x, y, angles[a].expand_as(x)], -1)
         cell = geo.pose_to_cell(pose, stride=stride, window=window, size=size, pixel_size=pixel_size)
         # grid_sample's align_corners=True: -1/+1 are the first/last cell centres
-        grid = torch.stack([cell[..., 1] / (w - 1) * 2 - 1, cell[..., 0] / (h - 1) * 2 - 1], -1)
-        out += F.grid_sample(p[a][None, None], grid[None], mode="bilinear", padding_mode="zeros",
-                             align_corners=True)[0, 0]
-    return out / A
+        grid = torch.stack([cell[..., 1] / (w - 1) * 2 - 1, cell[..., 0] / (h - 1) * 2 - 1], -1)[None]
+        both = torch.stack([p[a] * valid[a], valid[a]])[:, None]
+        s = F.grid_sample(both, grid.expand(2, -1, -1, -1), mode="bilinear", padding_mode="zeros",
+                          align_corners=True)[:, 0]
+        num += s[0]
+        den += s[1]
+    # mean over the rotations in which the pixel is a safe cell; NaN where it never is
+    return torch.where(den > 1e-3, num / den.clamp_min(1e-3), torch.full_like(num, math.nan))
 
 
 def depth_to_rgb(image: torch.Tensor, *, max_height: float | None = None) -> np.ndarray:
@@ -118,10 +122,14 @@ def heatmap_picture(image: torch.Tensor, heat: torch.Tensor, *, proposals: torch
     """
     size = image.shape[-1]
     h = heat.detach().float().cpu().numpy()
-    if normalize:
-        h = (h - h.min()) / max(h.max() - h.min(), 1e-9)
+    ok = np.isfinite(h)
+    h = np.where(ok, h, 0.0)
+    if normalize and ok.any():
+        lo, hi = h[ok].min(), h[ok].max()
+        h = (h - lo) / max(hi - lo, 1e-9)
     base = depth_to_rgb(image).astype(np.float32)
-    pic = (1 - alpha) * base + alpha * _colormap(h).astype(np.float32)
+    a = np.where(ok, alpha, 0.0)[..., None]  # no overlay where no cell is safe
+    pic = (1 - a) * base + a * _colormap(h).astype(np.float32)
     pic = cv2.resize(pic.astype(np.uint8), (size * scale, size * scale), interpolation=cv2.INTER_NEAREST)
     if proposals is not None:
         for p in proposals.tolist():
