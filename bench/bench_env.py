@@ -51,6 +51,25 @@ def throughput_parallel(actions: int, objects: int, seed: int, workers: int = 2)
     return workers * actions / dt
 
 
+def _throughput_worker(args):
+    torch.set_num_threads(1)
+    actions, objects, seed, start = args
+    start.wait()  # both processes start measuring together
+    return throughput(actions, objects, seed)
+
+
+def throughput_two_processes(actions: int, objects: int, seed: int) -> float:
+    """Two independent processes (spawned), each with its own env; returns their summed actions/s."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Manager() as m:
+        start = m.Barrier(2)
+        with ctx.Pool(2) as pool:
+            rates = pool.map(_throughput_worker, [(actions, objects, seed + k, start) for k in range(2)])
+    return float(sum(rates))
+
+
 def placement_errors(n: int, seed: int, noise: bool):
     rows = []
     for spec in make_object_set("primitives"):
@@ -95,7 +114,9 @@ def main(argv=None):
     if a.actions > 0:
         print(f"oracle actions/s, one process:  {throughput(a.actions, a.objects, a.seed):6.1f}")
         if not a.no_parallel:
-            print(f"oracle actions/s, two processes (ParallelEnv): {throughput_parallel(a.actions, a.objects, a.seed):6.1f}")
+            print(f"oracle actions/s, two independent processes (sum): "
+                  f"{throughput_two_processes(a.actions, a.objects, a.seed):6.1f}")
+            print(f"oracle actions/s, ParallelEnv with 2 workers: {throughput_parallel(a.actions, a.objects, a.seed):6.1f}")
     if a.placements > 0:
         print(f"\nisolated placements ({a.placements} per primitive): error vs goal, median / p90")
         print(f"{'object':18s} {'n':>4s} {'grasp':>6s} {'mm med':>7s} {'mm p90':>7s} {'deg med':>8s} {'deg p90':>8s} topple")

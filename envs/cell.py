@@ -84,6 +84,9 @@ class Cell:
         self.timestep = timestep
         self.scene = None
         self.put_back_count = 0
+        # Static fixtures rebuilt with the scene (e.g. :class:`~torchrl_pp.envs.peg_board.PegBoard`):
+        # objects with ``build(cell) -> list[sapien.Entity]``.
+        self.fixtures: list = []
 
     # ---------------------------------------------------------------- building
     def build(self, *, seed: int = 0):
@@ -111,6 +114,8 @@ class Cell:
             b.set_initial_pose(sapien.Pose(list(c)))
             self.walls.append(b.build_static(name=f"bin{i}"))
         self.static_entities = set(self.walls)
+        for fixture in self.fixtures:
+            self.static_entities |= set(fixture.build(self))
         self.cameras = [TopDownCamera(self.scene, center=c, name=f"cam{i}", rgb=self.rgb) for i, c in enumerate(BIN_CENTERS)]
         self.gripper = ParallelGripper(self.scene, park=(0.0, 0.55, 0.35))
         self.objects: list[SimObject] = []
@@ -184,6 +189,10 @@ class Cell:
             bin_index = self.which_bin(obj)
         c = BIN_CENTERS[max(bin_index, 0)]
         yaw, tilt = _yaw_tilt(p.q)
+        if obj.spec.roll_x:  # heading and elevation of the symmetry axis (roll about it is free)
+            w, qx, qy, qz = p.q
+            ax = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + w * qz), 2 * (qx * qz - w * qy))
+            yaw, tilt = math.atan2(ax[1], ax[0]), math.asin(min(1.0, abs(ax[2])))
         return (float(p.p[0] - c[0]), float(p.p[1] - c[1]), float(p.p[2] - c[2]), yaw, tilt)
 
     def which_bin(self, obj: SimObject, margin: float = 0.0) -> int:

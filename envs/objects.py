@@ -44,12 +44,14 @@ MESH_SUFFIXES = (".obj", ".stl", ".glb", ".gltf", ".ply")
 
 @dataclass(frozen=True)
 class GraspCandidate:
-    """An oracle grasp in the object frame: centre ``(x, y)`` (m), closing-axis angle (rad), width (m)."""
+    """An oracle grasp in the object frame: centre ``(x, y)`` (m), closing-axis angle (rad), width (m),
+    and optionally the TCP height ``z`` in the object frame (default: 12 mm below the top)."""
 
     x: float
     y: float
     angle: float
     width: float
+    z: float | None = None
 
 
 @dataclass
@@ -64,6 +66,8 @@ class ObjectSpec:
         density: kg/m^3 (wood ~600, steel 7800).
         color: RGBA in [0, 1] for rendering.
         any_angle: the object is round, so any closing angle works (cylinder, ring).
+        roll_x: the object is symmetric about its local x axis (a screw's shaft); rolling about it
+            is no topple, and its tilt is the x axis' elevation.
     """
 
     name: str
@@ -73,6 +77,7 @@ class ObjectSpec:
     density: float = 600.0
     color: tuple = (0.8, 0.6, 0.4, 1.0)
     any_angle: bool = False
+    roll_x: bool = False  # rotationally symmetric about its local x axis (a screw): tilt = x-axis elevation
 
     @property
     def vertices(self) -> np.ndarray:
@@ -221,8 +226,8 @@ def _screws() -> list:
     head = np.concatenate([np.c_[np.full(6, -head_t), hexring], np.c_[np.full(6, 0.0), hexring]])
     parts = _center([shaft, head])
     xc = float((shaft[:, 0].mean()) - (np.concatenate([shaft, head])[:, 0].max() + np.concatenate([shaft, head])[:, 0].min()) / 2)
-    spec = ObjectSpec("screw_m10x60", parts, 1, [GraspCandidate(xc, 0.0, math.pi / 2, 2 * shaft_r)],
-                      density=7800.0, color=(0.62, 0.64, 0.68, 1))
+    spec = ObjectSpec("screw_m10x60", parts, 1, [GraspCandidate(xc, 0.0, math.pi / 2, 2 * shaft_r, head_r - 0.001)],
+                      density=7800.0, color=(0.62, 0.64, 0.68, 1), roll_x=True)
     return [spec]
 
 

@@ -155,11 +155,11 @@ def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.r
         c, s = math.cos(th), math.sin(th)
         grasps = list(o.spec.grasps)
         if o.spec.any_angle:
-            grasps = [type(g)(g.x, g.y, g.angle + a, g.width) for g in grasps for a in np.linspace(0, math.pi, 6, endpoint=False)]
+            grasps = [type(g)(g.x, g.y, g.angle + a, g.width, g.z) for g in grasps for a in np.linspace(0, math.pi, 6, endpoint=False)]
         elif o.spec.symmetry > 1:  # the same grasp on the symmetric copies of the shape
             rots = [2 * math.pi * k / o.spec.symmetry for k in range(o.spec.symmetry)]
             grasps = [type(g)(math.cos(a) * g.x - math.sin(a) * g.y, math.sin(a) * g.x + math.cos(a) * g.y,
-                              g.angle + a, g.width) for g in grasps for a in rots]
+                              g.angle + a, g.width, g.z) for g in grasps for a in rots]
         for g in grasps:
             for opening in [w for w in OPENINGS if w >= g.width + 2 * CLEARANCE]:
                 act = _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height)
@@ -226,14 +226,22 @@ def _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):
 def _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height):
     """One oracle grasp candidate with its place; ``None`` when unsafe or blocked."""
     prim = OPENINGS.index(opening)
-    gx, gy = x + c * g.x - s * g.y, y + s * g.x + c * g.y
     gth = _wrap_half(th + g.angle)
     h_obj = o.spec.top_height(g.x, g.y)
     depth = min(0.012, max(h_obj - 0.004, 0.5 * h_obj))
-    gz = z + h_obj - depth
+    if g.z is None:  # a flat-resting object: the grasp point from its planar pose
+        gx, gy, gz = x + c * g.x - s * g.y, y + s * g.x + c * g.y, z + h_obj - depth
+    else:  # explicit height (a screw's shaft axis): the grasp point through the full pose (tilt, roll)
+        from .cell import BIN_CENTERS
+
+        pose = o.entity.get_pose()
+        R = pose.to_transformation_matrix()[:3, :3]
+        w = R @ np.array([g.x, g.y, g.z]) + np.asarray(pose.p) - np.asarray(BIN_CENTERS[cell.which_bin(o)])
+        gx, gy, gz = float(w[0]), float(w[1]), float(w[2])
     if not jaws_inside(gx, gy, gth, opening, z=gz, margin=0.002):
         return None
-    gz = _clear_z(height, gx, gy, gth, opening, gz, z + h_obj)
+    top = gz + 0.5 * g.width if g.z is not None else z + h_obj  # explicit z: a round shaft of that width
+    gz = _clear_z(height, gx, gy, gth, opening, gz, top)
     if gz is None:
         return None
     dz = gz - z  # TCP above the object's bottom

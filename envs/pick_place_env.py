@@ -111,7 +111,8 @@ class PickPlaceEnv(EnvBase):
         self._built = False
 
     # ------------------------------------------------------------------ configuration
-    def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None) -> None:
+    def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,
+                  spawn_ids=None) -> None:
         """Set options for the next reset (callable through ``SerialEnv``/``ParallelEnv`` workers).
 
         Args:
@@ -120,15 +121,17 @@ class PickPlaceEnv(EnvBase):
             goal_mode: one of :data:`GOAL_MODES`.
             layouts: layouts for ``goal_mode="layout"`` (lists of GoalObject/tuples or file paths).
             noise: bool or :class:`DepthNoise`.
+            spawn_ids: exactly these object types (catalogue indices or names) at every reset,
+                instead of ``num_objects`` uniform draws (evaluation scenes); ``()`` restores them.
         """
         if goal_mode is not None and goal_mode not in GOAL_MODES:
             raise ValueError(f"goal_mode must be one of {GOAL_MODES}, got {goal_mode!r}")
         if num_objects is not None:
             lo, hi = (num_objects, num_objects) if isinstance(num_objects, int) else tuple(num_objects)
-            if not (0 <= lo <= hi <= 40):
-                raise ValueError(f"num_objects must be within 0..40, got {num_objects!r}")
+            if not (0 <= lo <= hi <= 100):
+                raise ValueError(f"num_objects must be within 0..100, got {num_objects!r}")
         for k, v in dict(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts,
-                         noise=noise).items():
+                         noise=noise, spawn_ids=spawn_ids).items():
             if v is not None:
                 self._config[k] = v
 
@@ -156,6 +159,19 @@ class PickPlaceEnv(EnvBase):
             self.layouts = [self._resolve_layout(lay) for lay in (cfg.pop("layouts") or [])]
         if not hasattr(self, "layouts"):
             self.layouts = []
+        if "spawn_ids" in cfg:
+            ids = []
+            for i in cfg.pop("spawn_ids"):
+                if isinstance(i, str):
+                    if i not in self.names:
+                        raise ValueError(f"spawn_ids: {i!r} is not in the object set ({', '.join(self.names)})")
+                    i = self.names[i]
+                if not 0 <= int(i) < len(self.catalogue):
+                    raise ValueError(f"spawn_ids: index {i} out of range 0..{len(self.catalogue) - 1}")
+                ids.append(int(i))
+            self.spawn_ids = tuple(ids)
+        if not hasattr(self, "spawn_ids"):
+            self.spawn_ids = ()
         if self.goal_mode == "layout" and not self.layouts:
             raise ValueError("goal_mode='layout' needs layouts=[...]")
 
@@ -224,9 +240,12 @@ class PickPlaceEnv(EnvBase):
         self.cell.noise = self.noise
         self.cell.build(seed=self._seed)
         self.goal_db.clear()
-        lo, hi = self.num_objects
-        n = int(self.rng.integers(lo, hi + 1))
-        ids = self.rng.integers(0, len(self.catalogue), n) if n else []
+        if self.spawn_ids:
+            ids = list(self.spawn_ids)
+        else:
+            lo, hi = self.num_objects
+            n = int(self.rng.integers(lo, hi + 1))
+            ids = self.rng.integers(0, len(self.catalogue), n) if n else []
         self.grasp_bin, self.place_bin = 0, 1
         self.cell.spawn(self.grasp_bin, [int(i) for i in ids], self.rng)
         self.bin_episode = 0
@@ -271,6 +290,38 @@ class PickPlaceEnv(EnvBase):
             lay = [(o.catalogue_id, x, y, th)]
             img = self.cell.render_layout(self.place_bin, lay, rng=self.rng, keep_existing=True)
             self.goal = Goal(img, tuple(lay), "random")
+
+    def set_goal(self, layout) -> TensorDictBase:
+        """Demonstrate a new goal for the current place bin now (an instruction list's next step).
+
+        The goal holds until the next step, which chooses again by ``goal_mode``; call this
+        after every step to follow a sequence of goals.
+
+        Args:
+            layout: a list of :class:`~torchrl_pp.envs.goals.GoalObject` (or ``(name, x, y, theta)``)
+                in the place bin's frame, or a layout file.
+
+        Returns:
+            the observation entries that change (goal image and the oracle's action), to
+            ``update`` the current observation with.
+
+        Examples:
+            >>> # doctest: +SKIP
+            >>> td = env.reset()
+            >>> td.update(env.set_goal([("cube", 0.0, 0.02, 0.0)]))
+        """
+        lay = self._resolve_layout(layout)
+        img = self.cell.render_layout(self.place_bin, lay, rng=self.rng)
+        self.goal = Goal(img, tuple(lay), "layout")
+        self._oracle = self._compute_oracle()
+        gpose, gprim, ppose, _, forced = self._oracle
+        return TensorDict({
+            K.GOAL_IMAGE: torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32)),
+            ORACLE_GRASP_POSE: torch.from_numpy(np.asarray(gpose, np.float32)),
+            ORACLE_GRASP_PRIMITIVE: torch.tensor(int(gprim), dtype=torch.int64),
+            ORACLE_PLACE_POSE: torch.from_numpy(np.asarray(ppose, np.float32)),
+            ORACLE_FORCED: torch.tensor([bool(forced)]),
+        }, batch_size=[], device=self.device)
 
     def _unfilled_goal(self):
         """Goal objects that no object of their type occupies yet (within 1 cm)."""

@@ -3,6 +3,7 @@
 # collected 25,000 actions in 120 h; raise collect.total_actions on a bigger machine.
 run:
   name: paper
+  threads: 1                # learner; the collector process takes the other core
 curriculum:                 # single objects first, then growing clutter of all primitives
   - {until_actions: 1500, num_objects: 1}
   - {until_actions: 3000, num_objects: 3}
@@ -27,7 +28,7 @@ collect:
 train:
   batch_size: 64
   lr: 2.0e-4
-  updates_per_batch: 40
+  updates_per_batch: 25
   min_transitions: 200
   confident_after_updates: 3000
 eval:

@@ -83,3 +83,16 @@ def test_schedule_state_round_trips_through_state_dict():
 def test_stage_at():
     stages = [Stage(10, 1), Stage(30, 3), Stage(0, 6)]
     assert [stage_at(stages, a) for a in (0, 9, 10, 29, 30, 10_000)] == [0, 0, 1, 1, 2, 2]
+
+
+def test_bootstrap_mixes_given_and_random_grasps():
+    pol = RandomPickPlacePolicy(grasp_from=(("oracle", "grasp_pose"), ("oracle", "grasp_primitive")),
+                                grasp_from_share=0.5, seed=3)
+    obs = _obs((400,))
+    obs["oracle", "grasp_pose"] = torch.full((400, 4), 0.5)  # outside any bin: easy to tell apart
+    obs["oracle", "grasp_primitive"] = torch.full((400,), 3)
+    out = pol(obs)
+    given = (out[K.GRASP_POSE] == 0.5).all(-1)
+    assert 0.4 < given.float().mean() < 0.6
+    assert (out[K.GRASP_PRIMITIVE][given] == 3).all()
+    assert out[K.GRASP_POSE][~given][:, :2].abs().max() < geo.BIN_HALF_SIZE

@@ -39,6 +39,7 @@ class RunConfig:
     out_dir: str = _f("runs", "Folder that holds run folders.")
     seed: int = _f(0, "Seed of the env, the nets and every sampler.")
     threads: int = _f(0, "torch threads in the learner (0: torch's default).")
+    worker_threads: int = _f(1, "torch threads in each collector process (multi_sync, multi_async, ray).")
 
 
 @dataclass
@@ -69,6 +70,7 @@ class PolicyConfig:
 @dataclass
 class ExplorationConfig:
     bootstrap_grasp: str = _f("oracle", "Grasp policy before the model takes over: oracle or random.")
+    bootstrap_grasp_share: float = _f(0.5, "Share of bootstrap grasps from that policy; the rest are random (failures teach the Grasp NN).")
     bootstrap_actions: int = _f(300, "Actions with the bootstrap grasp policy and random places.")
     eps_start: float = _f(0.8, "epsilon of epsilon-sample at the end of the bootstrap.")
     eps_end: float = _f(0.1, "epsilon reached after eps_decay_actions.")

@@ -2,8 +2,8 @@
 
 The recipe states stages declaratively; :class:`CurriculumTransform` is a TorchRL env
 transform that counts the actions its env has made and, when a stage ends, calls the base
-env's ``configure(num_objects=..., object_set=...)``; the new stage applies at the next bin
-reset. Each collector worker holds its own transform, so no call has to cross processes:
+env's ``configure(num_objects=..., object_set=...)`` and marks that step truncated, so the
+collector resets the env into the new stage (the self-supervised env never ends by itself). Each collector worker holds its own transform, so no call has to cross processes:
 with W workers a worker's share of a stage boundary is ``until_actions / W``.
 """
 from __future__ import annotations
@@ -78,4 +78,8 @@ class CurriculumTransform(Transform):
         if new != self.current:
             self.current = new
             self._configure_env()
+            # end the episode here: the collector's reset then builds the new stage's scene
+            for key in ("truncated", "done"):
+                if key in next_tensordict.keys():
+                    next_tensordict.set(key, torch.ones_like(next_tensordict.get(key)))
         return next_tensordict

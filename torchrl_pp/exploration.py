@@ -33,6 +33,9 @@ class RandomPickPlacePolicy(TensorDictModuleBase):
         grasp_from: optional keys ``(pose_key, primitive_key)`` of a grasp proposed by
             another policy (e.g. the env's oracle grasp); when present in the input they
             replace the random grasp, which gives the paper's "given grasping policy".
+        grasp_from_share: share of actions that take the ``grasp_from`` grasp; the others
+            grasp at random. Below 1, the data holds failed grasps too, without which the
+            Grasp NN cannot learn where grasps fail.
         seed: seed of the module's own generator.
         info_keys: diagnostic keys the model policy writes (``psi``, ...): written here as
             NaN, so a collector sees the same keys from the first action to the last.
@@ -46,10 +49,11 @@ class RandomPickPlacePolicy(TensorDictModuleBase):
         torch.Size([4])
     """
 
-    def __init__(self, *, primitives: int = 4, margin: float = 0.045, grasp_from=None, seed: int = 0,
-                 info_keys=()):
+    def __init__(self, *, primitives: int = 4, margin: float = 0.045, grasp_from=None, grasp_from_share: float = 1.0,
+                 seed: int = 0, info_keys=()):
         super().__init__()
         self.primitives, self.margin, self.grasp_from = primitives, margin, grasp_from
+        self.grasp_from_share = float(grasp_from_share)
         self.info_keys = tuple(info_keys)
         self.in_keys = [K.GRASP_IMAGE, K.PLACE_IMAGE] + (list(grasp_from) if grasp_from else [])
         self.out_keys = [K.GRASP_POSE, K.GRASP_PRIMITIVE, K.PLACE_POSE] + list(self.info_keys)
@@ -70,8 +74,9 @@ class RandomPickPlacePolicy(TensorDictModuleBase):
         grasp = torch.stack([g[:, 0], g[:, 1], gz, g[:, 2]], -1)
         prim = torch.randint(self.primitives, (n,), generator=self.generator)
         if self.grasp_from and self.grasp_from[0] in flat.keys(include_nested=True):
-            grasp = flat[self.grasp_from[0]].float()
-            prim = flat[self.grasp_from[1]].long().reshape(n)
+            given = torch.rand(n, generator=self.generator) < self.grasp_from_share
+            grasp = torch.where(given[:, None], flat[self.grasp_from[0]].float(), grasp)
+            prim = torch.where(given, flat[self.grasp_from[1]].long().reshape(n), prim)
         flat.set(K.GRASP_POSE, grasp)
         flat.set(K.GRASP_PRIMITIVE, prim)
         flat.set(K.PLACE_POSE, torch.stack([p[:, 0], p[:, 1], pz, p[:, 2]], -1))

@@ -189,11 +189,12 @@ def patch_median_height(images: torch.Tensor, poses: torch.Tensor, *, radius: fl
                         pixel_size: float = PIXEL_SIZE) -> torch.Tensor:
     """Median of channel 0 within ``radius`` metres of each pose's (x, y); ``(B,)``.
 
-    Invalid (zero) pixels are ignored unless the whole patch is invalid.
+    Invalid pixels (exactly 0, as the depth noise model writes them) are ignored unless the
+    whole patch is invalid; noisy floor pixels may read slightly below 0 and do count.
     """
     n = max(1, int(round(2 * radius / pixel_size)))
     win = crop_windows(images[:, :1], poses, size=n, pixel_size=pixel_size, mode="nearest").flatten(1)
-    valid = win > 0
+    valid = win != 0
     filled = torch.where(valid, win, torch.full_like(win, float("nan")))
     med = torch.nanmedian(filled, dim=1).values
     return torch.where(valid.any(1), med, torch.zeros_like(med))

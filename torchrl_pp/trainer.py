@@ -63,9 +63,12 @@ def net_config(cfg: RecipeConfig) -> NetConfig:
 # --- environment ----------------------------------------------------------------------------------
 
 
-def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float = 1.0):
+def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float = 1.0, threads: int = 0):
     """One SAPIEN env with the recipe's curriculum; module-level so worker processes can pickle it."""
     from torchrl.envs import TransformedEnv
+
+    if threads:  # in a collector process: the policy's inference shares the cores with the learner
+        torch.set_num_threads(threads)
 
     from torchrl_pp.envs import PickPlaceEnv
 
@@ -90,7 +93,8 @@ def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
     if backend == "sync":
         env = make_env(cfg_dict, seed=seed, start_actions=start_actions)
         return Collector(env, policy, frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False)
-    fns = [functools.partial(make_env, cfg_dict, seed=seed + 1000 * i, start_actions=start_actions, share=1 / workers)
+    fns = [functools.partial(make_env, cfg_dict, seed=seed + 1000 * i, start_actions=start_actions, share=1 / workers,
+                             threads=cfg.run.worker_threads)
            for i in range(workers)]
     if backend in ("multi_sync", "multi_async"):
         # Policy weights travel to the workers as shared-memory tensors; passing them as file
@@ -211,6 +215,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
         raise UserError(f"unknown exploration.bootstrap_grasp '{cfg.exploration.bootstrap_grasp}'.", "use oracle or random")
     bootstrap = RandomPickPlacePolicy(primitives=cfg.policy.primitives, grasp_from=grasp_from, seed=cfg.run.seed,
+                                      grasp_from_share=cfg.exploration.bootstrap_grasp_share,
                                       info_keys=model_policy.info_keys)
     policy = PickPlaceExploration(model_policy, bootstrap, bootstrap_actions=cfg.exploration.bootstrap_actions,
                                   eps_start=cfg.exploration.eps_start, eps_end=cfg.exploration.eps_end,

@@ -1,0 +1,18 @@
+"""The curriculum transform switches a real env to the next stage's object count."""
+import pytest
+
+pytest.importorskip("sapien")
+
+from torchrl.envs import TransformedEnv  # noqa: E402
+
+from torchrl_pp.curriculum import CurriculumTransform, Stage  # noqa: E402
+from torchrl_pp.envs import OraclePolicy, PickPlaceEnv  # noqa: E402
+
+
+def test_stage_boundary_resets_into_the_next_stage():
+    env = TransformedEnv(PickPlaceEnv(num_objects=1, noise=False, seed=0),
+                         CurriculumTransform([Stage(3, 1), Stage(0, 4)]))
+    td = env.rollout(5, OraclePolicy(), break_when_any_done=False)
+    truncated = td["next", "truncated"].reshape(-1).tolist()
+    assert truncated == [False, False, True, False, False]  # the 3rd action ends stage 0
+    assert len(env.base_env.object_poses()) == 4  # the reset built the 4-object scene
