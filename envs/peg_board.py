@@ -53,9 +53,9 @@ __all__ = ["PegBoard", "Hole", "HOLE_OBJECTS", "HOLE_CENTERS", "convex_differenc
 # paper's shape -> our primitive
 HOLE_OBJECTS = {"square": "cube", "circle": "cylinder", "triangle": "triangular_prism", "oval": "oval", "cross": "cross"}
 # bin-frame hole centres (m): two rows, inside the gripper's reach for every opening
-HOLE_CENTERS = {"square": (-0.056, 0.030), "circle": (0.0, 0.030), "triangle": (0.056, 0.030),
-                "oval": (-0.028, -0.032), "cross": (0.028, -0.032)}
-CELL_HALF = 0.0275  # half side of each hole's square cell (m)
+HOLE_CENTERS = {"square": (-0.060, 0.032), "circle": (0.0, 0.032), "triangle": (0.060, 0.032),
+                "oval": (-0.030, -0.032), "cross": (0.030, -0.032)}
+CELL_HALF = 0.029  # half side of each hole's square cell (m)
 
 
 @dataclass

@@ -52,23 +52,28 @@ fi
 VPY="$VENV/bin/python"
 
 # 3. python packages -----------------------------------------------------------------------
-STAMP="$VENV/.torchrl_pp_installed"
+EXTRAS=""; [ "$JOB" = test ] && EXTRAS="[test]"   # the test job adds pytest, trimesh and Ray
+STAMP="$VENV/.torchrl_pp_installed${EXTRAS:+_test}"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
-  say "installing torch (CPU wheel), then torchrl-pp with its dependencies"
+  say "installing torch (CPU wheel), then torchrl-pp${EXTRAS} with its dependencies"
   "$VPY" -m pip install -q --upgrade pip
   # A bare `torch` requirement may pull a multi-GB CUDA build: pin the CPU wheel first.
   # Set TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu where PyPI serves CUDA builds.
   "$VPY" -m pip install -q "torch==2.13.0" ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"}
-  "$VPY" -m pip install -q -e ".[test]"
+  "$VPY" -m pip install -q -e ".${EXTRAS}"
   # 4. sapien depends on opencv-python, which ships the same cv2 module as the headless
-  # build: reinstalling the headless wheel last makes it the one that owns cv2.
+  # build: remove it, then reinstall the headless wheel so that it owns every cv2 file.
   "$VPY" -m pip uninstall -q -y opencv-python >/dev/null 2>&1 || true
   "$VPY" -m pip install -q --force-reinstall --no-deps opencv-python-headless
   touch "$STAMP"
 else
   say "python packages already installed in $VENV"
 fi
-"$VPY" -c "import cv2, torchrl_pp; assert not hasattr(cv2, 'imshow') or True" >/dev/null
+if "$VPY" -m pip show -q opencv-python >/dev/null 2>&1; then
+  say "warning: opencv-python (with GUI) is installed next to the headless build"
+fi
+"$VPY" -c "import cv2, torchrl_pp; cv2.imencode('.png', __import__('numpy').zeros((2, 2), 'uint8'))" \
+  || { echo "bootstrap.sh: the installed packages do not import; rerun with a fresh $VENV" >&2; exit 1; }
 
 case "$JOB" in
   setup) say "setup done; activate with: source $VENV/bin/activate" ;;

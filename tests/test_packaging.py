@@ -1,0 +1,26 @@
+"""A normal (non-editable) install maps envs/ to torchrl_pp.envs and ships the recipes; no top-level `envs`."""
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_wheel_layout(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    wheel = next(tmp_path.glob("torchrl_pp-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "torchrl_pp/envs/pick_place_env.py" in names
+    assert "torchrl_pp/recipes/quickstart.yaml" in names
+    tops = {n.split("/")[0] for n in names}
+    assert tops <= {"torchrl_pp"} | {t for t in tops if t.endswith(".dist-info")}, tops
+
+
+def test_import_torchrl_pp_does_not_import_sapien():
+    code = "import sys, torchrl_pp, torchrl_pp.nets, torchrl_pp.inference, torchrl_pp.loss, torchrl_pp.buffer; " \
+           "print('sapien' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "False", out.stderr
