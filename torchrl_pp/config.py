@@ -85,6 +85,7 @@ class CollectConfig:
     workers: int = _f(1, "Collector processes with a SAPIEN env each (1: in-process collector).")
     backend: str = _f("sync", "Collector: sync, multi_sync, multi_async, or ray.")
     buffer_size: int = _f(100000, "Transitions the replay buffer holds (memmapped in the run folder).")
+    max_restarts: int = _f(5, "Collector failures (dead worker, simulator error) tolerated before the run stops.")
     ray_address: str = _f("", "backend=ray: address of a running Ray cluster ('' starts or finds a local one).")
     ray_gpus_per_worker: float = _f(0.0, "backend=ray: GPUs each collector actor asks for.")
 

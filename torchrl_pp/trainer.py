@@ -32,6 +32,7 @@ import yaml
 from tensordict import TensorDict
 
 from torchrl_pp import keys as K
+from torchrl_pp.collection import RestartingCollector
 from torchrl_pp.config import RecipeConfig, config_from_dict, load_recipe
 from torchrl_pp.curriculum import CurriculumTransform, Stage
 from torchrl_pp.errors import UserError
@@ -246,7 +247,17 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     if done_before >= cfg.collect.total_actions:
         print(f"run {run_dir} already collected {done_before} actions (collect.total_actions={cfg.collect.total_actions})")
     else:
-        collector = make_collector(cfg, policy, start_actions=done_before, seed=cfg.run.seed + done_before)
+        def on_restart(err, count):
+            tqdm.write(f"collector failed ({type(err).__name__}: {str(err)[:200]}); restart {count}, "
+                       f"continuing from action {state.actions}")
+            if logger is not None:
+                logger.log_scalar("collector_restarts", float(count), step=state.actions)
+
+        # A new collector continues from the run's current count, with a fresh seed per restart.
+        collector = RestartingCollector(
+            lambda: make_collector(cfg, policy, start_actions=state.actions,
+                                   seed=cfg.run.seed + state.actions + 7919 * collector.restarts),
+            max_restarts=cfg.collect.max_restarts, on_restart=on_restart)
         recent = deque(maxlen=200)
         last_loss = float("nan")
         next_picture = (state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every

@@ -1,0 +1,161 @@
+"""Shared pieces of the evaluation suite: statistics, the compared systems, pictures, logging.
+
+Examples:
+    >>> stats([1.0, 2.0, 3.0])["mean"], round(stats([1.0, 2.0, 3.0])["sem"], 3)
+    (2.0, 0.577)
+    >>> stats([])["n"]
+    0
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchrl_pp import keys as K
+
+__all__ = ["stats", "fmt", "fmt_rate", "System", "make_systems", "act", "PictureRecorder", "log_results"]
+
+
+def stats(values) -> dict:
+    """``n``, ``mean``, ``sem`` (standard error, ddof 1) and ``median`` of the finite values."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return {"n": 0, "mean": float("nan"), "sem": float("nan"), "median": float("nan")}
+    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else float("nan")
+    return {"n": int(v.size), "mean": float(v.mean()), "sem": sem, "median": float(np.median(v))}
+
+
+def fmt(s: dict, unit: str = "", digits: int = 1) -> str:
+    """``mean ± sem unit (n=..)`` or ``–`` without values."""
+    if not s or not s.get("n"):
+        return "–"
+    sem = "" if not np.isfinite(s["sem"]) else f" ± {s['sem']:.{digits}f}"
+    return f"{s['mean']:.{digits}f}{sem}{unit} (n={s['n']})"
+
+
+def fmt_rate(s: dict) -> str:
+    """A rate's stats (values 0/1) as ``pct ± sem % (n=..)``."""
+    if not s or not s.get("n"):
+        return "–"
+    sem = "" if not np.isfinite(s["sem"]) else f" ± {100 * s['sem']:.0f}"
+    return f"{100 * s['mean']:.0f}{sem} % (n={s['n']})"
+
+
+@dataclass
+class System:
+    """A compared system: its name and TorchRL policy (``keep_maps`` on for the model's pictures)."""
+
+    name: str
+    policy: object
+
+
+def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
+                 names=("default", "separated", "random", "oracle")) -> list:
+    """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
+
+    Args:
+        nets: the trained :class:`~torchrl_pp.nets.PickPlaceNets`.
+        rotations: rotations of the inference (the recipe's).
+        proposals: ``N`` of the default system.
+        seed: seed of the policies' generators.
+        baselines: include the baselines (else the default system only).
+        names: which systems, in order.
+
+    Examples:
+        >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
+        >>> [s.name for s in make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0)]
+        ['default', 'separated', 'random', 'oracle']
+    """
+    from torchrl_pp.envs import OraclePolicy
+    from torchrl_pp.exploration import RandomPickPlacePolicy
+    from torchrl_pp.inference import PickPlacePolicy
+
+    def model(n):
+        return PickPlacePolicy(nets, rotations=rotations, num_proposals=n, selection="greedy", keep_maps=True,
+                               generator=torch.Generator().manual_seed(seed))
+
+    make = {"default": lambda: model(proposals), "separated": lambda: model(1),
+            "random": lambda: RandomPickPlacePolicy(seed=seed), "oracle": OraclePolicy}
+    names = [n for n in names if baselines or n == "default"]
+    return [System(n, make[n]()) for n in names]
+
+
+def act(env, policy, td):
+    """One pick-and-place action: the policy on ``td``, then ``env.step``; returns the stepped td."""
+    with torch.no_grad():
+        td = policy(td)
+    return env.step(td)
+
+
+class PictureRecorder:
+    """Saves example heatmaps (:func:`~torchrl_pp.pictures.inference_picture`) and
+    before / goal / result triples of the first ``per_tag`` actions of each experiment.
+
+    Args:
+        out_dir: the report folder; pictures go to ``out_dir/pictures``.
+        per_tag: pictures per experiment tag.
+    """
+
+    def __init__(self, out_dir, *, per_tag: int = 1):
+        self.dir = Path(out_dir) / "pictures"
+        self.per_tag = int(per_tag)
+        self.count: dict = {}
+        self.files: list = []
+
+    def __call__(self, tag: str, policy, td) -> None:
+        """Record the stepped ``td`` of ``policy`` (only model policies give heatmaps)."""
+        k = self.count.get(tag, 0)
+        if not tag or k >= self.per_tag:
+            return
+        self.count[tag] = k + 1
+        from torchrl_pp.pictures import inference_picture, save_png
+        from torchrl_pp.trainer import before_goal_result
+
+        self.dir.mkdir(parents=True, exist_ok=True)
+        name = tag.replace("/", "_")
+        last = getattr(policy, "last", None)
+        if last:
+            imgs = [td[key].float() for key in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)]
+            self.files.append(save_png(self.dir / f"{name}_{k}_heatmaps.png", inference_picture(last[0], *imgs, policy=policy)))
+        strip = before_goal_result(td[K.PLACE_IMAGE], td[K.GOAL_IMAGE], td["next", K.RESULT_IMAGE])
+        self.files.append(save_png(self.dir / f"{name}_{k}_before_goal_result.png", strip))
+
+
+def _walk(prefix: str, obj, out: dict) -> None:
+    if isinstance(obj, dict):
+        if "n" in obj and "mean" in obj:
+            for k in ("mean", "sem", "n"):
+                out[f"{prefix}/{k}"] = obj[k]
+            return
+        for k, v in obj.items():
+            _walk(f"{prefix}/{k}" if prefix else str(k), v, out)
+    elif isinstance(obj, (bool, int, float, np.floating, np.integer)) and not isinstance(obj, bool):
+        out[prefix] = float(obj)
+
+
+def flatten_numbers(results: dict, prefix: str = "eval") -> dict:
+    """Every number of a results tree as ``{"eval/a/b/mean": value}``.
+
+    Examples:
+        >>> flatten_numbers({"sel": {"x": {"n": 2, "mean": 0.5, "sem": 0.1}}, "t": 3})
+        {'eval/sel/x/mean': 0.5, 'eval/sel/x/sem': 0.1, 'eval/sel/x/n': 2, 'eval/t': 3.0}
+    """
+    out: dict = {}
+    _walk(prefix, results, out)
+    return out
+
+
+def log_results(logger, results: dict, *, step: int = 0) -> int:
+    """Send every finite number of ``results`` to a TorchRL logger (``log_scalar``); returns the count."""
+    if logger is None:
+        return 0
+    n = 0
+    for name, v in flatten_numbers(results).items():
+        if v is not None and np.isfinite(v):
+            logger.log_scalar(name, float(v), step=step)
+            n += 1
+    return n

@@ -1,0 +1,83 @@
+"""Peg insertion (§IV-C, Table I): put a shape into its hole of a peg board.
+
+The place bin holds a :class:`~torchrl_pp.envs.peg_board.PegBoard` (holes for circle,
+triangle, square, oval and cross at ``clearance`` per side, 1 mm by default). The goal is
+demonstrated by setting the object in its hole (the env renders it and restores the bin);
+a try succeeds when, after one action, an object of that type rests inside that hole
+(:meth:`PegBoard.in_hole`: down on the bin floor, upright, centred within clearance + 2 mm).
+Isolation: only that object in the grasp bin; clutter: it among
+``CLUTTER_OBJECTS["primitives"] - 1`` others drawn at random. Each try is a fresh scene
+(seeded); every system sees the same scenes. The objects are always the ``primitives``.
+
+Examples:
+    >>> # doctest: +SKIP
+    >>> insertion_experiment([System("oracle", OraclePolicy())], tries=2, seed=10_000)["oracle/isolation"]["success"]["mean"]
+    1.0
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from torchrl_pp import keys as K
+
+from .common import act, stats
+from .placement import CLUTTER_OBJECTS
+
+__all__ = ["insertion_experiment"]
+
+
+def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation", "clutter"), noise=True,
+                         rgb: bool = False, clearance: float = 0.001, record=None, log=print) -> dict:
+    """Insertion success per system, setting and shape.
+
+    Args:
+        systems: :class:`~torchrl_pp.eval.common.System` s.
+        tries: tries per shape (the paper: 10).
+        seed: base seed (try ``k`` of shape ``j`` in setting ``s`` uses its own seed).
+        settings: ``"isolation"`` and/or ``"clutter"``.
+        noise, rgb: camera options.
+        clearance: hole clearance per side (m).
+
+    Returns:
+        ``{"system/setting": {"success": stats, "grasp_rate": stats, "per_shape": {shape: stats}}}``
+        plus ``"clearance_mm"``.
+    """
+    from torchrl_pp.envs import PickPlaceEnv
+    from torchrl_pp.envs.objects import make_object_set
+    from torchrl_pp.envs.peg_board import PegBoard
+
+    cat = make_object_set("primitives")
+    board = PegBoard(cat, clearance=clearance)
+    env = PickPlaceEnv(object_set=cat, goal_mode="layout", layouts=[board.goal_layout(board.holes[0].shape)],
+                       noise=noise, rgb=rgb, seed=seed)
+    env.cell.fixtures = [board]
+    names = [o.name for o in cat]
+    out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
+    for si, setting in enumerate(settings):
+        res = {s.name: {"all": [], "grasp": [], "shape": {h.shape: [] for h in board.holes}} for s in systems}
+        for hj, hole in enumerate(board.holes):
+            for k in range(tries):
+                t_seed = seed + 100_000 * si + 1000 * hj + k
+                rng = np.random.default_rng(t_seed)
+                ids = [names.index(hole.object_name)]
+                if setting == "clutter":
+                    ids += rng.integers(0, len(cat), CLUTTER_OBJECTS["primitives"] - 1).tolist()
+                env.configure(spawn_ids=ids, layouts=[board.goal_layout(hole.shape)])
+                for s in systems:
+                    env.set_seed(t_seed)
+                    td = env.reset()
+                    td = act(env, s.policy, td)
+                    poses = [p for p in env.object_poses(board.bin_index) if p[0] == hole.object_name]
+                    ok = any(board.in_hole(hole, p[2:]) for p in poses)
+                    res[s.name]["all"].append(float(ok))
+                    res[s.name]["shape"][hole.shape].append(float(ok))
+                    res[s.name]["grasp"].append(float(td["next", K.GRASP_SUCCESS].item()))
+                    if record is not None and s.name in ("default", "separated"):
+                        record(f"insertion/{s.name}/{setting}", s.policy, td)
+        for s in systems:
+            r = res[s.name]
+            out[f"{s.name}/{setting}"] = {"success": stats(r["all"]), "grasp_rate": stats(r["grasp"]),
+                                          "per_shape": {sh: stats(v) for sh, v in r["shape"].items()}}
+            log(f"  insertion {s.name}/{setting}: {100 * stats(r['all'])['mean']:.0f} % (n={len(r['all'])})")
+    env.close()
+    return out

@@ -1,0 +1,120 @@
+"""Placement error (§IV-B, Fig. 5).
+
+A demonstrated goal shows one object of the grasp bin's types at a random free pose of the
+place bin (``PickPlaceEnv(goal_mode="random")``); the system makes one pick-and-place action;
+the error is measured two ways: from the simulator's ground-truth poses (symmetry-aware,
+:mod:`torchrl_pp.envs.metrics`) and from the images as the paper did
+(:func:`torchrl_pp.placement_error.image_placement_error`). Isolation: one object in the
+grasp bin; clutter: :data:`CLUTTER_OBJECTS` of the set, and only places of the goal's object
+type count (the env scores nothing else). The grasp rate of every action is kept too (the
+clutter runs give the paper's "grasp rate in clutter").
+
+Examples:
+    >>> # doctest: +SKIP
+    >>> env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)
+    >>> placement_experiment(env, OraclePolicy(), episodes=3)["translation_mm"]["n"]
+    3
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from torchrl_pp import keys as K
+
+from .common import act, stats
+
+__all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement"]
+
+CLUTTER_OBJECTS = {"primitives": 25, "screws": 80, "unknown": 10}
+
+
+def agreement(truth, image) -> dict:
+    """How far the image measure agrees with the ground truth, over placements both measured.
+
+    Returns ``n``, the median and mean absolute difference, and the Pearson correlation.
+
+    Examples:
+        >>> agreement([1.0, 2.0, 3.0], [1.5, 2.0, float("nan")])["median_abs"]
+        0.25
+    """
+    pairs = np.array([(g, i) for g, i in zip(truth, image) if np.isfinite(g) and np.isfinite(i)], dtype=np.float64)
+    if len(pairs) == 0:
+        return {"n": 0, "median_abs": float("nan"), "mean_abs": float("nan"), "corr": float("nan")}
+    d = np.abs(pairs[:, 0] - pairs[:, 1])
+    corr = float(np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1]) if len(pairs) > 2 and pairs.std(0).min() > 0 else float("nan")
+    return {"n": int(len(pairs)), "median_abs": float(np.median(d)), "mean_abs": float(d.mean()), "corr": corr}
+
+
+def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = None, record=None,
+                         tag: str = "placement") -> dict:
+    """Run ``policy`` until ``episodes`` placements against a goal were scored (or ``max_steps``).
+
+    Args:
+        env: a :class:`~torchrl_pp.envs.PickPlaceEnv` with ``goal_mode="random"``, already seeded.
+        policy: a TorchRL policy writing the env's action keys.
+        episodes: scored placements wanted.
+        max_steps: action budget (default ``4 * episodes``).
+        record: optional :class:`~torchrl_pp.eval.common.PictureRecorder`.
+        tag: picture tag.
+
+    Returns:
+        stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
+        ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
+        ``grasp_rate``, ``toppled`` count and ``steps``.
+    """
+    from torchrl_pp.placement_error import image_placement_error
+
+    gt_mm, gt_deg, im_mm, im_deg, grasps, toppled = [], [], [], [], [], []
+    steps = 0
+    max_steps = max_steps or episodes * 4
+    td = env.reset()
+    while len(gt_mm) < episodes and steps < max_steps:
+        td = act(env, policy, td)
+        nxt = td["next"]
+        grasps.append(bool(nxt[K.GRASP_SUCCESS].item()))
+        mm, deg = float(nxt[K.PLACE_ERROR_MM].item()), float(nxt[K.PLACE_ERROR_DEG].item())
+        if np.isfinite(mm):
+            if record is not None:
+                record(tag, policy, td)
+            gt_mm.append(mm)
+            gt_deg.append(deg)
+            toppled.append(bool(nxt[K.TOPPLED].item()))
+            a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy())
+            im_mm.append(a)
+            im_deg.append(b)
+        td = env.step_mdp(td)
+        steps += 1
+    return {
+        "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
+        "image_translation_mm": stats(im_mm), "image_rotation_deg": stats(im_deg),
+        "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
+        "grasp_rate": stats([float(g) for g in grasps]),
+        "toppled": int(sum(toppled)), "steps": steps,
+    }
+
+
+def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), episodes: int, seed: int, noise=True,
+                  rgb: bool = False, record=None, log=print) -> dict:
+    """Placement error of every system on every object set and setting.
+
+    Returns ``{set: {"system/setting": placement_experiment(...)}}``. Random actions rarely
+    score a placement: their budget is ``2 * episodes`` actions.
+    """
+    from torchrl_pp.envs import PickPlaceEnv
+
+    out = {}
+    for obj in object_sets:
+        out[str(obj)] = {}
+        for setting in settings:
+            n_obj = 1 if setting == "isolation" else CLUTTER_OBJECTS.get(str(obj), 25)
+            env = PickPlaceEnv(object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb, seed=seed)
+            for s in systems:
+                env.set_seed(seed)
+                budget = 2 * episodes if s.name == "random" else 4 * episodes
+                r = placement_experiment(env, s.policy, episodes=episodes, max_steps=budget, record=record,
+                                         tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "")
+                out[str(obj)][f"{s.name}/{setting}"] = r
+                log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
+                    f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")
+            env.close()
+    return out
