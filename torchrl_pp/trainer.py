@@ -393,6 +393,25 @@ def _log_pictures(logger, run_dir: Path, model_policy, batch, step: int) -> None
     log_picture(logger, run_dir, "heatmaps", inference_picture(plan, *imgs, policy=model_policy), step)
     log_picture(logger, run_dir, "before_goal_result",
                 before_goal_result(last[K.PLACE_IMAGE], last[K.GOAL_IMAGE], last["next", K.RESULT_IMAGE]), step)
+    log_episode_video(logger, run_dir, batch, step)
+
+
+def log_episode_video(logger, run_dir: Path, batch, step: int, *, fps: int = 2) -> Path:
+    """An MP4 of the batch's actions, one before / goal / result strip per frame (wandb: a Video)."""
+    import cv2
+
+    frames = [before_goal_result(t[K.PLACE_IMAGE], t[K.GOAL_IMAGE], t["next", K.RESULT_IMAGE], scale=2) for t in batch]
+    path = run_dir / "pictures" / f"episode-{step:07d}.mp4"
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for f in frames:
+        writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    writer.release()
+    if logger is not None and type(logger).__name__ == "WandbLogger":
+        import wandb
+
+        logger.experiment.log({"episode": wandb.Video(str(path), format="mp4"), "actions": step})
+    return path
 
 
 def resume(run_dir, *, overrides: list[str] | None = None, evaluate: bool = True) -> Path:
