@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_pp.errors import UserError
+
 __all__ = ["ObjectSpec", "make_object_set", "load_mesh_folder", "OBJECT_SETS", "GraspCandidate"]
 
 OBJECT_SETS = ("primitives", "screws", "unknown")
@@ -291,10 +293,10 @@ def load_mesh_folder(folder, *, mesh_size: float = 0.05, density: float = 600.0,
     """
     folder = Path(folder)
     if not folder.is_dir():
-        raise ValueError(f"object set {str(folder)!r} is neither one of {OBJECT_SETS} nor a folder")
+        raise UserError(f"object set {str(folder)!r} is neither one of {OBJECT_SETS} nor a folder.", "name a set or a folder of .obj/.stl/.glb meshes")
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
     if not files:
-        raise ValueError(f"mesh folder {str(folder)!r} holds no {'/'.join(MESH_SUFFIXES)} file")
+        raise UserError(f"mesh folder {str(folder)!r} holds no {'/'.join(MESH_SUFFIXES)} file.", "put mesh files in it, one object each")
     symmetry = symmetry or {}
     return [_load_mesh(p, mesh_size, density, symmetry.get(p.stem, 1), max_parts) for p in files]
 
@@ -303,19 +305,19 @@ def _load_mesh(path: Path, mesh_size: float, density: float, sym: int, max_parts
     try:
         import trimesh
     except ImportError as e:  # pragma: no cover
-        raise ValueError("loading mesh files needs trimesh: pip install 'torchrl-pp[meshes]'") from e
+        raise UserError("loading mesh files needs trimesh.", "pip install 'torchrl-pp[meshes]'") from e
     try:
         mesh = trimesh.load(str(path), force="mesh")
     except Exception as e:
-        raise ValueError(f"{path}: not a readable mesh ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+        raise UserError(f"{path}: not a readable mesh ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}).", "repair or remove that file") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0 or len(mesh.vertices) < 4:
-        raise ValueError(f"{path}: mesh has no faces")
+        raise UserError(f"{path}: mesh has no faces.", "repair or remove that file")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     if not np.isfinite(v).all():
-        raise ValueError(f"{path}: mesh has non-finite vertices")
+        raise UserError(f"{path}: mesh has non-finite vertices.", "repair or remove that file")
     ext = v.max(0) - v.min(0)
     if ext.min() <= 1e-9 or ext[:2].max() <= 0:
-        raise ValueError(f"{path}: mesh is flat or degenerate (extents {ext.tolist()})")
+        raise UserError(f"{path}: mesh is flat or degenerate (extents {ext.tolist()}).", "repair or remove that file")
     scale = mesh_size / float(ext[:2].max())
     if ext[2] * scale > 0.08:  # keep it graspable under the 50 mm finger length-ish
         scale = min(scale, 0.08 / float(ext[2]))
@@ -334,10 +336,10 @@ def _load_mesh(path: Path, mesh_size: float, density: float, sym: int, max_parts
                           "(pip install coacd)", stacklevel=3)
         parts = [hull_v]
     except Exception as e:
-        raise ValueError(f"{path}: convex decomposition failed ({type(e).__name__})") from None
+        raise UserError(f"{path}: convex decomposition failed ({type(e).__name__}).", "repair or remove that file") from None
     parts = [p for p in parts if np.linalg.matrix_rank(p - p.mean(0), tol=1e-6) == 3]
     if not parts:
-        raise ValueError(f"{path}: no convex part with volume")
+        raise UserError(f"{path}: no convex part with volume.", "repair or remove that file")
     parts = _center(parts)
     return ObjectSpec(path.stem, parts, int(sym), auto_grasps(parts), density=density, color=(0.7, 0.7, 0.75, 1))
 

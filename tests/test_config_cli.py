@@ -79,3 +79,49 @@ def test_cli_help_lists_options():
     r = _cli("train", "--help")
     assert r.returncode == 0
     assert "collect.total_actions" in r.stdout and "quickstart" in r.stdout
+
+
+def test_cli_object_folder_errors(tmp_path):
+    pytest.importorskip("sapien")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.obj").write_text("this is not a mesh\n")
+    for folder, needle in ((empty, "holds no"), (bad, "x.obj")):
+        r = _cli("demo", "--objects", str(folder), "--out", str(tmp_path / "out"))
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert len(err) == 1 and needle in err[0] and "Fix:" in err[0]
+
+
+def test_cli_infer_and_eval_input_errors(tmp_path):
+    import numpy as np
+    import torch
+
+    from torchrl_pp.model_io import save_model
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    model = save_model(tmp_path / "model.pt", PickPlaceNets(NetConfig(width=0.25)), recipe={"policy": {"rotations": 3, "proposals": 4}})
+    good = tmp_path / "g.npy"
+    np.save(good, np.zeros((110, 110), np.float32))
+    wrong_shape = tmp_path / "s.npy"
+    np.save(wrong_shape, np.zeros((64, 64), np.float32))
+    wrong_dtype = tmp_path / "d.npy"
+    np.save(wrong_dtype, np.zeros((110, 110), np.int32))
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint")
+    cases = [
+        (["infer", str(model), "--grasp", str(wrong_shape), "--place", str(good), "--goal", str(good)], "has shape (1, 64, 64)"),
+        (["infer", str(model), "--grasp", str(good), "--place", str(wrong_dtype), "--goal", str(good)], "dtype int32"),
+        (["infer", str(corrupt), "--grasp", str(good), "--place", str(good), "--goal", str(good)], "corrupt"),
+        (["infer", str(tmp_path / "missing.pt"), "--grasp", str(good), "--place", str(good), "--goal", str(good)], "does not exist"),
+        (["eval", str(tmp_path / "missing.pt"), "--quick"], "does not exist"),
+    ]
+    for args, needle in cases:
+        r = _cli(*args)
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert len(err) == 1 and needle in err[0], err
+    r = _cli("infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png"))
+    assert r.returncode == 0 and (tmp_path / "i.png").exists() and '"grasp"' in r.stdout

@@ -82,7 +82,7 @@ class ExplorationConfig:
 class CollectConfig:
     total_actions: int = _f(1000, "Pick-and-place actions to collect in the whole run.")
     actions_per_batch: int = _f(20, "Actions per collector batch (one weight sync each).")
-    workers: int = _f(1, "Collector processes with a SAPIEN env each (1: in-process collector).")
+    workers: int = _f(1, "Collector processes, each with a SAPIEN env (backends multi_sync, multi_async, ray; sync runs one env in-process).")
     backend: str = _f("sync", "Collector: sync, multi_sync, multi_async, or ray.")
     buffer_size: int = _f(100000, "Transitions the replay buffer holds (memmapped in the run folder).")
     max_restarts: int = _f(5, "Collector failures (dead worker, simulator error) tolerated before the run stops.")

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 
-class UserError(Exception):
+class UserError(ValueError):
     """A problem with the user's input; ``str(err)`` names the problem and the fix."""
 
     def __init__(self, problem: str, fix: str | None = None):

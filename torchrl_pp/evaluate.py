@@ -47,8 +47,11 @@ __all__ = ["evaluate_model", "evaluate_cli", "EXPERIMENTS", "FULL_COUNTS", "QUIC
 
 EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "multistep", "sequence")
 # Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
-FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 10, "multistep": 10, "sequence": 5}
-QUICK_COUNTS = {"placement": 2, "noise_off": 2, "selection": 3, "insertion": 1, "multistep": 1, "sequence": 1}
+FULL_COUNTS = {"placement": 20, "noise_off": 20, "selection": 30, "insertion": 10, "multistep": 5, "sequence": 3}
+QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "multistep": 1, "sequence": 1}
+# --quick also: clutter capped at 8 objects, 3 objects in the multi-object goal, 2 actions per placement run
+QUICK_OPTIONS = {"clutter_cap": 8, "multistep_objects": 3, "budget": 2.0, "attempts": 1}
+FULL_OPTIONS = {"clutter_cap": None, "multistep_objects": 6, "budget": 3.0, "attempts": 2}
 
 
 def _resolve_objects(objects):
@@ -78,7 +81,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 
     Args:
         model_path: a ``model.pt``, a run folder or its ``checkpoints/`` folder.
-        episodes: scored placements per system, object set and setting (default: 30, quick 2).
+        episodes: scored placements per system, object set and setting (default: 20, quick 1).
         baselines: also run the separated, random and oracle systems.
         out_dir: report folder (default: the model's folder ``/eval-<timestamp>``).
         logger: a TorchRL logger; every number goes to ``log_scalar("eval/...", value, step=0)``.
@@ -125,6 +128,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
     n.update(counts or {})
+    opt = QUICK_OPTIONS if quick else FULL_OPTIONS
     out_dir = Path(out_dir) if out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
     out_dir.mkdir(parents=True, exist_ok=True)
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines)
@@ -136,7 +140,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
                "rotations": rotations, "proposals": proposals, "counts": n, "episodes": n["placement"],
-               "experiments": experiments, "timing_s": {}}
+               "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
 
     def timed(name, fn):
@@ -147,10 +151,12 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 
     if "placement" in experiments:
         timed("placement", lambda: run_placement(systems, object_sets=place_sets, settings=settings, episodes=n["placement"],
-                                                 seed=seed, noise=noise, rgb=rgb, record=record, log=log))
+                                                 seed=seed, noise=noise, rgb=rgb, record=record, log=log,
+                                                 budget=opt["budget"], clutter_cap=opt["clutter_cap"]))
     if "noise_off" in experiments:
         timed("noise_off", lambda: run_placement([systems[0]], object_sets=[place_sets[0]], settings=("isolation",),
-                                                 episodes=n["noise_off"], seed=seed, noise=not noise, rgb=rgb, log=log))
+                                                 episodes=n["noise_off"], seed=seed, noise=not noise, rgb=rgb, log=log,
+                                                 budget=opt["budget"]))
     if "selection" in experiments:
         timed("selection", lambda: {str(o): selection_experiment(systems, object_set=o, trials=n["selection"],
                                                                  seed=seed + 10_000 + 1000 * i, noise=noise, rgb=rgb,
@@ -158,13 +164,16 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                                     for i, o in enumerate(select_sets)})
     if "insertion" in experiments:
         timed("insertion", lambda: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000, noise=noise,
-                                                        rgb=rgb, settings=settings, record=record, log=log))
+                                                        rgb=rgb, settings=settings, record=record, log=log,
+                                                        clutter_cap=opt["clutter_cap"]))
     if "multistep" in experiments:
         timed("multistep", lambda: multistep_experiment(models, object_set=trained, episodes=n["multistep"],
-                                                        seed=seed + 30_000, noise=noise, rgb=rgb, record=record, log=log))
+                                                        seed=seed + 30_000, noise=noise, rgb=rgb, record=record, log=log,
+                                                        n_objects=opt["multistep_objects"]))
     if "sequence" in experiments:
         timed("sequence", lambda: sequence_experiment(models, object_set=trained, episodes=n["sequence"],
-                                                      seed=seed + 40_000, noise=noise, rgb=rgb, record=record, log=log))
+                                                      seed=seed + 40_000, noise=noise, rgb=rgb, record=record, log=log,
+                                                      attempts=opt["attempts"]))
     if noise is False and "noise_off" in results:  # the comparison run had the noise on: name it so
         results["noise_on"] = results.pop("noise_off")
     results["wall_time_s"] = round(time.time() - t_all, 1)

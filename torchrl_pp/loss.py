@@ -51,7 +51,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_pp import keys as K
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import PLACE_VALID
+from torchrl_pp.samples import PLACE_VALID, _flat as _col, _req
 
 __all__ = ["PickPlaceLoss", "DEFAULT_LR", "nce_logits"]
 
@@ -68,18 +68,6 @@ def nce_logits(logits: torch.Tensor, log_p: torch.Tensor) -> torch.Tensor:
         [0.6931471824645996, 0.6931471824645996]
     """
     return logits - log_p.reshape(logits.shape)
-
-
-def _req(td: TensorDictBase, key) -> torch.Tensor:
-    """``td.get(key)``, raising a clear KeyError (tensordict 0.15's ``get`` returns None)."""
-    v = td.get(key, None)
-    if v is None:
-        raise KeyError(f"missing key {key!r}; present: {sorted(map(str, td.keys(True, True)))} (rename with set_keys)")
-    return v
-
-
-def _col(t: torch.Tensor) -> torch.Tensor:
-    return t.reshape(t.shape[0], -1)[:, 0]
 
 
 class PickPlaceLoss(LossModule):

@@ -27,7 +27,8 @@ __all__ = ["insertion_experiment"]
 
 
 def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation", "clutter"), noise=True,
-                         rgb: bool = False, clearance: float = 0.001, record=None, log=print) -> dict:
+                         rgb: bool = False, clearance: float = 0.001, record=None, log=print,
+                         clutter_cap: int | None = None) -> dict:
     """Insertion success per system, setting and shape.
 
     Args:
@@ -37,6 +38,7 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
         settings: ``"isolation"`` and/or ``"clutter"``.
         noise, rgb: camera options.
         clearance: hole clearance per side (m).
+        clutter_cap: cap on the clutter's object count (``--quick``).
 
     Returns:
         ``{"system/setting": {"success": stats, "grasp_rate": stats, "per_shape": {shape: stats}}}``
@@ -61,7 +63,8 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
                 rng = np.random.default_rng(t_seed)
                 ids = [names.index(hole.object_name)]
                 if setting == "clutter":
-                    ids += rng.integers(0, len(cat), CLUTTER_OBJECTS["primitives"] - 1).tolist()
+                    n_clutter = CLUTTER_OBJECTS["primitives"] if not clutter_cap else min(clutter_cap, CLUTTER_OBJECTS["primitives"])
+                    ids += rng.integers(0, len(cat), n_clutter - 1).tolist()
                 env.configure(spawn_ids=ids, layouts=[board.goal_layout(hole.shape)])
                 for s in systems:
                     env.set_seed(t_seed)

@@ -148,7 +148,7 @@ def sequence_experiment(systems, *, object_set, episodes: int, seed: int, struct
             env.set_seed(seed + e)
             td = env.reset()
             n = 0
-            for k in range(1, len(structure) + 1):
+            for k in range(1, len(structure) + 1):  # goal k: the first k objects
                 if env.place_bin != 1:
                     break
                 for _ in range(attempts):

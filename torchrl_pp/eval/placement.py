@@ -94,11 +94,21 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
 
 
 def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), episodes: int, seed: int, noise=True,
-                  rgb: bool = False, record=None, log=print) -> dict:
+                  rgb: bool = False, record=None, log=print, budget: float = 3.0, clutter_cap: int | None = None) -> dict:
     """Placement error of every system on every object set and setting.
 
-    Returns ``{set: {"system/setting": placement_experiment(...)}}``. Random actions rarely
-    score a placement: their budget is ``2 * episodes`` actions.
+    Args:
+        systems: :class:`~torchrl_pp.eval.common.System` s.
+        object_sets: set names or mesh folders.
+        settings: ``"isolation"`` and/or ``"clutter"``.
+        episodes: scored placements wanted per system, set and setting.
+        seed: env seed (every system sees the same first scene).
+        budget: at most ``budget * episodes`` actions per run (random actions: ``budget * episodes / 2``:
+            they rarely score).
+        clutter_cap: cap on the clutter object counts (``--quick``).
+
+    Returns:
+        ``{set: {"system/setting": placement_experiment(...)}}``.
     """
     from torchrl_pp.envs import PickPlaceEnv
 
@@ -107,11 +117,13 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
         out[str(obj)] = {}
         for setting in settings:
             n_obj = 1 if setting == "isolation" else CLUTTER_OBJECTS.get(str(obj), 25)
+            if clutter_cap and setting == "clutter":
+                n_obj = min(n_obj, clutter_cap)
             env = PickPlaceEnv(object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb, seed=seed)
             for s in systems:
                 env.set_seed(seed)
-                budget = 2 * episodes if s.name == "random" else 4 * episodes
-                r = placement_experiment(env, s.policy, episodes=episodes, max_steps=budget, record=record,
+                steps = max(1, int(round(budget * episodes / (2 if s.name == "random" else 1))))
+                r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
                                          tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "")
                 out[str(obj)][f"{s.name}/{setting}"] = r
                 log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "

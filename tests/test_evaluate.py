@@ -1,0 +1,152 @@
+"""The evaluation suite: `eval --quick` end to end, template matching, the peg board, selection logic."""
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from torchrl_pp import geometry as geo
+from torchrl_pp.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    """An untrained tiny model (plumbing, not performance): 3 rotations, N = 8, width 0.25."""
+    from torchrl_pp.model_io import save_model
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    path = tmp_path_factory.mktemp("model") / "model.pt"
+    recipe = {"policy": {"rotations": 3, "proposals": 8, "width": 0.25}, "env": {"object_set": "primitives"}}
+    save_model(path, PickPlaceNets(NetConfig(width=0.25)), recipe=recipe)
+    return path
+
+
+def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys):
+    from torchrl_pp.cli import main
+    from torchrl_pp.eval.common import log_results
+
+    out = tmp_path / "eval"
+    assert main(["eval", str(tiny_model), "--quick", "--out", str(out)]) == 0
+    for name in ("report.json", "report.md", "placement_error.png", "selection.png"):
+        assert (out / name).is_file(), name
+    res = json.loads((out / "report.json").read_text())
+    assert set(res) >= {"placement", "noise_off", "selection", "insertion", "multistep", "sequence", "wall_time_s"}
+    assert set(res["placement"]) == {"primitives", "screws", "unknown"}
+    assert {"default/isolation", "separated/clutter", "random/isolation", "oracle/clutter"} <= set(res["placement"]["primitives"])
+    assert set(res["selection"]) == {"primitives", "unknown"}
+    assert res["insertion"]["oracle/isolation"]["success"]["n"] == 5  # one try per shape
+    # the oracle is an upper bound that works: it grasps the goal's object and fills its hole
+    assert res["selection"]["primitives"]["systems"]["oracle"]["success"]["mean"] == 1.0
+    assert res["insertion"]["oracle/isolation"]["success"]["mean"] >= 0.8
+    assert res["sequence"]["oracle"]["completion"]["mean"] >= 0.75
+    pics = list((out / "pictures").glob("*.png"))
+    assert any("heatmaps" in p.name for p in pics) and any("before_goal_result" in p.name for p in pics)
+    md = (out / "report.md").read_text()
+    for paper in ("2.7 mm / 2.6°", "86 %", "74 ± 6 %", "72 %"):  # the paper's figures beside ours
+        assert paper in md, paper
+    assert "report.md" in capsys.readouterr().out
+
+    class Logger:
+        def __init__(self):
+            self.scalars = {}
+
+        def log_scalar(self, name, value, step=None):
+            self.scalars[name] = value
+
+    lg = Logger()
+    assert log_results(lg, res) > 50
+    assert "eval/selection/primitives/template/success/mean" in lg.scalars
+    assert all(math.isfinite(v) for v in lg.scalars.values())
+
+
+def test_missing_objects_folder_is_one_line_user_error(tiny_model, capsys):
+    from torchrl_pp.cli import main
+    from torchrl_pp.evaluate import evaluate_model
+
+    with pytest.raises(UserError, match="Fix:"):
+        evaluate_model(tiny_model, objects="/nonexistent/meshes", quick=True)
+    assert main(["eval", str(tiny_model), "--objects", "/nonexistent/meshes"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Fix:" in err and "--objects" in err
+
+
+def _poly(img, pts, h):
+    cv2.fillPoly(img, [np.round(np.asarray(pts)).astype(np.int32)], float(h))
+
+
+def _rot(pts, deg, cx, cy):
+    a = math.radians(deg)
+    R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    return (np.asarray(pts, float) @ R.T) + [cx, cy]
+
+
+def test_template_matching_finds_known_object_in_synthetic_image():
+    from torchrl_pp.eval.selection import goal_template, match_template, template_choice
+
+    L = [(-7, -7), (7, -7), (7, -2), (-2, -2), (-2, 7), (-7, 7)]  # an L block, pixels
+    before = np.zeros((110, 110), np.float32)
+    goal = before.copy()
+    _poly(goal, _rot(L, 0, 60, 50), 0.025)
+    grasp = np.zeros((110, 110), np.float32)
+    _poly(grasp, _rot(L, 40, 30, 75), 0.025)                                # the target, turned 40 deg
+    _poly(grasp, _rot([(-6, -6), (6, -6), (6, 6), (-6, 6)], 10, 75, 30), 0.025)  # a square
+    cv2.circle(grasp, (80, 80), 7, 0.03, -1)                                 # a disc
+    tmpl = goal_template(before, goal)
+    r, c, _, _ = match_template(grasp, tmpl)
+    assert abs(r - 75) <= 2 and abs(c - 30) <= 2, (r, c)
+    # the baseline picks the object nearest the match
+    objs = [(k, *map(float, geo.pixel_to_metric(rr, cc))) for k, (rr, cc) in enumerate([(30, 75), (75, 30), (80, 80)])]
+    assert template_choice(grasp, before, goal, objs) == 1
+    assert goal_template(before, before) is None
+
+
+def test_selection_success_logic():
+    from torchrl_pp.eval.selection import selection_success
+
+    assert selection_success(2, 2, True)
+    assert not selection_success(2, 3, True)       # another object
+    assert not selection_success(2, 2, False)      # the grasp failed
+    assert not selection_success(-1, -1, True)     # no goal object
+
+
+def test_convex_difference_covers_region_minus_hole():
+    from torchrl_pp.envs.peg_board import _area, convex_difference
+
+    sq = np.array([[-1.0, -1], [1, -1], [1, 1], [-1, 1]])
+    tri = np.array([[0.0, -0.5], [0.5, 0.4], [-0.5, 0.4]])
+    pieces = convex_difference(sq, tri)
+    assert sum(_area(p) for p in pieces) == pytest.approx(4.0 - _area(tri), abs=1e-9)
+
+
+def test_peg_board_in_hole_exact_counts_5mm_off_does_not():
+    import sapien
+
+    from torchrl_pp.envs.cell import BIN_CENTERS, Cell, _quat_yaw
+    from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.objects import make_object_set
+    from torchrl_pp.envs.peg_board import PegBoard
+
+    cat = make_object_set("primitives")
+    board = PegBoard(cat)
+    cell = Cell(catalogue=cat, noise=DepthNoise(enabled=False))
+    cell.fixtures = [board]
+    cell.build(seed=0)
+    c = BIN_CENTERS[1]
+    names = [o.name for o in cat]
+    hole, other = board.hole("square"), board.hole("cross")
+    exact = cell.add_object(names.index("cube"), sapien.Pose([c[0] + hole.x, c[1] + hole.y, 0.0005], _quat_yaw(hole.theta)))
+    # 5 mm off: it cannot go down; it rests on the board's edge
+    off = cell.add_object(names.index("cross"), sapien.Pose([c[0] + other.x + 0.005, c[1] + other.y,
+                                                            board.thickness + 0.001], _quat_yaw(0.0)))
+    cell.settle(max_time=1.0)
+    assert board.in_hole(hole, cell.bin_pose(exact, 1))
+    assert not board.in_hole(other, cell.bin_pose(off, 1))
+    # the heightmap shows the board and the cube sunk into its hole
+    h = cell.render(1, rng=np.random.default_rng(0))[0]
+    r, col = geo.metric_to_pixel(hole.x, hole.y)
+    assert h[int(round(r)), int(round(col))] == pytest.approx(0.040, abs=1e-3)
+    r, col = geo.metric_to_pixel(0.0, -0.09)
+    assert h[int(round(r)), int(round(col))] == pytest.approx(board.thickness, abs=1e-3)
+    # pure check: 5 mm off at floor height is not in the hole either
+    assert not board.in_hole(hole, (hole.x + 0.005, hole.y, 0.0, 0.0, 0.0))
