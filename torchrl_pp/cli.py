@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0, help="Scene seed.")
     d.add_argument("--objects", default="primitives", help="Object set or folder of meshes.")
 
+    c = sub.add_parser("curves", help="Plot a run's learning curves (grasp success, placement error) as a PNG.")
+    c.add_argument("run_dir", help="The run folder.")
+    c.add_argument("--out", default=None, help="PNG path (default: RUN_DIR/curves.png).")
+
     sub.add_parser("recipes", help="List the shipped recipes.")
     return p
 
@@ -96,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
 
             path = render_demo(args.out, seed=args.seed, object_set=args.objects)
             print(f"wrote {path}")
+        elif args.command == "curves":
+            from torchrl_pp.curves import curves_cli
+
+            curves_cli(args)
         elif args.command == "recipes":
             from torchrl_pp.config import recipe_names
 

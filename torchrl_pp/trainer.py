@@ -318,6 +318,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     if logger is not None:
                         for k, v in metrics.items():
                             logger.log_scalar(k, v, step=state.actions)
+                    with open(run_dir / "metrics.jsonl", "a") as f:  # logger-independent history (curves)
+                        f.write(json.dumps({"actions": state.actions, **metrics}) + "\n")
                     if state.actions >= next_picture:
                         _log_pictures(logger, run_dir, model_policy, batch, state.actions)
                         next_picture += cfg.logger.picture_every

@@ -1,0 +1,121 @@
+"""Learning curves of a run: grasp success and placement error over collected actions.
+
+Reads the run's ``metrics.jsonl`` (written by the trainer whatever the logger), or, for runs
+logged to wandb only, the offline ``.wandb`` file itself (a LevelDB-style log of protobuf
+records; wandb 0.31 has no Python reader for it), and draws a PNG with OpenCV.
+
+Examples:
+    >>> pts = {"grasp_success": [(10, 0.5), (20, 0.7)]}
+    >>> plot_curves(pts, "/tmp/curves_doctest.png").endswith(".png")
+    True
+"""
+from __future__ import annotations
+
+import json
+import struct
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from torchrl_pp.errors import UserError
+
+CURVES = (("grasp_success", "grasp success (last 200 actions)", 1.0),
+          ("place_error_mm", "placement error vs goal [mm] (database goals, per batch)", None),
+          ("loss_merge", "merge NCE loss", None))
+
+
+def _wandb_history(path: Path) -> list[dict]:
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data = path.read_bytes()
+    block, pos, chunks, buf = 32768, 7, [], b""
+    while pos + 7 <= len(data):
+        off = pos % block
+        if block - off < 7:
+            pos += block - off
+            continue
+        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        if kind == 0 and length == 0:  # block padding
+            pos += block - off
+            continue
+        chunk = data[pos + 7:pos + 7 + length]
+        pos += 7 + length
+        if kind == 1:
+            chunks.append(chunk)
+        elif kind == 2:
+            buf = chunk
+        elif kind == 3:
+            buf += chunk
+        elif kind == 4:
+            chunks.append(buf + chunk)
+    rows = []
+    for c in chunks:
+        rec = pb.Record()
+        try:
+            rec.ParseFromString(c)
+        except Exception:
+            continue
+        if rec.WhichOneof("record_type") == "history":
+            rows.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in rec.history.item})
+    return rows
+
+
+def read_history(run_dir) -> dict[str, list[tuple[int, float]]]:
+    """``{metric: [(actions, value), ...]}`` of a run folder."""
+    run_dir = Path(run_dir)
+    rows = []
+    if (run_dir / "metrics.jsonl").is_file():
+        rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+        step_key = "actions"
+    else:
+        files = sorted(run_dir.glob("wandb/offline-run-*/run-*.wandb")) + sorted(run_dir.glob("wandb/run-*/run-*.wandb"))
+        if not files:
+            raise UserError(f"'{run_dir}' has no metrics.jsonl and no wandb run file.", "give a run folder written by `torchrl-pp train`")
+        for f in files:
+            rows += _wandb_history(f)
+        step_key = "step"
+    series = defaultdict(list)
+    for row in rows:
+        step = row.get(step_key)
+        if step is None:
+            continue
+        for k, v in row.items():
+            if isinstance(v, (int, float)) and not k.startswith("_") and k not in (step_key, "step"):
+                series[k].append((int(step), float(v)))
+    for k in series:
+        series[k].sort()
+    return dict(series)
+
+
+def plot_curves(series: dict, path, *, curves=CURVES, title: str = "") -> str:
+    """Stacked line plots of the chosen metrics over actions; returns the PNG path."""
+    import cv2
+
+    panels = [(k, label, top) for k, label, top in curves if series.get(k)]
+    W, H, pad = 760, 200, 46
+    img = np.full((max(1, len(panels)) * H + 30, W, 3), 255, np.uint8)
+    cv2.putText(img, title, (pad, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, (k, label, top) in enumerate(panels):
+        pts = np.array(series[k], dtype=np.float64)
+        pts = pts[np.isfinite(pts[:, 1])]
+        y0 = 30 + i * H
+        x_max = max(1.0, pts[:, 0].max())
+        v_top = top if top is not None else max(1e-6, np.percentile(pts[:, 1], 98) * 1.1)
+        cv2.rectangle(img, (pad, y0 + 20), (W - 10, y0 + H - 25), (0, 0, 0), 1)
+        cv2.putText(img, label, (pad, y0 + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        for frac in (0.0, 0.5, 1.0):
+            y = int(y0 + H - 25 - frac * (H - 45))
+            cv2.putText(img, f"{frac * v_top:.2g}", (2, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+        xs = pad + (pts[:, 0] / x_max) * (W - 10 - pad)
+        ys = y0 + H - 25 - np.clip(pts[:, 1] / v_top, 0, 1) * (H - 45)
+        cv2.polylines(img, [np.stack([xs, ys], 1).astype(np.int32)], False, (200, 90, 20), 2, cv2.LINE_AA)
+        cv2.putText(img, f"{int(x_max)} actions", (W - 120, y0 + H - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1)
+    cv2.imwrite(str(path), img)
+    return str(path)
+
+
+def curves_cli(args) -> None:
+    series = read_history(args.run_dir)
+    out = args.out or str(Path(args.run_dir) / "curves.png")
+    print(f"wrote {plot_curves(series, out, title=f'{Path(args.run_dir).name}')}")
