@@ -26,11 +26,11 @@ import numpy as np
 import sapien
 import sapien.physx as physx
 
+# one jaw model for the simulator and the policy's safety masks
+from torchrl_pp.geometry import FINGER_THICKNESS, FINGER_WIDTH, OPENINGS
+
 __all__ = ["ParallelGripper", "OPENINGS", "FINGER_THICKNESS", "FINGER_WIDTH", "FINGER_LENGTH"]
 
-OPENINGS = (0.025, 0.050, 0.070, 0.086)  # m: pre-shaped openings, one per grasp primitive
-FINGER_THICKNESS = 0.008
-FINGER_WIDTH = 0.020
 FINGER_LENGTH = 0.055
 PALM_HALF = (0.055, 0.020, 0.025)
 MAX_OPENING = 0.086

@@ -24,7 +24,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_pp import keys as K
-from torchrl_pp.geometry import BIN_HALF_SIZE, metric_to_pixel
+from torchrl_pp.geometry import BIN_HALF_SIZE, jaws_inside_bin, metric_to_pixel
 
 from .cell import WALL_HEIGHT
 from .gripper import FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH, OPENINGS, PALM_HALF
@@ -47,16 +47,17 @@ def jaws_inside(x: float, y: float, theta: float, opening: float, *, z: float | 
     With the TCP height ``z`` given, the palm's footprint is checked too when the palm would
     come down below the wall top.
     """
-    c, s = math.cos(theta), math.sin(theta)
-    lim = BIN_HALF_SIZE - margin
-    corners = [(u, v) for u in (-(opening / 2 + FINGER_THICKNESS), opening / 2 + FINGER_THICKNESS)
-               for v in (-FINGER_WIDTH / 2, FINGER_WIDTH / 2)]
-    if z is not None and z + FINGER_LENGTH < WALL_HEIGHT + 0.003:
-        corners += [(u, v) for u in (-PALM_HALF[0], PALM_HALF[0]) for v in (-PALM_HALF[1], PALM_HALF[1])]
-    for u, v in corners:
-        px, py = x + c * u - s * v, y + s * u + c * v
-        if abs(px) > lim or abs(py) > lim:
-            return False
+    if not bool(jaws_inside_bin(torch.tensor([x, y, theta], dtype=torch.float64), opening,
+                                bin_half_size=BIN_HALF_SIZE - margin)):
+        return False
+    if z is not None and z + FINGER_LENGTH < WALL_HEIGHT + 0.003:  # the palm comes below the wall top
+        c, s = math.cos(theta), math.sin(theta)
+        lim = BIN_HALF_SIZE - margin
+        for u in (-PALM_HALF[0], PALM_HALF[0]):
+            for v in (-PALM_HALF[1], PALM_HALF[1]):
+                px, py = x + c * u - s * v, y + s * u + c * v
+                if abs(px) > lim or abs(py) > lim:
+                    return False
     return True
 
 

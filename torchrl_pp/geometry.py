@@ -41,6 +41,12 @@ WINDOW = 32            # px: training window side (10 cm)
 GRASP_STRIDE = 2       # the Grasp NN trunk has one stride-2 conv: 6.25 mm per map cell
 BIN_HALF_SIZE = 0.12   # m: half the inner side of a bin (0.24 m square)
 
+# The parallel gripper, shared by the simulator (envs/gripper.py builds it) and the policy's
+# safety masks, so both sides refuse the same poses.
+OPENINGS = (0.025, 0.050, 0.070, 0.086)  # m: pre-shaped openings, one per grasp primitive
+FINGER_THICKNESS = 0.008  # m: finger extent along the closing direction, outside the opening
+FINGER_WIDTH = 0.020      # m: finger extent across the closing direction
+
 
 def default_rotations(n: int = 37, margin: float = 0.1) -> torch.Tensor:
     """The paper's rotation set: ``n`` angles evenly over ``[-pi/2 + margin, pi/2 - margin]``.
@@ -214,6 +220,32 @@ def place_height(images: torch.Tensor, poses: torch.Tensor, *, offset: float = 0
                  patch: float = 0.025) -> torch.Tensor:
     """Release height floor for a place: median height of a 25 mm patch plus ``offset``."""
     return patch_median_height(images, poses, radius=patch / 2) + offset
+
+
+def jaws_inside_bin(poses: torch.Tensor, opening: float, *, jaw_thickness: float = FINGER_THICKNESS,
+                    jaw_length: float = FINGER_WIDTH, bin_half_size: float = BIN_HALF_SIZE) -> torch.Tensor:
+    """Whether both jaws of a gripper opened to ``opening`` at ``(x, y, ..., theta)`` lie in the bin.
+
+    The jaws span ``±(opening/2 + jaw_thickness)`` along the gripper x (closing direction)
+    and ``±jaw_length/2`` along gripper y; the bin is ``|x|, |y| <= bin_half_size``. Both are
+    convex, so checking the four outer corners is exact.
+
+    Examples:
+        >>> import torch
+        >>> jaws_inside_bin(torch.tensor([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]), 0.086).tolist()
+        [True, False]
+    """
+    poses = torch.as_tensor(poses, dtype=torch.float64 if not torch.is_tensor(poses) else None)
+    x, y, th = poses[..., 0], poses[..., 1], poses[..., -1]
+    hx, hy = opening / 2 + jaw_thickness, jaw_length / 2
+    c, s = torch.cos(th), torch.sin(th)
+    ok = torch.ones_like(x, dtype=torch.bool)
+    for sx in (-1.0, 1.0):
+        for sy in (-1.0, 1.0):
+            px = x + c * sx * hx - s * sy * hy
+            py = y + s * sx * hx + c * sy * hy
+            ok &= (px.abs() <= bin_half_size) & (py.abs() <= bin_half_size)
+    return ok
 
 
 def wrap_angle(theta):

@@ -52,6 +52,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_pp import geometry as geo
+from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
 from torchrl_pp.nets import FCNN, MergeNet, fold_batchnorm
 
@@ -70,9 +71,9 @@ __all__ = [
     "EXPLORATIONS",
 ]
 
-DEFAULT_OPENINGS = (0.025, 0.050, 0.070, 0.086)  # m: the screw model's pre-shaped openings
-JAW_THICKNESS = 0.010  # m: finger extent along the closing direction (outside the opening)
-JAW_LENGTH = 0.020     # m: finger extent across the closing direction
+DEFAULT_OPENINGS = geo.OPENINGS  # m: the screw model's pre-shaped openings
+JAW_THICKNESS = geo.FINGER_THICKNESS + 0.002  # m: the env's fingers plus a 2 mm margin
+JAW_LENGTH = geo.FINGER_WIDTH          # m: finger extent across the closing direction
 
 # Diagnostics the policy writes next to the action (root keys, shape (1,), float32).
 PSI = "psi"                            # grasp reward sigmoid of the chosen grasp
@@ -87,31 +88,6 @@ EXPLORATIONS = (None, "random", "random_grasp", "random_place")
 
 
 # --- safety -----------------------------------------------------------------------------------
-
-
-def jaws_inside_bin(poses: torch.Tensor, opening: float, *, jaw_thickness: float = JAW_THICKNESS,
-                    jaw_length: float = JAW_LENGTH, bin_half_size: float = geo.BIN_HALF_SIZE) -> torch.Tensor:
-    """Whether both jaws of a gripper opened to ``opening`` at ``(x, y, ..., theta)`` lie in the bin.
-
-    The jaws span ``±(opening/2 + jaw_thickness)`` along the gripper x (closing direction)
-    and ``±jaw_length/2`` along gripper y; the bin is ``|x|, |y| <= bin_half_size``. Both are
-    convex, so checking the four outer corners is exact.
-
-    Examples:
-        >>> import torch
-        >>> jaws_inside_bin(torch.tensor([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]), 0.086).tolist()
-        [True, False]
-    """
-    x, y, th = poses[..., 0], poses[..., 1], poses[..., -1]
-    hx, hy = opening / 2 + jaw_thickness, jaw_length / 2
-    c, s = torch.cos(th), torch.sin(th)
-    ok = torch.ones_like(x, dtype=torch.bool)
-    for sx in (-1.0, 1.0):
-        for sy in (-1.0, 1.0):
-            px = x + c * sx * hx - s * sy * hy
-            py = y + s * sx * hx + c * sy * hy
-            ok &= (px.abs() <= bin_half_size) & (py.abs() <= bin_half_size)
-    return ok
 
 
 def _cell_poses(angles, h, w, *, stride, size, pixel_size, window=geo.WINDOW):
@@ -138,7 +114,7 @@ def safe_grasp_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size:
     """
     h = _map_size(size, stride)
     poses = _cell_poses(angles, h, h, stride=stride, size=size, pixel_size=pixel_size)
-    return torch.stack([jaws_inside_bin(poses, o, **jaw_kwargs) for o in openings], 1)
+    return torch.stack([geo.jaws_inside_bin(poses, o, **jaw_kwargs) for o in openings], 1)
 
 
 def safe_place_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size: float = geo.PIXEL_SIZE,
@@ -146,7 +122,7 @@ def safe_place_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size:
     """``(A, h, w)`` bool: place cells whose jaws, opened to ``opening`` to release, stay in the bin."""
     h = _map_size(size, 1)
     poses = _cell_poses(angles, h, h, stride=1, size=size, pixel_size=pixel_size)
-    return jaws_inside_bin(poses, opening, **jaw_kwargs)
+    return geo.jaws_inside_bin(poses, opening, **jaw_kwargs)
 
 
 # --- sampling -----------------------------------------------------------------------------------
