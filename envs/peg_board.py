@@ -181,9 +181,8 @@ class PegBoard:
         shapes: which holes, in order (default all five).
 
     Examples:
-        >>> # doctest: +SKIP
-        >>> env = PickPlaceEnv(goal_mode="layout", layouts=[board.goal_layout("cross")], spawn_ids=["cross"])
-        >>> env.cell.fixtures = [board]; td = env.reset()
+        >>> env = PickPlaceEnv(goal_mode="layout", layouts=[board.goal_layout("cross")], spawn_ids=["cross"])  # doctest: +SKIP
+        >>> env.cell.fixtures = [board]; td = env.reset()  # doctest: +SKIP
     """
 
     def __init__(self, catalogue, *, bin_index: int = 1, clearance: float = 0.001, thickness: float = 0.010,

@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Run only these experiments: placement noise_off selection insertion multistep sequence.")
     e.add_argument("--no-baselines", action="store_true", help="Only the model (no separated, random, oracle).")
     e.add_argument("--no-clutter", action="store_true", help="Placement and insertion in isolation only.")
+    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
 
     i = sub.add_parser("infer", help="Choose a grasp and a place for three images and draw the heatmaps.")
     i.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")

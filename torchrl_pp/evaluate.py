@@ -23,9 +23,8 @@ paper's figures beside ours), ``placement_error.png`` (Fig. 5), ``selection.png`
 every number also goes to ``logger.log_scalar`` under ``eval/...``.
 
 Examples:
-    >>> # doctest: +SKIP
-    >>> report = evaluate_model("runs/quickstart-.../model.pt", quick=True, out_dir="/tmp/eval")
-    >>> sorted(report["results"])[:3]
+    >>> report = evaluate_model("runs/quickstart-.../model.pt", quick=True, out_dir="/tmp/eval")  # doctest: +SKIP
+    >>> sorted(report["results"])[:3]  # doctest: +SKIP
     ['counts', 'insertion', 'model']
 """
 from __future__ import annotations
@@ -76,7 +75,7 @@ def _resolve_objects(objects):
 def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool = True, out_dir=None, logger=None,
                    quick: bool = False, objects: str | None = None, seed: int = 10_000, noise: bool = True,
                    clutter: bool | None = None, experiments=None, counts: dict | None = None, pictures: int = 1,
-                   log=print) -> dict:
+                   threads: int | None = 1, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -94,6 +93,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         experiments: names from :data:`EXPERIMENTS` (default all).
         counts: per-experiment episode counts overriding :data:`FULL_COUNTS` / :data:`QUICK_COUNTS`.
         pictures: example pictures saved per experiment and system.
+        threads: torch CPU threads during the evaluation (restored after). 1 by default: the
+            nets are small, and on a busy 2-core machine (a training beside it) more threads
+            oversubscribe the cores: measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
         log: progress printer (``None``: silent).
 
     Returns:
@@ -103,15 +105,29 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         UserError: missing model, missing or empty ``objects`` folder, unknown experiment.
 
     Examples:
-        >>> # doctest: +SKIP
-        >>> evaluate_model("runs/quickstart-x", experiments=["selection"], counts={"selection": 20})
+        >>> evaluate_model("runs/quickstart-x", experiments=["selection"], counts={"selection": 20})  # doctest: +SKIP
     """
+    import torch
+
+    log = log or (lambda *a, **k: None)
+    old_threads = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
+                         objects=objects, seed=seed, noise=noise, clutter=clutter, experiments=experiments,
+                         counts=counts, pictures=pictures, log=log)
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, experiments,
+              counts, pictures, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
     from torchrl_pp.eval.selection import selection_experiment
 
-    log = log or (lambda *a, **k: None)
     experiments = list(EXPERIMENTS if experiments is None else experiments)
     bad = [e for e in experiments if e not in EXPERIMENTS]
     if bad:
@@ -142,6 +158,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                "rotations": rotations, "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
+    from torchrl_pp.envs import PickPlaceEnv
+
+    env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed)
 
     def timed(name, fn):
         t0 = time.time()
@@ -152,30 +171,31 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
     if "placement" in experiments:
         timed("placement", lambda: run_placement(systems, object_sets=place_sets, settings=settings, episodes=n["placement"],
                                                  seed=seed, noise=noise, rgb=rgb, record=record, log=log,
-                                                 budget=opt["budget"], clutter_cap=opt["clutter_cap"]))
+                                                 budget=opt["budget"], clutter_cap=opt["clutter_cap"], env=env))
     if "noise_off" in experiments:
         timed("noise_off", lambda: run_placement([systems[0]], object_sets=[place_sets[0]], settings=("isolation",),
                                                  episodes=n["noise_off"], seed=seed, noise=not noise, rgb=rgb, log=log,
-                                                 budget=opt["budget"]))
+                                                 budget=opt["budget"], env=env))
     if "selection" in experiments:
         timed("selection", lambda: {str(o): selection_experiment(systems, object_set=o, trials=n["selection"],
                                                                  seed=seed + 10_000 + 1000 * i, noise=noise, rgb=rgb,
-                                                                 record=record, log=log)
+                                                                 record=record, log=log, env=env)
                                     for i, o in enumerate(select_sets)})
     if "insertion" in experiments:
         timed("insertion", lambda: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000, noise=noise,
                                                         rgb=rgb, settings=settings, record=record, log=log,
-                                                        clutter_cap=opt["clutter_cap"]))
+                                                        clutter_cap=opt["clutter_cap"], env=env))
     if "multistep" in experiments:
         timed("multistep", lambda: multistep_experiment(models, object_set=trained, episodes=n["multistep"],
                                                         seed=seed + 30_000, noise=noise, rgb=rgb, record=record, log=log,
-                                                        n_objects=opt["multistep_objects"]))
+                                                        n_objects=opt["multistep_objects"], env=env))
     if "sequence" in experiments:
         timed("sequence", lambda: sequence_experiment(models, object_set=trained, episodes=n["sequence"],
                                                       seed=seed + 40_000, noise=noise, rgb=rgb, record=record, log=log,
-                                                      attempts=opt["attempts"]))
+                                                      attempts=opt["attempts"], env=env))
     if noise is False and "noise_off" in results:  # the comparison run had the noise on: name it so
         results["noise_on"] = results.pop("noise_off")
+    env.close()
     results["wall_time_s"] = round(time.time() - t_all, 1)
 
     md = report_markdown(results)
@@ -197,6 +217,6 @@ def evaluate_cli(args) -> None:
                             out_dir=args.out, seed=args.seed, noise=not args.no_noise,
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
-                            clutter=not getattr(args, "no_clutter", False))
+                            clutter=not getattr(args, "no_clutter", False), threads=getattr(args, "threads", 1))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

@@ -314,7 +314,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     if loss_td is not None:
                         for k, v in loss_td.items():
                             if isinstance(k, str) and v.numel() == 1:
-                                metrics[k] = float(v)
+                                metrics[k] = float(v.detach())
                     if logger is not None:
                         for k, v in metrics.items():
                             logger.log_scalar(k, v, step=state.actions)

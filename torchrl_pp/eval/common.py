@@ -8,6 +8,7 @@ Examples:
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,7 @@ import torch
 
 from torchrl_pp import keys as K
 
-__all__ = ["stats", "fmt", "fmt_rate", "System", "make_systems", "act", "PictureRecorder", "log_results"]
+__all__ = ["stats", "fmt", "fmt_rate", "System", "make_systems", "act", "PictureRecorder", "log_results", "scene_env"]
 
 
 def stats(values) -> dict:
@@ -159,3 +160,36 @@ def log_results(logger, results: dict, *, step: int = 0) -> int:
             logger.log_scalar(name, float(v), step=step)
             n += 1
     return n
+
+
+@contextlib.contextmanager
+def scene_env(env=None, *, noise=True, rgb: bool = False, seed: int = 0, fixtures=(), spawn_ids=(), **cfg):
+    """A :class:`~torchrl_pp.envs.PickPlaceEnv` configured for one experiment.
+
+    The suite shares one env (a new one costs seconds: the renderer compiles its pipelines
+    on a new scene's first pictures); ``env=None`` makes a private one, closed afterwards.
+    ``cfg`` are ``configure`` options (``object_set``, ``num_objects``, ``goal_mode``, ``layouts``);
+    ``fixtures`` go to ``env.cell.fixtures``; both are undone on exit.
+
+    Examples:
+        >>> with scene_env(None, object_set="screws", num_objects=5, goal_mode="random") as env:  # doctest: +SKIP
+        ...     td = env.reset()
+    """
+    from torchrl_pp.envs import PickPlaceEnv
+
+    own = env is None
+    if own:
+        env = PickPlaceEnv(noise=noise, rgb=rgb, seed=seed, **cfg)
+    else:
+        env.configure(noise=noise, **cfg)
+    env.configure(spawn_ids=tuple(spawn_ids))
+    env.cell.fixtures = list(fixtures)
+    if not own:
+        env.reset()  # apply the options now: catalogue and names are the experiment's from here on
+    try:
+        yield env
+    finally:
+        env.cell.fixtures = []
+        env.configure(spawn_ids=())
+        if own:
+            env.close()

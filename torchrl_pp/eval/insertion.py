@@ -10,8 +10,7 @@ Isolation: only that object in the grasp bin; clutter: it among
 (seeded); every system sees the same scenes. The objects are always the ``primitives``.
 
 Examples:
-    >>> # doctest: +SKIP
-    >>> insertion_experiment([System("oracle", OraclePolicy())], tries=2, seed=10_000)["oracle/isolation"]["success"]["mean"]
+    >>> insertion_experiment([System("oracle", OraclePolicy())], tries=2, seed=10_000)["oracle/isolation"]["success"]["mean"]  # doctest: +SKIP
     1.0
 """
 from __future__ import annotations
@@ -20,7 +19,7 @@ import numpy as np
 
 from torchrl_pp import keys as K
 
-from .common import act, stats
+from .common import act, scene_env, stats
 from .placement import CLUTTER_OBJECTS
 
 __all__ = ["insertion_experiment"]
@@ -28,7 +27,7 @@ __all__ = ["insertion_experiment"]
 
 def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation", "clutter"), noise=True,
                          rgb: bool = False, clearance: float = 0.001, record=None, log=print,
-                         clutter_cap: int | None = None) -> dict:
+                         clutter_cap: int | None = None, env=None) -> dict:
     """Insertion success per system, setting and shape.
 
     Args:
@@ -44,15 +43,18 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
         ``{"system/setting": {"success": stats, "grasp_rate": stats, "per_shape": {shape: stats}}}``
         plus ``"clearance_mm"``.
     """
-    from torchrl_pp.envs import PickPlaceEnv
     from torchrl_pp.envs.objects import make_object_set
     from torchrl_pp.envs.peg_board import PegBoard
 
     cat = make_object_set("primitives")
     board = PegBoard(cat, clearance=clearance)
-    env = PickPlaceEnv(object_set=cat, goal_mode="layout", layouts=[board.goal_layout(board.holes[0].shape)],
-                       noise=noise, rgb=rgb, seed=seed)
-    env.cell.fixtures = [board]
+    with scene_env(env, object_set=cat, goal_mode="layout", layouts=[board.goal_layout(board.holes[0].shape)],
+                   noise=noise, rgb=rgb, seed=seed, fixtures=[board]) as e:
+        return _insertion(e, systems, board, cat, tries=tries, seed=seed, settings=settings, clearance=clearance,
+                          record=record, log=log, clutter_cap=clutter_cap)
+
+
+def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap) -> dict:
     names = [o.name for o in cat]
     out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
     for si, setting in enumerate(settings):
@@ -82,5 +84,4 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
             out[f"{s.name}/{setting}"] = {"success": stats(r["all"]), "grasp_rate": stats(r["grasp"]),
                                           "per_shape": {sh: stats(v) for sh, v in r["shape"].items()}}
             log(f"  insertion {s.name}/{setting}: {100 * stats(r['all'])['mean']:.0f} % (n={len(r['all'])})")
-    env.close()
     return out

@@ -27,7 +27,7 @@ import numpy as np
 from torchrl_pp import keys as K
 from torchrl_pp.geometry import BIN_HALF_SIZE
 
-from .common import act, stats
+from .common import act, scene_env, stats
 
 __all__ = ["multistep_experiment", "sequence_experiment", "random_layout", "final_errors", "STRUCTURE", "DONE_MM"]
 
@@ -82,27 +82,44 @@ def _summary(errors: list, steps: list, step_errors: list) -> dict:
 
 
 def multistep_experiment(systems, *, object_set, episodes: int, seed: int, n_objects: int = 6, noise=True,
-                         rgb: bool = False, max_steps: int | None = None, record=None, log=print) -> dict:
-    """One goal image with ``n_objects`` objects, reached action after action (module docstring)."""
-    from torchrl_pp.envs import PickPlaceEnv
+                         rgb: bool = False, max_steps: int | None = None, record=None, log=print, env=None) -> dict:
+    """One goal image with ``n_objects`` objects, reached action after action (module docstring).
 
+    Args:
+        systems: :class:`~torchrl_pp.eval.common.System` s.
+        object_set: the objects (the trained set).
+        episodes: scenes per system (each a new random goal of ``n_objects``).
+        seed: base seed.
+        max_steps: actions per episode (default ``2 * n_objects``).
+        env: a shared env (:func:`~torchrl_pp.eval.common.scene_env`).
+
+    Returns:
+        ``{system: {"completion", "full_completion", "translation_mm", "rotation_deg", "actions",
+        "step_translation_mm": stats, "per_object": [[(name, mm, deg), ...], ...]}, "n_objects": n}``.
+    """
     from torchrl_pp.envs.objects import make_object_set
-
-    env = None  # built with the first layout (goal_mode="layout" needs one)
 
     cat = make_object_set(object_set)
     names = [o.name for o in cat]
     radii = {o.name: o.radius for o in cat}
     max_steps = max_steps or 2 * n_objects
+    scenes = []
+    for e in range(episodes):
+        rng = np.random.default_rng(seed + e)
+        ids = rng.choice(len(cat), size=n_objects, replace=len(cat) < n_objects).tolist()
+        scenes.append((ids, random_layout([names[i] for i in ids], radii, rng)))
+    with scene_env(env, object_set=cat, goal_mode="layout", layouts=[scenes[0][1]], noise=noise, rgb=rgb,
+                   seed=seed) as env:
+        out = _multistep(env, systems, scenes, seed=seed, max_steps=max_steps, record=record, log=log)
+    out["n_objects"] = n_objects
+    return out
+
+
+def _multistep(env, systems, scenes, *, seed, max_steps, record, log) -> dict:
     out = {}
     for s in systems:
         errors, steps, step_err = [], [], []
-        for e in range(episodes):
-            rng = np.random.default_rng(seed + e)
-            ids = rng.choice(len(cat), size=n_objects, replace=len(cat) < n_objects).tolist()
-            layout = random_layout([names[i] for i in ids], radii, rng)
-            if env is None:
-                env = PickPlaceEnv(object_set=cat, goal_mode="layout", layouts=[layout], noise=noise, rgb=rgb, seed=seed)
+        for e, (ids, layout) in enumerate(scenes):
             env.configure(spawn_ids=ids, layouts=[layout])
             env.set_seed(seed + e)
             td = env.reset()
@@ -121,17 +138,16 @@ def multistep_experiment(systems, *, object_set, episodes: int, seed: int, n_obj
         out[s.name] = _summary(errors, steps, step_err)
         out[s.name]["per_object"] = [[(nm, round(a, 2), round(b, 2)) for nm, a, b in ep] for ep in errors]
         log(f"  multistep {s.name}: completion {100 * out[s.name]['completion']['mean']:.0f} %, "
-            f"{out[s.name]['translation_mm']['mean']:.1f} mm (n={episodes} x {n_objects})")
-    if env is not None:
-        env.close()
-    out["n_objects"] = n_objects
+            f"{out[s.name]['translation_mm']['mean']:.1f} mm (n={len(scenes)} x {len(scenes[0][0])})")
     return out
 
 
 def sequence_experiment(systems, *, object_set, episodes: int, seed: int, structure=None, attempts: int = 2,
-                        noise=True, rgb: bool = False, record=None, log=print) -> dict:
-    """A list of goal images (goal ``k`` = the first ``k`` objects of ``structure``), one at a time."""
-    from torchrl_pp.envs import PickPlaceEnv
+                        noise=True, rgb: bool = False, record=None, log=print, env=None) -> dict:
+    """A list of goal images (goal ``k`` = the first ``k`` objects of ``structure``), one at a time.
+
+    Returns the same entries as :func:`multistep_experiment`, and ``"structure"``.
+    """
     from torchrl_pp.envs.objects import make_object_set
 
     cat = make_object_set(object_set)
@@ -139,8 +155,14 @@ def sequence_experiment(systems, *, object_set, episodes: int, seed: int, struct
     structure = list(structure or STRUCTURE)
     # other object sets: the structure's poses with the set's objects in turn
     structure = [(n if n in names else names[i % len(names)], x, y, th) for i, (n, x, y, th) in enumerate(structure)]
-    env = PickPlaceEnv(object_set=cat, goal_mode="layout", layouts=[structure], noise=noise, rgb=rgb, seed=seed)
-    env.configure(spawn_ids=[n for n, *_ in structure])
+    with scene_env(env, object_set=cat, goal_mode="layout", layouts=[structure], noise=noise, rgb=rgb, seed=seed,
+                   spawn_ids=[n for n, *_ in structure]) as env:
+        out = _sequence(env, systems, structure, episodes=episodes, seed=seed, attempts=attempts, record=record, log=log)
+    out["structure"] = [list(o) for o in structure]
+    return out
+
+
+def _sequence(env, systems, structure, *, episodes, seed, attempts, record, log) -> dict:
     out = {}
     for s in systems:
         errors, steps, step_err = [], [], []
@@ -171,6 +193,4 @@ def sequence_experiment(systems, *, object_set, episodes: int, seed: int, struct
         out[s.name]["per_object"] = [[(nm, round(a, 2), round(b, 2)) for nm, a, b in ep] for ep in errors]
         log(f"  sequence {s.name}: completion {100 * out[s.name]['completion']['mean']:.0f} %, "
             f"{out[s.name]['translation_mm']['mean']:.1f} mm (n={episodes} x {len(structure)})")
-    env.close()
-    out["structure"] = [list(o) for o in structure]
     return out

@@ -10,9 +10,8 @@ type count (the env scores nothing else). The grasp rate of every action is kept
 clutter runs give the paper's "grasp rate in clutter").
 
 Examples:
-    >>> # doctest: +SKIP
-    >>> env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)
-    >>> placement_experiment(env, OraclePolicy(), episodes=3)["translation_mm"]["n"]
+    >>> env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)  # doctest: +SKIP
+    >>> placement_experiment(env, OraclePolicy(), episodes=3)["translation_mm"]["n"]  # doctest: +SKIP
     3
 """
 from __future__ import annotations
@@ -21,7 +20,7 @@ import numpy as np
 
 from torchrl_pp import keys as K
 
-from .common import act, stats
+from .common import act, scene_env, stats
 
 __all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement"]
 
@@ -73,9 +72,9 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         nxt = td["next"]
         grasps.append(bool(nxt[K.GRASP_SUCCESS].item()))
         mm, deg = float(nxt[K.PLACE_ERROR_MM].item()), float(nxt[K.PLACE_ERROR_DEG].item())
+        if record is not None:
+            record(tag, policy, td)
         if np.isfinite(mm):
-            if record is not None:
-                record(tag, policy, td)
             gt_mm.append(mm)
             gt_deg.append(deg)
             toppled.append(bool(nxt[K.TOPPLED].item()))
@@ -94,7 +93,8 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
 
 
 def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), episodes: int, seed: int, noise=True,
-                  rgb: bool = False, record=None, log=print, budget: float = 3.0, clutter_cap: int | None = None) -> dict:
+                  rgb: bool = False, record=None, log=print, budget: float = 3.0, clutter_cap: int | None = None,
+                  env=None) -> dict:
     """Placement error of every system on every object set and setting.
 
     Args:
@@ -106,12 +106,11 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
         budget: at most ``budget * episodes`` actions per run (random actions: ``budget * episodes / 2``:
             they rarely score).
         clutter_cap: cap on the clutter object counts (``--quick``).
+        env: a shared env (see :func:`~torchrl_pp.eval.common.scene_env`); ``None``: a private one.
 
     Returns:
         ``{set: {"system/setting": placement_experiment(...)}}``.
     """
-    from torchrl_pp.envs import PickPlaceEnv
-
     out = {}
     for obj in object_sets:
         out[str(obj)] = {}
@@ -119,14 +118,19 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
             n_obj = 1 if setting == "isolation" else CLUTTER_OBJECTS.get(str(obj), 25)
             if clutter_cap and setting == "clutter":
                 n_obj = min(n_obj, clutter_cap)
-            env = PickPlaceEnv(object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb, seed=seed)
-            for s in systems:
-                env.set_seed(seed)
-                steps = max(1, int(round(budget * episodes / (2 if s.name == "random" else 1))))
-                r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
-                                         tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "")
-                out[str(obj)][f"{s.name}/{setting}"] = r
-                log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
-                    f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")
-            env.close()
+            with scene_env(env, object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb,
+                           seed=seed) as e:
+                _run_systems(e, systems, out[str(obj)], obj=obj, setting=setting, episodes=episodes, seed=seed,
+                             budget=budget, record=record, log=log)
     return out
+
+
+def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, record, log):
+    for s in systems:
+        env.set_seed(seed)
+        steps = max(1, int(round(budget * episodes / (2 if s.name == "random" else 1))))
+        r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
+                                 tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "")
+        out[f"{s.name}/{setting}"] = r
+        log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
+            f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")

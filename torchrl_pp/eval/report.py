@@ -170,7 +170,7 @@ def bar_panel(title: str, groups, *, ymax: float | None = None, unit: str = "") 
 
     nb = max([len(b) for _, _, b in groups] + [1])
     gw = 40 * nb + 30
-    W, H, pad = 60 + gw * max(1, len(groups)), 330, 50
+    W, H, pad = max(60 + gw * max(1, len(groups)), 20 + 7 * len(title)), 330, 50
     img = np.full((H, W, 3), 255, np.uint8)
     vals = [x for _, _, bars in groups for b in bars for x in (b[0], b[2]) if x is not None and np.isfinite(x)]
     top = ymax or max([1.0] + vals) * 1.15

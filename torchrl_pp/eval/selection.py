@@ -33,7 +33,7 @@ import numpy as np
 from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
 
-from .common import act, stats
+from .common import act, scene_env, stats
 
 __all__ = ["goal_template", "match_template", "template_choice", "selection_experiment", "selection_success",
            "SELECTION_OBJECTS"]
@@ -138,16 +138,20 @@ def selection_success(target: int, grasped: int, grasp_success: bool) -> bool:
 
 
 def selection_experiment(systems, *, object_set, trials: int, seed: int, noise=True, rgb: bool = False,
-                         n_objects: int = SELECTION_OBJECTS, record=None, log=print) -> dict:
+                         n_objects: int = SELECTION_OBJECTS, record=None, log=print, env=None) -> dict:
     """Run the selection trials (module docstring) for every system and the template baseline.
 
     Returns:
         ``{"systems": {name: {"success": stats, "grasp_rate": stats, "correct_given_grasp": stats}},
         "template": {"success": stats}, "chance": 1 / n, "n_objects": n}``.
     """
-    from torchrl_pp.envs import PickPlaceEnv
+    with scene_env(env, object_set=object_set, num_objects=n_objects, goal_mode="random", noise=noise, rgb=rgb,
+                   seed=seed) as e:
+        return _selection(e, systems, object_set=object_set, trials=trials, seed=seed, n_objects=n_objects,
+                          record=record, log=log)
 
-    env = PickPlaceEnv(object_set=object_set, num_objects=n_objects, goal_mode="random", noise=noise, rgb=rgb, seed=seed)
+
+def _selection(env, systems, *, object_set, trials, seed, n_objects, record, log) -> dict:
     n_types = len(env.catalogue)
     per = {s.name: {"success": [], "grasp": [], "correct": []} for s in systems}
     template = []
@@ -174,7 +178,6 @@ def selection_experiment(systems, *, object_set, trials: int, seed: int, noise=T
                 per[s.name]["correct"].append(float(grasped == target))
             if record is not None and s.name == "default":
                 record(f"selection/{object_set}", s.policy, td)
-    env.close()
     out = {"systems": {n: {"success": stats(v["success"]), "grasp_rate": stats(v["grasp"]),
                            "correct_given_grasp": stats(v["correct"])} for n, v in per.items()},
            "template": {"success": stats(template)}, "chance": 1.0 / n_objects, "n_objects": n_objects,
