@@ -125,3 +125,13 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
         assert len(err) == 1 and needle in err[0], err
     r = _cli("infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png"))
     assert r.returncode == 0 and (tmp_path / "i.png").exists() and '"grasp"' in r.stdout
+
+
+def test_a_run_folder_has_one_writer(tmp_path):
+    from torchrl_pp.trainer import lock_run_dir
+
+    held = lock_run_dir(tmp_path)
+    with pytest.raises(UserError, match="in use by another process"):
+        lock_run_dir(tmp_path)
+    held.close()
+    lock_run_dir(tmp_path).close()  # free again once the holder is gone

@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="Evaluate a checkpoint (placement error, selection, insertion, ...).")
     e.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
     e.add_argument("--quick", action="store_true", help="A small version of every experiment (tests, CI).")
-    e.add_argument("--episodes", type=int, default=None, help="Scored placements per system, object set and setting (default 30; --quick 2).")
+    e.add_argument("--episodes", type=int, default=None, help="Scored placements per system, object set and setting (default 30; --quick 1).")
     e.add_argument("--objects", default=None, help="Object set or folder of meshes for the placement and selection experiments.")
     e.add_argument("--out", default=None, help="Report folder (default: CHECKPOINT's run folder/eval-<timestamp>).")
     e.add_argument("--seed", type=int, default=10_000, help="Evaluation seed (disjoint from training seeds).")

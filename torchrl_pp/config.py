@@ -102,8 +102,8 @@ class TrainConfig:
     merge_weight: float = _f(2.0, "Loss weight of the final place reward xi (paper doubles it).")
     sample_mix: dict = _f(
         {"hindsight": 0.25, "further_hindsight": 0.1, "negative_foresight": 0.1,
-         "augmented_hindsight": 0.3, "goal": 0.1, "other_hindsight": 0.15},
-        "Share of each sample type in a batch.",
+         "augmented_hindsight": 0.25, "goal": 0.1, "other_hindsight": 0.1, "grasp_only": 0.1},
+        "Share of each sample type in a batch (grasp_only: grasps of all transitions, for the Grasp NN only).",
     )
     confident_threshold: float = _f(0.7, "Goals whose predicted contrastive loss is above this leave the noise set.")
     confident_after_updates: int = _f(0, "Apply confident learning after this many gradient steps (0: never).")

@@ -46,7 +46,9 @@ __all__ = ["evaluate_model", "evaluate_cli", "EXPERIMENTS", "FULL_COUNTS", "QUIC
 
 EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "multistep", "sequence")
 # Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
-FULL_COUNTS = {"placement": 20, "noise_off": 20, "selection": 30, "insertion": 10, "multistep": 5, "sequence": 3}
+# Measured (2-core CPU beside a training job, untrained quickstart-size model, every grasp failing = full step
+# budgets): one third of these counts took 139 s, so the full suite takes ~12 min.
+FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 20, "multistep": 10, "sequence": 5}
 QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "multistep": 1, "sequence": 1}
 # --quick also: clutter capped at 8 objects, 3 objects in the multi-object goal, 2 actions per placement run
 QUICK_OPTIONS = {"clutter_cap": 8, "multistep_objects": 3, "budget": 2.0, "attempts": 1}
@@ -80,7 +82,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 
     Args:
         model_path: a ``model.pt``, a run folder or its ``checkpoints/`` folder.
-        episodes: scored placements per system, object set and setting (default: 20, quick 1).
+        episodes: scored placements per system, object set and setting (default: 30, quick 1).
         baselines: also run the separated, random and oracle systems.
         out_dir: report folder (default: the model's folder ``/eval-<timestamp>``).
         logger: a TorchRL logger; every number goes to ``log_scalar("eval/...", value, step=0)``.

@@ -61,6 +61,26 @@ def net_config(cfg: RecipeConfig) -> NetConfig:
                      embedding_size=cfg.policy.embedding, width=cfg.policy.width)
 
 
+def lock_run_dir(run_dir: Path):
+    """Hold an exclusive lock on the run folder for this process's lifetime (two writers corrupt a run)."""
+    import fcntl
+
+    f = open(run_dir / ".lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        raise UserError(f"run folder '{run_dir}' is in use by another process ({f.read().strip() or 'unknown pid'}).",
+                        "wait for it to finish or stop it, then resume")
+    import os
+
+    f.seek(0)
+    f.truncate()
+    f.write(f"pid {os.getpid()}")
+    f.flush()
+    return f
+
+
 # --- environment ----------------------------------------------------------------------------------
 
 
@@ -195,6 +215,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
     # 1. run folder --------------------------------------------------------------------------
     run_dir = Path(run_dir) if _resume else make_run_dir(cfg, run_dir)
+    _lock = lock_run_dir(run_dir)  # noqa: F841  (released when the process ends)
     torch.manual_seed(cfg.run.seed)
     if cfg.run.threads:
         torch.set_num_threads(cfg.run.threads)
