@@ -113,6 +113,8 @@ class TrainConfig:
 class EvalConfig:
     episodes: int = _f(20, "Evaluation placements per setting at the end of training.")
     baselines: bool = _f(True, "Also evaluate the random and separated baselines and the oracle.")
+    experiments: list = _f(["placement"], "Experiments at the end of training (placement, selection, insertion, multistep); `torchrl-pp eval` runs all.")
+    clutter: bool = _f(False, "Also evaluate in clutter at the end of training.")
 
 
 @dataclass

@@ -365,7 +365,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         from torchrl_pp.evaluate import evaluate_model
 
         report = evaluate_model(run_dir / MODEL_FILE, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
-                                out_dir=run_dir / "eval", logger=logger)
+                                out_dir=run_dir / "eval", logger=logger, experiments=list(cfg.eval.experiments),
+                                clutter=cfg.eval.clutter, objects=cfg.env.object_set)
         print(report["markdown"])
     if logger is not None and hasattr(logger, "experiment") and type(logger).__name__ == "WandbLogger":
         logger.experiment.finish()
