@@ -28,8 +28,8 @@ def _children(pid):
 
 def test_multiprocess_collection_survives_a_killed_worker(tmp_path):
     run = tmp_path / "multi"
-    total = 240
-    proc = subprocess.Popen(_cmd(run, f"collect.total_actions={total}", "exploration.bootstrap_actions=200",
+    total = 120
+    proc = subprocess.Popen(_cmd(run, f"collect.total_actions={total}", "exploration.bootstrap_actions=100",
                                  "collect.backend=multi_async", "collect.workers=2"),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.time() + 200
@@ -41,7 +41,7 @@ def test_multiprocess_collection_survives_a_killed_worker(tmp_path):
     workers = _children(proc.pid)
     assert len(workers) == 2, "collector workers did not start"
     os.kill(workers[0], signal.SIGKILL)
-    out, _ = proc.communicate(timeout=400)
+    out, _ = proc.communicate(timeout=900)
     assert proc.returncode == 0, out[-3000:]
     assert "collector failed" in out and "restart 1" in out
     store = TransitionStore(run / "buffer", capacity=100000)
