@@ -18,7 +18,7 @@ import numpy as np
 import sapien
 import sapien.physx as physx
 
-from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE
+from torchrl_pp.geometry import BIN_HALF_SIZE
 
 from .camera import DepthNoise, TopDownCamera
 from .gripper import ParallelGripper
@@ -218,7 +218,6 @@ class Cell:
         return int(max_time / self.timestep)
 
     def _free_spot(self, bin_index, spec, rng, placed, tries=30):
-        c = BIN_CENTERS[bin_index]
         r = spec.radius
         lim = BIN_HALF_SIZE - r - 0.004
         for _ in range(tries):

@@ -36,7 +36,6 @@ from pathlib import Path
 
 from torchrl_pp.errors import UserError
 from torchrl_pp.eval.common import PictureRecorder, log_results, make_systems
-from torchrl_pp.eval.common import stats as _stats  # noqa: F401  (kept importable for old callers)
 from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment  # noqa: F401
 from torchrl_pp.eval.report import PAPER_PLACEMENT, placement_chart, report_markdown, selection_chart  # noqa: F401
 from torchrl_pp.model_io import load_model

@@ -54,7 +54,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
-from torchrl_pp.nets import FCNN, MergeNet, fold_batchnorm
+from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
     "PickPlacePolicy",

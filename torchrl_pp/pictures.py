@@ -189,7 +189,6 @@ def inference_picture(plan: dict, grasp_image: torch.Tensor, place_image: torch.
     size = grasp_image.shape[-1]
     ps = policy.pixel_size
     prim = int(plan["grasp_primitive"])
-    panels = []
     if "grasp_logits" in plan:
         gheat = rotation_averaged_map(plan["grasp_logits"], plan["angles"], stride=policy.nets.grasp.stride,
                                       size=size, pixel_size=ps)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import copy
 import functools
 import json
-import math
 import time
 from collections import deque
 from datetime import datetime
@@ -29,7 +28,6 @@ from pathlib import Path
 
 import torch
 import yaml
-from tensordict import TensorDict
 
 from torchrl_pp import keys as K
 from torchrl_pp.collection import RestartingCollector
@@ -84,6 +82,10 @@ def lock_run_dir(run_dir: Path):
 # --- environment ----------------------------------------------------------------------------------
 
 
+def curriculum_stages(cfg: RecipeConfig) -> list[Stage]:
+    return [Stage(s.until_actions, s.num_objects, s.object_set) for s in cfg.stages()]
+
+
 def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float = 1.0, threads: int = 0):
     """One SAPIEN env with the recipe's curriculum; module-level so worker processes can pickle it."""
     from torchrl.envs import TransformedEnv
@@ -94,7 +96,7 @@ def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float 
     from torchrl_pp.envs import PickPlaceEnv
 
     cfg = config_from_dict(cfg_dict)
-    stages = [Stage(s.until_actions, s.num_objects, s.object_set) for s in cfg.stages()]
+    stages = curriculum_stages(cfg)
     env = PickPlaceEnv(object_set=cfg.env.object_set, noise=cfg.env.noise, rgb=cfg.env.rgb,
                        max_failed_grasps=cfg.env.max_failed_grasps, num_objects=stages[0].num_objects,
                        seed=seed)
@@ -377,7 +379,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 def _stage_index(cfg: RecipeConfig, actions: int) -> int:
     from torchrl_pp.curriculum import stage_at
 
-    return stage_at([Stage(s.until_actions, s.num_objects, s.object_set) for s in cfg.stages()], actions)
+    return stage_at(curriculum_stages(cfg), actions)
 
 
 def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState) -> None:

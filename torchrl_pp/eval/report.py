@@ -9,7 +9,6 @@ Examples:
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -103,7 +102,7 @@ def _insertion_md(ins: dict) -> list:
 
 def _multi_md(multi: dict, seq: dict) -> list:
     lines = ["", "## Multiple steps (§IV-E, Fig. 8)", "",
-             f"Per goal object: error of the nearest placed object of its type; completion = within 10 mm.", "",
+             "Per goal object: error of the nearest placed object of its type; completion = within 10 mm.", "",
              "| experiment | system | completion | full completion | translation | rotation | actions |",
              "|---|---|---|---|---|---|---|"]
     for name, res in (("one goal, {} objects".format(multi.get("n_objects", "")), multi),
