@@ -1,9 +1,11 @@
 """An oracle pick-and-place policy from ground truth (tests, demos, the upper bound in evaluations).
 
 :func:`oracle_action` reads the true object poses of a :class:`~torchrl_pp.envs.cell.Cell`
-and returns the action ``(grasp_pose, primitive, place_pose)``: grasp a free object whose type
-the goal still lacks (else the highest free object) at a parallel-face grasp of its shape,
-and place it so that it lands on its goal pose (else at a free spot). :class:`PickPlaceEnv`
+and returns the action ``(grasp_pose, primitive, place_pose)``: grasp a free, flat-lying object
+whose type the goal still lacks at a parallel-face grasp of its shape and place it so that it
+lands on its goal pose; else put another object aside at a free spot off the goal's slots
+(de-cluttering), and a toppled object of a wanted type only as a last resort, since it cannot
+land on its goal pose. :class:`PickPlaceEnv`
 computes it after every step and exposes it as the observation keys
 ``oracle_grasp_pose``/``oracle_grasp_primitive``/``oracle_place_pose``, so :class:`OraclePolicy`
 (which only copies those keys into the action) works unbatched, in ``SerialEnv`` and in
@@ -39,6 +41,8 @@ ORACLE_FORCED = "oracle_forced"  # (1,) bool: the oracle found no clear grasp an
 
 MAX_REACH = OPENINGS[-1] / 2 + FINGER_THICKNESS + 0.002  # m: jaw reach from the TCP
 CLEARANCE = 0.004  # m: free space wanted on each side of the object inside the opening
+TOPPLED_TILT = math.radians(20)  # above this tilt an object's planar pose means nothing
+SEATED_TILT = math.radians(5)  # below this an object lies flat and can be put on its goal pose
 
 
 def jaws_inside(x: float, y: float, theta: float, opening: float, *, z: float | None = None, margin: float = 0.0) -> bool:
@@ -143,14 +147,19 @@ def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.r
         cmap = height if height is not None else covered_map
         if cmap is not None and _covered(o, grasp_bin, cmap):
             continue
-        cands.append(((o.catalogue_id in wanted), top, o))
-    cands.sort(key=lambda t: (not t[0], -t[1]))
+        seated = tilt <= SEATED_TILT
+        # a wanted type lying flat first; then the other types (putting them aside de-clutters);
+        # a wanted type that leans or lies on its side last: it cannot land on its goal pose, and
+        # its place would still be scored against that goal
+        rank = 0 if (o.catalogue_id in wanted and seated) else (1 if o.catalogue_id not in wanted else 2)
+        cands.append((rank, -top, o))  # then the highest: the least likely to be covered
+    cands.sort(key=lambda t: t[:2])
     if shuffle:
         cands = [cands[i] for i in rng.permutation(len(cands))]
-    for _, _, o in cands:
+    for *_, o in cands:
         x, y, z, th, tilt = poses[id(o)]
-        if tilt > math.radians(20):  # toppled or flipped: a generic grasp on its world footprint
-            for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):
+        if tilt > TOPPLED_TILT:  # toppled or flipped: a generic grasp on its world footprint, put down anywhere
+            for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height, unfilled=unfilled):
                 return act
             continue
         c, s = math.cos(th), math.sin(th)
@@ -166,7 +175,8 @@ def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.r
                 act = _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height)
                 if act is not None:
                     return act
-        for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):  # fallback: any narrow direction
+        # no face grasp is clear: any narrow direction, still placed on the goal when the type is wanted
+        for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height, planar=(x, y, th), unfilled=unfilled):
             return act
     return np.array([0.0, 0.0, 0.3, 0.0], np.float32), 0, np.array([0.0, 0.0, 0.3, 0.0], np.float32), -1
 
@@ -192,8 +202,13 @@ def _covered(o, bin_index, height, tol=0.005) -> bool:
     return bool(height[r, c].max() > top + tol)
 
 
-def _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):
-    """Grasps of an object in any orientation from its true world vertices (narrowest directions first)."""
+def _generic_grasps(cell, o, grasp_bin, place_bin, rng, height, *, planar=None, unfilled=()):
+    """Grasps of an object in any orientation from its true world vertices (narrowest directions first).
+
+    With the object's planar pose ``planar = (x, y, theta)`` (an upright object) the place goes
+    through :func:`_place_pose`, so a wanted type still lands on its goal slot; without it (a
+    toppled object) the object is put down at a free spot.
+    """
     v = _world_vertices(o, grasp_bin)
     xy, zmax = v[:, :2], float(v[:, 2].max())
     h = zmax - float(v[:, 2].min())
@@ -215,12 +230,15 @@ def _generic_grasps(cell, o, grasp_bin, place_bin, rng, height):
             gz = _clear_z(height, gx, gy, a, opening, gz, zmax)
             if gz is None:
                 continue
-            tx, ty, _ = cell._free_spot(place_bin, o.spec, rng, cell._placed_circles(place_bin))
-            lim = BIN_HALF_SIZE - MAX_REACH
-            tx, ty = float(np.clip(tx, -lim, lim)), float(np.clip(ty, -lim, lim))
-            pz = max(gz - float(v[:, 2].min()) - 0.003, 0.0)
-            yield (np.array([gx, gy, gz, a], np.float32), OPENINGS.index(opening),
-                   np.array([tx, ty, pz, a], np.float32), o.catalogue_id)
+            dz = gz - float(v[:, 2].min())  # TCP above the object's bottom
+            if planar is not None:
+                place = _place_pose(cell, o, gx, gy, a, dz, planar, unfilled, place_bin, rng, opening)
+                if place is None:
+                    continue
+            else:
+                tx, ty = _free_target(cell, o, place_bin, rng, unfilled)
+                place = np.array([tx, ty, max(dz - 0.003, 0.0), a], np.float32)
+            yield np.array([gx, gy, gz, a], np.float32), OPENINGS.index(opening), place, o.catalogue_id
             return
 
 
@@ -245,28 +263,46 @@ def _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, heigh
     gz = _clear_z(height, gx, gy, gth, opening, gz, top)
     if gz is None:
         return None
-    dz = gz - z  # TCP above the object's bottom
-    target = None
-    for gcid, tx, ty, tth in unfilled:
-        if gcid == o.catalogue_id:
-            target = (tx, ty, tth)
-            break
+    place = _place_pose(cell, o, gx, gy, gth, gz - z, (x, y, th), unfilled, place_bin, rng, opening)
+    if place is None:
+        return None
+    return np.array([gx, gy, gz, gth], dtype=np.float32), prim, place, o.catalogue_id
+
+
+def _free_target(cell, o, place_bin, rng, unfilled=()):
+    """A free spot of the place bin for ``o``, off the goal's empty slots, where the open jaws still fit."""
+    keep_clear = cell._placed_circles(place_bin) + [(gx, gy, cell.catalogue[cid].radius) for cid, gx, gy, _ in unfilled]
+    tx, ty, _free = cell._free_spot(place_bin, o.spec, rng, keep_clear)
+    lim = BIN_HALF_SIZE - MAX_REACH
+    return float(np.clip(tx, -lim, lim)), float(np.clip(ty, -lim, lim))
+
+
+def _place_pose(cell, o, gx, gy, gth, dz, planar, unfilled, place_bin, rng, opening):
+    """The place pose that moves an upright object held at TCP ``(gx, gy, gth)`` onto its goal slot.
+
+    Args:
+        dz: TCP height above the object's bottom.
+        planar: the object's ``(x, y, theta)`` in the grasp bin.
+        unfilled: goal slots ``(catalogue_id, x, y, theta)`` still empty; with none of this type,
+            a free spot at a random yaw.
+
+    Returns:
+        the place pose ``(4,)`` or ``None`` when the jaws would not fit inside the place bin.
+    """
+    x, y, th = planar
+    target = next(((tx, ty, tth) for gcid, tx, ty, tth in unfilled if gcid == o.catalogue_id), None)
     if target is None:  # no goal slot for this type: a free spot away from the walls
-        tx, ty, _free = cell._free_spot(place_bin, o.spec, rng, cell._placed_circles(place_bin))
-        lim = BIN_HALF_SIZE - MAX_REACH
-        target = (float(np.clip(tx, -lim, lim)), float(np.clip(ty, -lim, lim)), float(rng.uniform(-math.pi, math.pi)))
+        target = (*_free_target(cell, o, place_bin, rng, unfilled), float(rng.uniform(-math.pi, math.pi)))
     tx, ty, tth = target
     dth = tth - th
     cr, sr = math.cos(dth), math.sin(dth)
     rx, ry = gx - x, gy - y
     px, py = tx + cr * rx - sr * ry, ty + sr * rx + cr * ry
-    pth = gth + dth
-    pth = math.atan2(math.sin(pth), math.cos(pth))  # place yaw in [-pi, pi]: the held object turns with it
-    if not jaws_inside(px, py, pth, opening, z=max(dz - 0.003, 0.0), margin=0.0):
+    pth = math.atan2(math.sin(gth + dth), math.cos(gth + dth))  # place yaw in [-pi, pi]: the held object turns with it
+    pz = max(dz - 0.003, 0.0)
+    if not jaws_inside(px, py, pth, opening, z=pz, margin=0.0):
         return None
-    grasp_pose = np.array([gx, gy, gz, gth], dtype=np.float32)
-    place_pose = np.array([px, py, max(dz - 0.003, 0.0), pth], dtype=np.float32)
-    return grasp_pose, prim, place_pose, o.catalogue_id
+    return np.array([px, py, pz, pth], dtype=np.float32)
 
 
 class OraclePolicy(TensorDictModuleBase):

@@ -134,3 +134,19 @@ def test_parallel_env_specs_and_oracle():
         assert (out[K.OBJECT_ID] == 0).all()  # the screws set has one type
     finally:
         env.close()
+
+
+def test_oracle_in_clutter_places_only_seated_objects_on_the_goal():
+    """In a 25-object pile the oracle puts toppled goal-type objects last and clears goal slots.
+
+    Before this rule it grasped the goal's type even when it lay on its side, and its clutter
+    placements were off by ~20 mm (median) and ~47 mm (mean); a precise upper bound needs the
+    median within a few millimetres.
+    """
+    from torchrl_pp.eval.placement import placement_experiment
+
+    env = PickPlaceEnv(num_objects=25, goal_mode="random", seed=10_000)
+    r = placement_experiment(env, OraclePolicy(), episodes=8, max_steps=24)
+    assert r["translation_mm"]["n"] >= 6
+    assert r["translation_mm"]["median"] < 5.0
+    assert r["toppled"] <= 2

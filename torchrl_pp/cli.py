@@ -75,7 +75,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    # argparse stops filling a positional list at the first option (`resume --no-eval DIR k=v`
+    # leaves k=v unrecognised): hand the key=value words that follow an option to the overrides
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if hasattr(args, "overrides") and all("=" in e and not e.startswith("-") for e in extra):
+            args.overrides = list(args.overrides) + extra
+        else:
+            parser.error("unrecognized arguments: " + " ".join(extra))
     try:
         if args.command == "train":
             from torchrl_pp.config import load_recipe
