@@ -135,3 +135,27 @@ def test_a_run_folder_has_one_writer(tmp_path):
         lock_run_dir(tmp_path)
     held.close()
     lock_run_dir(tmp_path).close()  # free again once the holder is gone
+
+
+@pytest.mark.parametrize("argv", [
+    ["resume", "--no-eval", "RUN", "train.lr=1e-4", "collect.total_actions=50"],
+    ["resume", "RUN", "--no-eval", "train.lr=1e-4", "collect.total_actions=50"],
+    ["resume", "RUN", "train.lr=1e-4", "--no-eval", "collect.total_actions=50"],
+])
+def test_cli_overrides_may_follow_options(monkeypatch, argv):
+    import torchrl_pp.trainer as trainer
+    from torchrl_pp.cli import main
+
+    seen = {}
+    monkeypatch.setattr(trainer, "resume", lambda run_dir, overrides, evaluate: seen.update(
+        run_dir=run_dir, overrides=overrides, evaluate=evaluate))
+    main(argv)
+    assert seen == {"run_dir": "RUN", "overrides": ["train.lr=1e-4", "collect.total_actions=50"], "evaluate": False}
+
+
+def test_cli_stray_option_is_still_an_error():
+    from torchrl_pp.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["resume", "RUN", "--bogus"])
+    assert e.value.code == 2
