@@ -333,3 +333,23 @@ def test_fast_path_follows_weight_updates():
     got, ref = fast.last[0]["place_logits"][pm], dense.last[0]["place_logits"][pm]
     assert (got - before[pm]).abs().max() > 1.0  # the step changed the maps a lot...
     torch.testing.assert_close(got, ref, atol=1e-5 * float(ref.abs().max()), rtol=1e-4)  # ...and fast follows
+
+
+def test_fast_path_follows_weights_written_through_data():
+    """Weights written through ``.data`` (as a collector worker receives them) move no version
+    counter; the folded copies must still be rebuilt, else the worker plans with old weights."""
+    torch.manual_seed(0)
+    nets = calibrated(PickPlaceNets(NetConfig(width=0.25)))
+    fast, dense = small_policy(nets, fast=True), small_policy(nets, fast=False)
+    o = obs(64, seed=2, scale=1.0)
+    fast(o.clone())
+    before = fast.last[0]["place_logits"].clone()
+    with torch.no_grad():
+        for p in nets.place.parameters():
+            p.data.copy_(p.data * 1.5 + 0.01)
+    fast(o.clone())
+    dense(o.clone())
+    gm, pm = fast.masks(64)
+    got, ref = fast.last[0]["place_logits"][pm], dense.last[0]["place_logits"][pm]
+    assert (got - before[pm]).abs().max() > 1e-3
+    torch.testing.assert_close(got, ref, atol=1e-5 * float(ref.abs().max()), rtol=1e-4)

@@ -296,10 +296,20 @@ class PickPlacePolicy(TensorDictModuleBase):
 
     def _folded(self):
         """BatchNorm-folded copies of the three nets, rebuilt whenever a weight or a running
-        statistic changed (tensor version counters move on every in-place update: optimiser
-        steps, BatchNorm in training, ``load_state_dict``)."""
+        statistic changed.
+
+        The cache is keyed on the tensors' contents, not on their version counters: in a
+        collector worker the weights arrive through shared memory or a ``.data`` copy, which
+        moves no version counter there, so a version key kept the worker planning with the
+        first weights it saw (measured: a worker's cache never refreshed, atomic or not).
+        Summing every tensor costs about a millisecond per action.
+        """
         nets = (self.nets.grasp, self.nets.place, self.nets.merge)
-        key = tuple((id(t), t._version) for n in nets for t in (*n.parameters(), *n.buffers()))
+        with torch.no_grad():
+            tensors = [t for n in nets for t in (*n.parameters(), *n.buffers()) if t.is_floating_point()]
+            sums = torch.stack([t.sum(dtype=torch.float64) for t in tensors])
+            squares = torch.stack([t.square().sum(dtype=torch.float64) for t in tensors])
+            key = (tuple(id(t) for t in tensors), tuple(sums.tolist()), tuple(squares.tolist()))
         if getattr(self, "_fold_key", None) != key:
             self._fold_cache = tuple(fold_batchnorm(n) for n in nets)
             self._fold_key = key

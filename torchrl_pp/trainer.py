@@ -123,8 +123,13 @@ def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
         # Policy weights travel to the workers as shared-memory tensors; passing them as file
         # descriptors trips CPython's fds_to_keep bug (python/cpython#87706) under spawn.
         torch.multiprocessing.set_sharing_strategy("file_system")
+        # atomic: a worker copies new weights between two policy calls (at update_policy_weights_),
+        # instead of reading the learner's tensors while an optimiser step writes them
+        from torchrl.weight_update import SharedMemWeightSyncScheme
+
         return Collector(fns, policy, backend="process", num_collectors=workers, sync=backend == "multi_sync",
-                         frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False)
+                         frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False,
+                         weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
     if backend == "ray":
         try:
             import ray  # noqa: F401
