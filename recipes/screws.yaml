@@ -1,24 +1,36 @@
 # screws: the paper's specialised model (RGBD, M10x60 screws in dense clutter), with a
-# grasp-only bootstrap phase standing in for the 12,000 prior grasps the paper reused.
+# grasp-only bootstrap phase standing in for the 12,000 prior grasps the paper reused: the
+# oracle's and random grasps of the bootstrap train the Grasp NN through the grasp_only samples.
+# Sized to about 20 minutes on a 2-core CPU beside another job (half the paper's rotations and
+# proposals, half-width nets); raise them and collect.total_actions on a bigger machine.
 run:
   name: screws
+  threads: 1
 env:
   object_set: screws
   rgb: true
-curriculum:
-  - {until_actions: 500, num_objects: 5}
+curriculum:                 # a few screws first, then the dense pile
+  - {until_actions: 300, num_objects: 5}
   - {until_actions: 0, num_objects: 40}
 policy:
-  rotations: 37
-  proposals: 200
+  rotations: 18             # paper: 37
+  proposals: 100            # paper: 200
+  width: 0.5
 exploration:
   bootstrap_grasp: oracle
-  bootstrap_actions: 800
-  eps_decay_actions: 1500
-  greedy_after: 2500
+  bootstrap_actions: 500
+  eps_start: 0.5
+  eps_end: 0.1
+  eps_decay_actions: 600
+  greedy_after: 1300
 collect:
-  total_actions: 3000
-  actions_per_batch: 50
+  total_actions: 1500
+  actions_per_batch: 25
 train:
-  updates_per_batch: 40
-  min_transitions: 200
+  batch_size: 64
+  updates_per_batch: 25
+  min_transitions: 100
+eval:
+  episodes: 10
+checkpoint:
+  every_actions: 100

@@ -66,6 +66,8 @@ def _cli(*args):
     (["train", "no_such_recipe"], "unknown recipe 'no_such_recipe'"),
     (["train", "quickstart", "train.batch_size=big"], "'train.batch_size' must be int"),
     (["resume", "/nonexistent/run"], "run folder"),
+    (["eval", "models/quickstart.pt", "--counts", "selection=many"], "--counts item 'selection=many'"),
+    (["eval", "models/quickstart.pt", "--counts", "dancing=3"], "--counts item 'dancing=3'"),
 ])
 def test_cli_errors_are_one_line_without_traceback(args, needle):
     r = _cli(*args)
@@ -159,3 +161,12 @@ def test_cli_stray_option_is_still_an_error():
     with pytest.raises(SystemExit) as e:
         main(["resume", "RUN", "--bogus"])
     assert e.value.code == 2
+
+
+def test_eval_counts_parse():
+    from torchrl_pp.evaluate import parse_counts
+
+    assert parse_counts(["selection=20", "insertion=10"]) == {"selection": 20, "insertion": 10}
+    assert parse_counts(None) == {}
+    with pytest.raises(UserError):
+        parse_counts(["insertion=0"])

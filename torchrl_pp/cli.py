@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-baselines", action="store_true", help="Only the model (no separated, random, oracle).")
     e.add_argument("--no-clutter", action="store_true", help="Placement and insertion in isolation only.")
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
+    e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
+                   help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
+                        "selection=50 insertion=20 multistep=10 sequence=5).")
 
     i = sub.add_parser("infer", help="Choose a grasp and a place for three images and draw the heatmaps.")
     i.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")

@@ -212,9 +212,27 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     return {"results": results, "markdown": md, "out_dir": str(out_dir)}
 
 
+def parse_counts(items) -> dict:
+    """``["selection=20", ...]`` -> ``{"selection": 20}``; a one-line UserError on a bad item.
+
+    Examples:
+        >>> parse_counts(["selection=20", "insertion=10"])
+        {'selection': 20, 'insertion': 10}
+    """
+    out = {}
+    for item in items or []:
+        name, _, value = item.partition("=")
+        if name not in FULL_COUNTS or not value.isdigit() or int(value) < 1:
+            raise UserError(f"--counts item '{item}' is not EXPERIMENT=N.",
+                            "use N >= 1 and one of: " + ", ".join(FULL_COUNTS))
+        out[name] = int(value)
+    return out
+
+
 def evaluate_cli(args) -> None:
-    """``torchrl-pp eval CHECKPOINT [--quick] [--objects PATH] [--only EXP ...] ...``."""
-    report = evaluate_model(args.checkpoint, episodes=args.episodes, quick=args.quick, objects=args.objects,
+    """``torchrl-pp eval CHECKPOINT [--quick] [--objects PATH] [--only EXP ...] [--counts EXP=N ...] ...``."""
+    counts = parse_counts(getattr(args, "counts", None))
+    report = evaluate_model(args.checkpoint, episodes=args.episodes, quick=args.quick, objects=args.objects, counts=counts or None,
                             out_dir=args.out, seed=args.seed, noise=not args.no_noise,
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
