@@ -314,42 +314,42 @@ def test_collector_runs_the_policy():
     assert batch[GRASP_POSE].shape == (2, 4) and batch[PICK_PLACE_SCORE].shape == (2, 1)
 
 
-def test_fast_path_follows_weight_updates():
-    """The folded copies are rebuilt after an optimiser step (no stale weights)."""
+def _fast_follows(update, *, min_change: float) -> None:
+    """Plan once with the fast path, change the weights with ``update(nets)``, plan again: the
+    maps must have moved and still equal the dense path's (no stale folded copies)."""
     torch.manual_seed(0)
     nets = calibrated(PickPlaceNets(NetConfig(width=0.25)))
     fast, dense = small_policy(nets, fast=True), small_policy(nets, fast=False)
     o = obs(64, seed=2, scale=1.0)
     fast(o.clone())
     before = fast.last[0]["place_logits"].clone()
-    opt = torch.optim.SGD(nets.parameters(), lr=0.1)
-    nets.train()
-    w = torch.rand(4, 1, 32, 32)
-    (nets.place(w, w)[0].sum() + nets.grasp(w)[0].sum()).backward()
-    opt.step()
+    update(nets)
     fast(o.clone())
     dense(o.clone())
     gm, pm = fast.masks(64)
     got, ref = fast.last[0]["place_logits"][pm], dense.last[0]["place_logits"][pm]
-    assert (got - before[pm]).abs().max() > 1.0  # the step changed the maps a lot...
+    assert (got - before[pm]).abs().max() > min_change  # the update changed the maps...
     torch.testing.assert_close(got, ref, atol=1e-5 * float(ref.abs().max()), rtol=1e-4)  # ...and fast follows
+
+
+def test_fast_path_follows_weight_updates():
+    """The folded copies are rebuilt after an optimiser step."""
+    def sgd_step(nets):
+        opt = torch.optim.SGD(nets.parameters(), lr=0.1)
+        nets.train()
+        w = torch.rand(4, 1, 32, 32)
+        (nets.place(w, w)[0].sum() + nets.grasp(w)[0].sum()).backward()
+        opt.step()
+
+    _fast_follows(sgd_step, min_change=1.0)
 
 
 def test_fast_path_follows_weights_written_through_data():
     """Weights written through ``.data`` (as a collector worker receives them) move no version
     counter; the folded copies must still be rebuilt, else the worker plans with old weights."""
-    torch.manual_seed(0)
-    nets = calibrated(PickPlaceNets(NetConfig(width=0.25)))
-    fast, dense = small_policy(nets, fast=True), small_policy(nets, fast=False)
-    o = obs(64, seed=2, scale=1.0)
-    fast(o.clone())
-    before = fast.last[0]["place_logits"].clone()
-    with torch.no_grad():
-        for p in nets.place.parameters():
-            p.data.copy_(p.data * 1.5 + 0.01)
-    fast(o.clone())
-    dense(o.clone())
-    gm, pm = fast.masks(64)
-    got, ref = fast.last[0]["place_logits"][pm], dense.last[0]["place_logits"][pm]
-    assert (got - before[pm]).abs().max() > 1e-3
-    torch.testing.assert_close(got, ref, atol=1e-5 * float(ref.abs().max()), rtol=1e-4)
+    def data_copy(nets):
+        with torch.no_grad():
+            for p in nets.place.parameters():
+                p.data.copy_(p.data * 1.5 + 0.01)
+
+    _fast_follows(data_copy, min_change=1e-3)
