@@ -25,6 +25,16 @@ def test_wandb_offline_run_files(tmp_path):
     assert any(p.suffix == ".png" for p in media) and any(p.suffix == ".mp4" for p in media)
     pics = {p.name.split("-")[0] for p in (run / "pictures").iterdir()}
     assert {"heatmaps", "before_goal_result", "episode"} <= pics
+    # the learning curves read both records: a run resumed by a newer version may hold its first
+    # part in wandb only; where both hold a step, metrics.jsonl wins
+    import json
+
+    from torchrl_pp.curves import read_history
+
+    full = read_history(run)["grasp_success"]
+    assert [s for s, _ in full] == [8, 16]
+    (run / "metrics.jsonl").write_text(json.dumps({"actions": 16, "grasp_success": 0.123}) + "\n")
+    assert read_history(run)["grasp_success"] == [full[0], (16, 0.123)]
 
 
 def test_csv_logger_scalars(tmp_path):

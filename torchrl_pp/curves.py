@@ -62,30 +62,32 @@ def _wandb_history(path: Path) -> list[dict]:
 
 
 def read_history(run_dir) -> dict[str, list[tuple[int, float]]]:
-    """``{metric: [(actions, value), ...]}`` of a run folder."""
+    """``{metric: [(actions, value), ...]}`` of a run folder.
+
+    Reads ``metrics.jsonl`` and the wandb offline files together: a run resumed by a newer
+    version may have its first part only in wandb. Where both hold a metric at the same
+    step, ``metrics.jsonl`` wins.
+    """
     run_dir = Path(run_dir)
-    rows = []
+    sources = []  # (rows, step key), lowest priority first
+    files = sorted(run_dir.glob("wandb/offline-run-*/run-*.wandb")) + sorted(run_dir.glob("wandb/run-*/run-*.wandb"))
+    if files:
+        sources.append(([row for f in files for row in _wandb_history(f)], "step"))
     if (run_dir / "metrics.jsonl").is_file():
-        rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
-        step_key = "actions"
-    else:
-        files = sorted(run_dir.glob("wandb/offline-run-*/run-*.wandb")) + sorted(run_dir.glob("wandb/run-*/run-*.wandb"))
-        if not files:
-            raise UserError(f"'{run_dir}' has no metrics.jsonl and no wandb run file.", "give a run folder written by `torchrl-pp train`")
-        for f in files:
-            rows += _wandb_history(f)
-        step_key = "step"
-    series = defaultdict(list)
-    for row in rows:
-        step = row.get(step_key)
-        if step is None:
-            continue
-        for k, v in row.items():
-            if isinstance(v, (int, float)) and not k.startswith("_") and k not in (step_key, "step"):
-                series[k].append((int(step), float(v)))
-    for k in series:
-        series[k].sort()
-    return dict(series)
+        lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+        sources.append(([json.loads(line) for line in lines if line.strip()], "actions"))
+    if not sources:
+        raise UserError(f"'{run_dir}' has no metrics.jsonl and no wandb run file.", "give a run folder written by `torchrl-pp train`")
+    merged = defaultdict(dict)  # metric -> {step: value}
+    for rows, step_key in sources:
+        for row in rows:
+            step = row.get(step_key)
+            if step is None:
+                continue
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and not k.startswith("_") and k not in ("actions", "step"):
+                    merged[k][int(step)] = float(v)
+    return {k: sorted(v.items()) for k, v in merged.items()}
 
 
 def plot_curves(series: dict, path, *, curves=CURVES, title: str = "") -> str:
