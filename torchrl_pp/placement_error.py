@@ -3,8 +3,8 @@
 The paper found "the 2D transformation bringing s'_goal and s'_{t+1; place} in alignment"
 by hand. Here: the placed object is what the goal (resp. the result) adds to the place-bin
 image before the action; its height difference images are aligned by a Euclidean ECC
-(``cv2.findTransformECC``) started from the centroid offset and a set of initial angles,
-keeping the best correlation. The transform's rotation is the rotational error; the
+(``cv2.findTransformECC``) started from the centroid offset and a set of initial angles
+(the template turned by each one), keeping the best correlation. The transform's rotation is the rotational error; the
 displacement of the object's centroid is the translational error. A
 rotationally symmetric object aligns at the smallest equivalent angle, so the measure is
 symmetry-aware by construction.
@@ -73,23 +73,28 @@ def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL
     dr = np.where(mr, dr, 0).astype(np.float32)
     cg = np.argwhere(mg).mean(0)[::-1]  # (x=col, y=row)
     cr = np.argwhere(mr).mean(0)[::-1]
-    # warp maps template (goal) coordinates to input (result) coordinates: x_r = R x_g + t
-    best, best_cc = None, -np.inf
+    # warp maps template (goal) coordinates to input (result) coordinates: x_r = R x_g + t.
+    # OpenCV's Euclidean ECC cannot leave |angle| < 90 deg (it fails to converge from a start
+    # beyond that: measured, a screw turned by 180 deg came out as 0 deg), so each start angle
+    # turns the template itself about its centroid and the ECC refines from a pure shift.
+    fits = []  # (correlation, rotation)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-6)
     for k in range(angles):
         a = 2 * math.pi * k / angles
-        R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], np.float32)
-        t = cr - R @ cg
-        warp = np.hstack([R, t[:, None]]).astype(np.float32)
+        Ra = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], np.float32)
+        turn = np.hstack([Ra, (cg - Ra @ cg)[:, None]]).astype(np.float32)  # x' = Ra (x - cg) + cg
+        template = cv2.warpAffine(dg, turn, dg.shape[::-1], flags=cv2.INTER_LINEAR)
+        warp = np.hstack([np.eye(2), (cr - cg)[:, None]]).astype(np.float32)
         try:
-            cc, warp = cv2.findTransformECC(dg, dr, warp, cv2.MOTION_EUCLIDEAN, criteria, None, 3)
+            cc, warp = cv2.findTransformECC(template, dr, warp, cv2.MOTION_EUCLIDEAN, criteria, None, 3)
         except cv2.error:
             continue
-        if cc > best_cc:
-            best_cc, best = cc, warp
-    if best is None:
+        fits.append((float(cc), warp[:, :2] @ Ra))  # goal -> result rotation: the refinement after the turn
+    if not fits:
         return float("nan"), float("nan")
-    R = best[:, :2]
+    # a symmetric shape fits equally well at each equivalent angle: take the smallest of those
+    best_cc = max(cc for cc, _ in fits)
+    R = min((R for cc, R in fits if cc >= best_cc - 1e-3), key=lambda R: abs(math.atan2(R[1, 0], R[0, 0])))
     # A rigid motion moves the object's centroid exactly: the centroid offset is the
     # translation error, free of the ECC's sub-pixel drift on rasterised edges.
     mm = float(np.linalg.norm(cr - cg)) * pixel_size * 1000
