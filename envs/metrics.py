@@ -15,18 +15,11 @@ from __future__ import annotations
 
 import math
 
+from torchrl_pp.geometry import rotation_error
+
 __all__ = ["placement_error", "rotation_error", "is_toppled", "TOPPLE_TILT"]
 
 TOPPLE_TILT = math.radians(25.0)  # tilt of the object's z axis beyond which it counts as toppled
-
-
-def rotation_error(theta: float, goal_theta: float, *, symmetry: int = 1) -> float:
-    """Absolute rotation error in radians, modulo ``2 pi / symmetry`` (``symmetry=0``: always 0)."""
-    if symmetry == 0:
-        return 0.0
-    period = 2 * math.pi / max(1, int(symmetry))
-    d = (theta - goal_theta) % period
-    return min(d, period - d)
 
 
 def placement_error(pose, goal_pose, *, symmetry: int = 1) -> tuple[float, float]:

@@ -251,3 +251,17 @@ def jaws_inside_bin(poses: torch.Tensor, opening: float, *, jaw_thickness: float
 def wrap_angle(theta):
     """Wrap radians to ``[-pi, pi)``."""
     return (theta + math.pi) % (2 * math.pi) - math.pi
+
+
+def rotation_error(theta: float, goal_theta: float, *, symmetry: int = 1) -> float:
+    """Absolute rotation error in radians, modulo ``2 pi / symmetry`` (``symmetry=0``: always 0).
+
+    Examples:
+        >>> round(rotation_error(math.pi, 0.0, symmetry=2), 6)
+        0.0
+    """
+    if symmetry == 0:
+        return 0.0
+    period = 2 * math.pi / max(1, int(symmetry))
+    d = (theta - goal_theta) % period
+    return min(d, period - d)

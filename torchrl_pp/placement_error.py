@@ -4,10 +4,10 @@ The paper found "the 2D transformation bringing s'_goal and s'_{t+1; place} in a
 by hand. Here: the placed object is what the goal (resp. the result) adds to the place-bin
 image before the action; its height difference images are aligned by a Euclidean ECC
 (``cv2.findTransformECC``) started from the centroid offset and a set of initial angles
-(the template turned by each one), keeping the best correlation. The transform's rotation is the rotational error; the
-displacement of the object's centroid is the translational error. A
-rotationally symmetric object aligns at the smallest equivalent angle, so the measure is
-symmetry-aware by construction.
+(the template turned by each one), keeping the best correlation. The transform's rotation
+is the rotational error; the displacement of the object's centroid is the translational
+error. The rotation is taken modulo the object's symmetry when it is given (a person
+measuring by hand knows it), else equally good fits go to the smallest angle.
 
 Works on any heightmaps (simulated or recorded); no simulator needed.
 
@@ -42,7 +42,7 @@ def _object_mask(diff: np.ndarray, threshold: float) -> np.ndarray:
 
 
 def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL_SIZE,
-                          threshold: float = 0.003, angles: int = 12) -> tuple[float, float]:
+                          threshold: float = 0.003, angles: int = 12, symmetry: int | None = None) -> tuple[float, float]:
     """Translation (mm) and rotation (deg) between the object in ``goal`` and in ``result``.
 
     Args:
@@ -52,6 +52,10 @@ def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL
         pixel_size: metres per pixel.
         threshold: height (m) an object must add to count as placed.
         angles: initial angles tried for the ECC alignment (over 360 degrees).
+        symmetry: the object's rotational symmetry order when known (as a person measuring by
+            hand knows it; 0: round): the angle is then taken modulo ``360 / symmetry``, as the
+            ground truth is. ``None``: equally good fits go to the smallest angle, which depth
+            noise can defeat on symmetric shapes.
 
     Returns:
         ``(mm, deg)``; ``(nan, nan)`` when either image shows no added object or the
@@ -98,5 +102,6 @@ def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL
     # A rigid motion moves the object's centroid exactly: the centroid offset is the
     # translation error, free of the ECC's sub-pixel drift on rasterised edges.
     mm = float(np.linalg.norm(cr - cg)) * pixel_size * 1000
-    deg = abs(math.degrees(math.atan2(R[1, 0], R[0, 0])))
+    angle = math.atan2(R[1, 0], R[0, 0])
+    deg = math.degrees(abs(angle) if symmetry is None else geo.rotation_error(angle, 0.0, symmetry=symmetry))
     return mm, deg

@@ -22,7 +22,7 @@ from torchrl_pp import keys as K
 
 from .common import act, scene_env, stats
 
-__all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement"]
+__all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement", "goal_symmetry"]
 
 CLUTTER_OBJECTS = {"primitives": 25, "screws": 80, "unknown": 10}
 
@@ -42,6 +42,18 @@ def agreement(truth, image) -> dict:
     d = np.abs(pairs[:, 0] - pairs[:, 1])
     corr = float(np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1]) if len(pairs) > 2 and pairs.std(0).min() > 0 else float("nan")
     return {"n": int(len(pairs)), "median_abs": float(np.median(d)), "mean_abs": float(d.mean()), "corr": corr}
+
+
+def goal_symmetry(env) -> int | None:
+    """Rotational symmetry order of the object a one-object goal shows (``None`` otherwise).
+
+    The image measure uses it as the ground truth does: the paper's authors, aligning by hand,
+    knew a cube's quarter turn is no error.
+    """
+    objs = getattr(getattr(env, "goal", None), "objects", ())
+    if len(objs) != 1:
+        return None
+    return int(env.catalogue[int(objs[0][0])].symmetry)
 
 
 def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = None, record=None,
@@ -68,6 +80,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     max_steps = max_steps or episodes * 4
     td = env.reset()
     while len(gt_mm) < episodes and steps < max_steps:
+        symmetry = goal_symmetry(env)  # of the goal shown now: stepping demonstrates the next one
         td = act(env, policy, td)
         nxt = td["next"]
         grasps.append(bool(nxt[K.GRASP_SUCCESS].item()))
@@ -78,7 +91,8 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             gt_mm.append(mm)
             gt_deg.append(deg)
             toppled.append(bool(nxt[K.TOPPLED].item()))
-            a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy())
+            a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
+                                         symmetry=symmetry)
             im_mm.append(a)
             im_deg.append(b)
         td = env.step_mdp(td)
