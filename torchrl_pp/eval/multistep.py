@@ -135,10 +135,17 @@ def _multistep(env, systems, scenes, *, seed, max_steps, record, log) -> dict:
                 n += 1
             errors.append(final_errors(env, layout))
             steps.append(n)
-        out[s.name] = _summary(errors, steps, step_err)
-        out[s.name]["per_object"] = [[(nm, round(a, 2), round(b, 2)) for nm, a, b in ep] for ep in errors]
-        log(f"  multistep {s.name}: completion {100 * out[s.name]['completion']['mean']:.0f} %, "
-            f"{out[s.name]['translation_mm']['mean']:.1f} mm (n={len(scenes)} x {len(scenes[0][0])})")
+        out[s.name] = _system_summary(errors, steps, step_err, log=log,
+                                      label=f"multistep {s.name}", n=f"{len(scenes)} x {len(scenes[0][0])}")
+    return out
+
+
+def _system_summary(errors, steps, step_err, *, log, label: str, n: str) -> dict:
+    """One system's summary with its per-object errors, logged in one line."""
+    out = _summary(errors, steps, step_err)
+    out["per_object"] = [[(nm, round(a, 2), round(b, 2)) for nm, a, b in ep] for ep in errors]
+    log(f"  {label}: completion {100 * out['completion']['mean']:.0f} %, "
+        f"{out['translation_mm']['mean']:.1f} mm (n={n})")
     return out
 
 
@@ -189,8 +196,6 @@ def _sequence(env, systems, structure, *, episodes, seed, attempts, record, log)
                         break
             errors.append(final_errors(env, structure))
             steps.append(n)
-        out[s.name] = _summary(errors, steps, step_err)
-        out[s.name]["per_object"] = [[(nm, round(a, 2), round(b, 2)) for nm, a, b in ep] for ep in errors]
-        log(f"  sequence {s.name}: completion {100 * out[s.name]['completion']['mean']:.0f} %, "
-            f"{out[s.name]['translation_mm']['mean']:.1f} mm (n={episodes} x {len(structure)})")
+        out[s.name] = _system_summary(errors, steps, step_err, log=log,
+                                      label=f"sequence {s.name}", n=f"{episodes} x {len(structure)}")
     return out
