@@ -13,6 +13,14 @@ from __future__ import annotations
 from typing import Callable
 
 
+def _is_alive(proc) -> bool:
+    """``proc.is_alive()``, reading a process object TorchRL has already closed as dead."""
+    try:
+        return proc.is_alive()
+    except ValueError:  # "process object is closed": the collector reaped it after a failure
+        return False
+
+
 class RestartingCollector:
     """Iterate TorchRL collector batches, rebuilding the collector after a failure.
 
@@ -63,7 +71,7 @@ class RestartingCollector:
 
     def workers_alive(self) -> bool:
         procs = getattr(self.collector, "procs", None) or []
-        return all(p.is_alive() for p in procs)
+        return all(_is_alive(p) for p in procs)
 
     def update_policy_weights_(self) -> None:
         """Push the policy's weights (and its exploration buffers) to the workers."""
@@ -90,9 +98,11 @@ class RestartingCollector:
         if c is None:
             return
         for proc in getattr(c, "procs", None) or []:  # a dead peer can make a clean shutdown wait
-            if not proc.is_alive():
-                continue
-            proc.terminate()
+            if _is_alive(proc):
+                try:
+                    proc.terminate()
+                except ValueError:  # closed between the check and the call
+                    pass
         try:
             c.shutdown()
         except Exception:
