@@ -150,3 +150,22 @@ def test_oracle_in_clutter_places_only_seated_objects_on_the_goal():
     assert r["translation_mm"]["n"] >= 6
     assert r["translation_mm"]["median"] < 5.0
     assert r["toppled"] <= 2
+
+
+def test_isolation_placement_cycles_through_the_object_types():
+    """With one object, one scene carries the same object back and forth; ``types`` gives each
+    episode a fresh object of the next type (the first evaluations measured one type only)."""
+    from torchrl_pp.eval.placement import placement_experiment
+
+    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)
+    try:
+        same = placement_experiment(env, OraclePolicy(), episodes=4, max_steps=8)
+        assert len(same["per_type_mm"]) == 1
+        r = placement_experiment(env, OraclePolicy(), episodes=4, max_steps=16, types=[0, 1, 2, 3], seed=10_000)
+        names = [env.catalogue[i].name for i in range(4)]
+        assert sorted(r["per_type_mm"]) == sorted(names)
+        assert r["translation_mm"]["median"] < 1.0
+        env.reset()
+        assert env.spawn_ids == ()  # restored for the next experiment
+    finally:
+        env.close()

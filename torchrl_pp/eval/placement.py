@@ -57,7 +57,7 @@ def goal_symmetry(env) -> int | None:
 
 
 def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = None, record=None,
-                         tag: str = "placement") -> dict:
+                         tag: str = "placement", types=None, seed: int = 0, tries: int = 4) -> dict:
     """Run ``policy`` until ``episodes`` placements against a goal were scored (or ``max_steps``).
 
     Args:
@@ -67,11 +67,17 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         max_steps: action budget (default ``4 * episodes``).
         record: optional :class:`~torchrl_pp.eval.common.PictureRecorder`.
         tag: picture tag.
+        types: isolation with every object of a set: catalogue indices, one per episode in turn.
+            Each episode resets the env (seed ``seed + k``) with one object of the next type and
+            gets up to ``tries`` actions to score. Without it, one scene runs on: in isolation
+            that is one object carried back and forth, so every placement is of the same type.
+        seed: first seed of the ``types`` episodes.
+        tries: actions per ``types`` episode.
 
     Returns:
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
         ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
-        ``grasp_rate``, ``toppled`` count and ``steps``.
+        ``grasp_rate``, ``toppled`` count, ``steps`` and ``per_type_mm`` (translation stats per object type).
     """
     from torchrl_pp.placement_error import image_placement_error
 
@@ -79,7 +85,15 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     steps = 0
     max_steps = max_steps or episodes * 4
     td = env.reset()
+    episode, tried, scored = 0, 0, 0
+    kinds = []  # object type of each scored placement
+    spawn_before = tuple(getattr(env, "spawn_ids", ()))
     while len(gt_mm) < episodes and steps < max_steps:
+        if types is not None and (tried == 0 or tried >= tries):  # the next episode: a fresh object
+            env.configure(spawn_ids=(int(types[episode % len(types)]),))
+            env.set_seed(seed + episode)
+            td = env.reset()
+            episode, tried, scored = episode + 1, 0, len(gt_mm)
         symmetry = goal_symmetry(env)  # of the goal shown now: stepping demonstrates the next one
         td = act(env, policy, td)
         nxt = td["next"]
@@ -91,18 +105,26 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             gt_mm.append(mm)
             gt_deg.append(deg)
             toppled.append(bool(nxt[K.TOPPLED].item()))
+            kinds.append(env.catalogue[int(nxt[K.OBJECT_ID].item())].name)
             a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
                                          symmetry=symmetry)
             im_mm.append(a)
             im_deg.append(b)
         td = env.step_mdp(td)
         steps += 1
+        tried += 1
+        if types is not None and len(gt_mm) > scored:
+            tried = tries
+    if types is not None:
+        env.configure(spawn_ids=spawn_before)
+    per_type = {k: stats([m for m, n in zip(gt_mm, kinds) if n == k]) for k in sorted(set(kinds))}
     return {
         "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
         "image_translation_mm": stats(im_mm), "image_rotation_deg": stats(im_deg),
         "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
         "grasp_rate": stats([float(g) for g in grasps]),
         "toppled": int(sum(toppled)), "steps": steps,
+        "per_type_mm": per_type,
     }
 
 
@@ -143,8 +165,11 @@ def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, rec
     for s in systems:
         env.set_seed(seed)
         steps = max(1, int(round(budget * episodes / (2 if s.name == "random" else 1))))
+        # isolation cycles through the set's types in a seeded order; clutter draws them per scene
+        types = (np.random.default_rng(seed).permutation(len(env.catalogue)) if setting == "isolation" else None)
         r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
-                                 tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "")
+                                 tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "",
+                                 types=types, seed=seed)
         out[f"{s.name}/{setting}"] = r
         log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
             f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")
