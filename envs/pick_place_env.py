@@ -29,6 +29,19 @@ GRASP_BIN = "grasp_bin"                # () int64: index of the bin grasped from
 _MAX_Z = 0.15
 
 
+def _in_hand(obj_pose, tcp) -> tuple:
+    """An object's planar pose ``(x, y, theta)`` in the frame of the TCP pose ``tcp`` (``x, y, z, theta``)."""
+    c, s = math.cos(tcp[3]), math.sin(tcp[3])
+    dx, dy = obj_pose[0] - tcp[0], obj_pose[1] - tcp[1]
+    return (c * dx + s * dy, -s * dx + c * dy, obj_pose[3] - tcp[3])
+
+
+def _carry(in_hand, tcp) -> tuple:
+    """The planar pose of an object held at ``in_hand`` when the TCP is at ``tcp``; inverse of :func:`_in_hand`."""
+    c, s = math.cos(tcp[3]), math.sin(tcp[3])
+    return (tcp[0] + c * in_hand[0] - s * in_hand[1], tcp[1] + s * in_hand[0] + c * in_hand[1], tcp[3] + in_hand[2])
+
+
 class PickPlaceEnv(EnvBase):
     """Self-supervised pick-and-place in a two-bin cell (Berscheid et al., RA-L 2020).
 
@@ -109,6 +122,7 @@ class PickPlaceEnv(EnvBase):
         self._seed = 0 if seed is None else int(seed)
         self.rng = np.random.default_rng(self._seed)
         self._built = False
+        self.last_diag: dict | None = None
 
     # ------------------------------------------------------------------ configuration
     def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,
@@ -356,6 +370,7 @@ class PickPlaceEnv(EnvBase):
             raise ValueError(f"grasp_pose and place_pose must have shape (4,), got {gp.shape} and {pp.shape}")
         safe = self._check_action(gp, prim, pp)
         self._unfilled = self._unfilled_goal()
+        self.last_diag = None  # ground-truth details of this action (eval only; not in the tensordict)
         diag = self._execute(gp, prim, pp) if safe else None
         if diag is None:
             diag = dict(safe=False, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
@@ -396,17 +411,20 @@ class PickPlaceEnv(EnvBase):
             cell.settle(max_time=0.3)
             self._images = cell.render_both(rng=self.rng)
             return None
-        held = None
+        held, landing = None, None
         if res["success"]:
             ent = g.held_entity({o.entity for o in cell.objects})
             held = next((o for o in cell.objects if o.entity is ent), None)
+            if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
+                landing = _carry(_in_hand(cell.bin_pose(held, self.grasp_bin), gp), pp)
             g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening)
         else:
             g.open(opening)
         g.go_park()
         cell.settle(max_time=0.4, min_time=0.02)
         diag = dict(safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
-                    toppled=False, obj=-1 if held is None else held.catalogue_id)
+                    toppled=False, obj=-1 if held is None else held.catalogue_id,
+                    plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan)
         if held is not None:
             in_place = cell.which_bin(held) == self.place_bin
             x, y, z, th, tilt = cell.bin_pose(held, self.place_bin)
@@ -416,6 +434,10 @@ class PickPlaceEnv(EnvBase):
                      for cid, gx, gy, gth in self._unfilled if cid == held.catalogue_id]
             if cands and in_place:
                 diag["err_mm"], diag["err_deg"] = min(cands)
+                # the same slot, for the rigid landing (the plan's own error) and the release's drift
+                slot = [s for s in self._unfilled if s[0] == held.catalogue_id][cands.index(min(cands))]
+                diag["plan_mm"], diag["plan_deg"] = placement_error(landing, slot[1:], symmetry=held.spec.symmetry)
+                diag["release_mm"] = placement_error((x, y, th), landing)[0]
         self._images = cell.render_both(rng=self.rng)
         result = self._images[self.place_bin]
         stray = cell.stray_objects(max_tilt=TOPPLE_TILT)
@@ -425,6 +447,7 @@ class PickPlaceEnv(EnvBase):
             cell.settle(max_time=0.6)
             self._images = cell.render_both(rng=self.rng)
         self._images_result = result
+        self.last_diag = diag
         return diag
 
     def _observation(self, *, result, diag, reset) -> TensorDictBase:

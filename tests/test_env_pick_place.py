@@ -169,3 +169,24 @@ def test_isolation_placement_cycles_through_the_object_types():
         assert env.spawn_ids == ()  # restored for the next experiment
     finally:
         env.close()
+
+
+def test_placement_error_splits_into_plan_and_release():
+    """An oracle whose place is moved 5 mm: the plan's own error is those 5 mm, the release adds little."""
+    from torchrl_pp.eval.placement import placement_experiment
+
+    class Shifted(OraclePolicy):
+        def forward(self, td):
+            td = super().forward(td)
+            td[K.PLACE_POSE][0] += 0.005
+            return td
+
+    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)
+    try:
+        r = placement_experiment(env, Shifted(), episodes=3, max_steps=12, types=[0, 1, 2], seed=10_000)
+        assert r["plan_translation_mm"]["n"] == 3
+        assert abs(r["plan_translation_mm"]["mean"] - 5.0) < 0.5
+        assert abs(r["translation_mm"]["mean"] - 5.0) < 1.0
+        assert r["release_mm"]["mean"] < 1.0
+    finally:
+        env.close()

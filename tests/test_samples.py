@@ -16,6 +16,7 @@ from torchrl_pp.samples import (
     AugmentedHindsightSample,
     FurtherHindsightSample,
     GoalSample,
+    GraspJiggleSample,
     GraspOnlySample,
     HindsightSample,
     NegativeForesightSample,
@@ -158,6 +159,26 @@ def test_augmented_hindsight_windows_at_the_jiggled_pose(data):
     local = torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1)
     torch.testing.assert_close(local, jig[:, :2], atol=1e-6, rtol=0)
     assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+
+
+def test_grasp_jiggle_moves_only_the_grasp_window_along_the_jaws(data):
+    out = GraspJiggleSample(jiggle_key="jiggle", flip=0.5, seed=2)(data.clone())
+    jig = out["jiggle"]
+    assert (jig[:, 0] == 0).all()  # never along the closing axis: the jaws would centre the object
+    flipped = jig[:, 2] != 0
+    assert flipped.any() and (~flipped).any()
+    torch.testing.assert_close(jig[flipped, 2], torch.full((int(flipped.sum()),), math.pi))
+    assert (jig[~flipped, 1].abs() >= 0.002 - 1e-7).all() and (jig[:, 1].abs() <= 0.03 + 1e-7).all()
+    gp = jiggle_poses(data[K.GRASP_POSE], jig)
+    torch.testing.assert_close(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], gp))
+    assert not torch.allclose(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], data[K.GRASP_POSE]))
+    # the place pair is the real hindsight pair
+    torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE]))
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], data[K.PLACE_POSE]))
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+    assert (out[PLACE_VALID].flatten() == data["next", K.GRASP_SUCCESS].flatten()).all()
+    with pytest.raises(ValueError):
+        GraspJiggleSample(minimum=0.0005)
 
 
 def test_augmented_hindsight_rejects_too_small_minimum():

@@ -57,3 +57,27 @@ def test_sigkill_then_resume(tmp_path):
     assert torch.equal(after[:n_killed][GRASP_IMAGE], kept)
     info = load_model(run).info
     assert info["actions"] == TOTAL and info["updates"] > 0
+
+
+def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
+    """After collection, ``train.offline_updates`` gradient steps on the buffer; ``resume`` with a
+    larger count continues them without collecting again."""
+    import json
+
+    run = tmp_path / "offline"
+    args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
+    args += ["collect.total_actions=12", "exploration.bootstrap_actions=12", "train.offline_updates=6",
+             "train.offline_checkpoint_every=3"]
+    out, _ = _run("train", "quickstart", *args, "--run-dir", str(run), "--no-eval").communicate(timeout=300)
+    first = load_model(run).info
+    assert first["offline_updates"] == 6, out
+    lines = [json.loads(x) for x in (run / "offline_metrics.jsonl").read_text().splitlines()]
+    assert [x["offline_updates"] for x in lines] == [3, 6]
+    assert all(x["loss_merge"] > 0 and x["loss_place"] > 0 for x in lines)
+
+    proc = _run("resume", str(run), "train.offline_updates=9", "--no-eval")
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    info = load_model(run).info
+    assert info["offline_updates"] == 9 and info["updates"] == first["updates"] + 3
+    assert info["actions"] == 12 and len(TransitionStore(run / "buffer", capacity=100000)) == 12

@@ -73,6 +73,7 @@ DEFAULT_MIX: dict[SampleType, float] = {
     SampleType.GOAL: 0.1,
     SampleType.OTHER_HINDSIGHT: 0.1,
     SampleType.GRASP_ONLY: 0.0,
+    SampleType.GRASP_JIGGLE: 0.0,
 }
 
 _METADATA = "buffer_metadata.json"

@@ -105,6 +105,8 @@ class TrainConfig:
          "augmented_hindsight": 0.25, "goal": 0.1, "other_hindsight": 0.1, "grasp_only": 0.1},
         "Share of each sample type in a batch (grasp_only: grasps of all transitions, for the Grasp NN only).",
     )
+    offline_updates: int = _f(0, "Gradient steps on the whole buffer after collection ends (the authors trained offline for many epochs).")
+    offline_checkpoint_every: int = _f(100, "Offline phase: checkpoint and write the model every this many gradient steps.")
     confident_threshold: float = _f(0.7, "Goals whose predicted contrastive loss is above this leave the noise set.")
     confident_after_updates: int = _f(0, "Apply confident learning after this many gradient steps (0: never).")
 

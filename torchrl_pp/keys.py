@@ -72,6 +72,7 @@ class SampleType(IntEnum):
     GOAL = 4
     OTHER_HINDSIGHT = 5
     GRASP_ONLY = 6  # a grasp without a place: trains the Grasp NN only
+    GRASP_JIGGLE = 7  # ours, not the paper's: hindsight with the grasp window moved; trains the Merge NN only
 
     @property
     def label(self) -> float:

@@ -66,6 +66,7 @@ __all__ = [
     "GoalSample",
     "OtherHindsightSample",
     "GraspOnlySample",
+    "GraspJiggleSample",
     "TransitionIndex",
     "sample_jiggle",
     "make_synthetic_transitions",
@@ -760,6 +761,73 @@ class OtherHindsightSample(SampleTransform):
         return before, target, j >= 0
 
 
+class GraspJiggleSample(SampleTransform):
+    """Grasp jiggle (negative, C = 0): our addition to the paper's types, for the Merge NN.
+
+    The place pair is the real hindsight pair, but the grasp window is cut at a grasp pose
+    moved along the jaws (the gripper's y axis) or turned by a half turn (the same physical
+    grasp with its frame flipped). Held that way, the object would sit elsewhere in the
+    hand, so this grasp followed by this place would not give this result.
+
+    Why: the Place NN's ``xi_p`` sees no grasp, so only the Merge NN can tell *where along an
+    object* it was held, which decides where the TCP must go. The paper's place-side jiggle
+    (:class:`AugmentedHindsightSample`) moves the place and result windows together. The Merge
+    NN can then score a place by how the result window alone looks, and never learn to read
+    the grasp. Measured on the ``paper`` model: its Merge NN ranked places without regard to
+    where the grasp held the object. Jiggling the grasp side teaches exactly that.
+
+    Not along the closing axis (x): a parallel gripper centres the object between its jaws,
+    so a grasp moved along x would hold it the same way (a false negative). The Place NN
+    gets weight 0 on these samples (:class:`~torchrl_pp.loss.PickPlaceLoss`): for ``xi_p``,
+    which ignores the grasp, the pair is a positive. The Grasp NN does not train on the moved
+    window either.
+
+    Args:
+        minimum, mode, maximum: magnitude of the shift along the jaws (m), triangular.
+        flip: share of samples turned by a half turn instead (any shift up to ``maximum``).
+        jiggle_key: if set, the drawn ``(dy, dtheta)`` is written there.
+
+    Examples:
+        >>> from torchrl_pp.samples import GraspJiggleSample, make_synthetic_transitions
+        >>> s = GraspJiggleSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(6, seed=0))
+        >>> s["contrastive_label"].unique().tolist(), s["grasp_window"].shape
+        ([0.0], torch.Size([6, 1, 32, 32]))
+    """
+
+    sample_type = SampleType.GRASP_JIGGLE
+
+    def __init__(self, *, minimum: float = 0.002, mode: float = 0.008, maximum: float = 0.03, flip: float = 0.3,
+                 jiggle_key: NestedKey | None = None, **kwargs):
+        super().__init__(**kwargs)
+        if not 0.001 <= minimum <= mode <= maximum:
+            raise ValueError(f"need 1 mm <= minimum <= mode <= maximum, got {minimum}, {mode}, {maximum}")
+        if not 0.0 <= flip <= 1.0:
+            raise ValueError(f"flip must be a share in [0, 1], got {flip}")
+        self.minimum, self.mode, self.maximum, self.flip = float(minimum), float(mode), float(maximum), float(flip)
+        self.jiggle_key = jiggle_key
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        td = super().forward(tensordict)
+        tk = self.tensor_keys
+        B = td.shape[0]
+        shift = sample_jiggle(B, minimum=(0.0, self.minimum, 0.0), mode=(0.0, self.mode, 0.0),
+                              maximum=(0.0, self.maximum, 0.0), generator=self.generator)
+        flipped = torch.rand(B, generator=self.generator) < self.flip
+        free = (torch.rand(B, generator=self.generator) * 2 - 1) * self.maximum  # a flip needs no shift
+        jig = torch.zeros(B, 3, dtype=shift.dtype)
+        jig[:, 1] = torch.where(flipped, free.to(shift.dtype), shift[:, 1])
+        jig[:, 2] = torch.where(flipped, math.pi, 0.0)
+        poses = jiggle_poses(_req(td, tk.grasp_pose), jig)
+        td.set(tk.grasp_window, _crop(_req(td, tk.grasp_image), poses, self.window))
+        if self.jiggle_key is not None:
+            td.set(self.jiggle_key, jig)
+        return td
+
+    def _place_pair(self, td):
+        before, after = self._hindsight_windows(td)
+        return before, after, torch.ones(td.shape[0], dtype=torch.bool)
+
+
 class GraspOnlySample(SampleTransform):
     """Grasp only: a grasp sample for the Grasp NN, without a place pair.
 
@@ -794,6 +862,7 @@ SAMPLE_TRANSFORMS = {
     SampleType.GOAL: GoalSample,
     SampleType.OTHER_HINDSIGHT: OtherHindsightSample,
     SampleType.GRASP_ONLY: GraspOnlySample,
+    SampleType.GRASP_JIGGLE: GraspJiggleSample,
 }
 
 

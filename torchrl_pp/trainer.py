@@ -189,6 +189,7 @@ class RunState:
     def __init__(self, run_id: str):
         self.actions = 0
         self.updates = 0
+        self.offline_updates = 0  # of train.offline_updates, after collection
         self.wall_time = 0.0
         self.run_id = run_id
 
@@ -367,8 +368,16 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             _save_model(run_dir, nets, cfg, state)
             store.flush()
 
+    # 5e. offline phase: more gradient steps on everything collected ---------------------------
+    if state.actions >= cfg.collect.total_actions and state.offline_updates < cfg.train.offline_updates:
+        if len(store) < cfg.train.min_transitions:
+            raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
+                            "collect more (raise collect.total_actions) before an offline phase")
+        train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, state=state,
+                      runner=runner, logger=logger)
+
     # 6. evaluation ------------------------------------------------------------------------------------
-    if evaluate and state.actions >= cfg.collect.total_actions:
+    if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
         from torchrl_pp.evaluate import evaluate_model
 
         report = evaluate_model(run_dir / MODEL_FILE, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
@@ -381,6 +390,69 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     return run_dir
 
 
+def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, state: RunState, runner,
+                  logger) -> None:
+    """``train.offline_updates`` gradient steps on the stored buffer, after collection.
+
+    The steps are the online loop's (the same sampler of the paper's types, loss and
+    optimiser); no actions are collected. Checkpoints are numbered ``actions + offline steps``,
+    so a killed offline phase resumes where it stopped. The model file is rewritten at every
+    checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``.
+    """
+    from torchrl.checkpoint import StopOnSignal
+    from tqdm import tqdm
+
+    every = max(1, cfg.train.offline_checkpoint_every)
+    sums: dict = {}  # loss terms summed since the last report
+    t0, start = time.time(), state.offline_updates
+    bar = tqdm(total=cfg.train.offline_updates, initial=state.offline_updates, unit="step", dynamic_ncols=True,
+               desc=f"offline {cfg.run.name}")
+    nets.train()
+    try:
+        with StopOnSignal() as stop:
+            while state.offline_updates < cfg.train.offline_updates:
+                loss_td = loss_fn(sampler.sample())
+                total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
+                optim.zero_grad(set_to_none=True)
+                total.backward()
+                optim.step()
+                state.updates += 1
+                state.offline_updates += 1
+                for k, v in loss_td.items():
+                    if isinstance(k, str) and v.numel() == 1:
+                        sums[k] = sums.get(k, 0.0) + float(v.detach())
+                bar.update(1)
+                if state.offline_updates % every == 0 or state.offline_updates == cfg.train.offline_updates:
+                    n = state.offline_updates - start  # steps since the last report
+                    metrics = {k: v / n for k, v in sums.items()}
+                    metrics["train_samples_per_s"] = n * cfg.train.batch_size / max(time.time() - t0, 1e-6)
+                    sums = {}
+                    step = state.actions + state.offline_updates
+                    if logger is not None:
+                        for k, v in metrics.items():
+                            logger.log_scalar(f"offline/{k}", v, step=step)
+                    with open(run_dir / "offline_metrics.jsonl", "a") as f:
+                        f.write(json.dumps({"offline_updates": state.offline_updates, **metrics}) + "\n")
+                    bar.set_postfix(merge=f"{metrics.get('loss_merge', float('nan')):.3f}",
+                                    place=f"{metrics.get('loss_place', float('nan')):.3f}")
+                    if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
+                        sampler.apply_confident_learning(loss_fn.training_graph, threshold=cfg.train.confident_threshold)
+                    state.wall_time += time.time() - t0
+                    t0, start = time.time(), state.offline_updates
+                    runner.save(step, force=True)
+                    _save_model(run_dir, nets, cfg, state)
+                    nets.train()
+                if stop.requested:
+                    print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
+                    break
+    finally:
+        bar.close()
+        state.wall_time += time.time() - t0
+        runner.save(state.actions + state.offline_updates, force=True)
+        _save_model(run_dir, nets, cfg, state)
+    nets.eval()
+
+
 def _stage_index(cfg: RecipeConfig, actions: int) -> int:
     from torchrl_pp.curriculum import stage_at
 
@@ -389,7 +461,8 @@ def _stage_index(cfg: RecipeConfig, actions: int) -> int:
 
 def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState) -> None:
     save_model(run_dir / MODEL_FILE, nets, recipe=cfg.to_dict(),
-               info={"actions": state.actions, "updates": state.updates, "wall_time_s": round(state.wall_time, 1),
+               info={"actions": state.actions, "updates": state.updates, "offline_updates": state.offline_updates,
+                     "wall_time_s": round(state.wall_time, 1),
                      "saved": datetime.now().isoformat(timespec="seconds")})
 
 

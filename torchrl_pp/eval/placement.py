@@ -16,6 +16,8 @@ Examples:
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from torchrl_pp import keys as K
@@ -77,11 +79,15 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     Returns:
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
         ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
-        ``grasp_rate``, ``toppled`` count, ``steps`` and ``per_type_mm`` (translation stats per object type).
+        ``grasp_rate``, ``toppled`` count, ``steps``, ``per_type_mm`` (translation stats per object type),
+        and the error's two parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen
+        grasp and place put the object if it were released rigidly from its measured in-hand pose,
+        and ``release_mm``, how far it then moved on release (ground truth of the simulator).
     """
     from torchrl_pp.placement_error import image_placement_error
 
     gt_mm, gt_deg, im_mm, im_deg, grasps, toppled = [], [], [], [], [], []
+    plan_mm, plan_deg, release_mm = [], [], []  # the plan's own error, and the release's drift
     steps = 0
     max_steps = max_steps or episodes * 4
     td = env.reset()
@@ -106,6 +112,10 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             gt_deg.append(deg)
             toppled.append(bool(nxt[K.TOPPLED].item()))
             kinds.append(env.catalogue[int(nxt[K.OBJECT_ID].item())].name)
+            d = getattr(env, "last_diag", None) or {}
+            plan_mm.append(d.get("plan_mm", math.nan))
+            plan_deg.append(d.get("plan_deg", math.nan))
+            release_mm.append(d.get("release_mm", math.nan))
             a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
                                          symmetry=symmetry)
             im_mm.append(a)
@@ -125,6 +135,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         "grasp_rate": stats([float(g) for g in grasps]),
         "toppled": int(sum(toppled)), "steps": steps,
         "per_type_mm": per_type,
+        "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),
     }
 
 

@@ -61,6 +61,22 @@ def _placement_md(res: dict, noise: bool) -> list:
             if a["n"]:
                 lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | {a['n']} | {a['median_abs']:.1f} mm | "
                              f"{a['corr']:.2f} | {b['median_abs']:.1f}° | {b['corr']:.2f} |")
+    lines += ["", "**Where the error comes from** (ground truth). *Plan*: where the chosen grasp and place put the "
+              "object if it were released rigidly from its in-hand pose, measured after the lift (the grasp's own "
+              "shift of the object included). *Release*: how far it moved from there on release.", "",
+              "| objects | system | setting | total | plan | plan rotation | release |", "|---|---|---|---|---|---|---|"]
+    for obj, rows in res.items():
+        for key, r in rows.items():
+            if r.get("plan_translation_mm", {}).get("n"):
+                lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | {fmt(r['translation_mm'], ' mm')} | "
+                             f"{fmt(r['plan_translation_mm'], ' mm')} | {fmt(r['plan_rotation_deg'], '°')} | "
+                             f"{fmt(r['release_mm'], ' mm')} |")
+    per = [(obj, key, r["per_type_mm"]) for obj, rows in res.items() for key, r in rows.items()
+           if key.endswith("/isolation") and len(r.get("per_type_mm", {})) > 1]
+    if per:
+        lines += ["", "**Translation per object type** (truth, isolation):", ""]
+        for obj, key, pt in per:
+            lines.append(f"- {obj}, {key.split('/')[0]}: " + "; ".join(f"{k} {fmt(v, ' mm')}" for k, v in pt.items()))
     return lines
 
 
