@@ -123,6 +123,7 @@ class PickPlaceEnv(EnvBase):
         self.rng = np.random.default_rng(self._seed)
         self._built = False
         self.last_diag: dict | None = None
+        self.last_in_hand: tuple | None = None
 
     # ------------------------------------------------------------------ configuration
     def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,
@@ -371,6 +372,7 @@ class PickPlaceEnv(EnvBase):
         safe = self._check_action(gp, prim, pp)
         self._unfilled = self._unfilled_goal()
         self.last_diag = None  # ground-truth details of this action (eval only; not in the tensordict)
+        self.last_in_hand = None  # the held object's (x, y, theta) in the TCP frame after the lift
         diag = self._execute(gp, prim, pp) if safe else None
         if diag is None:
             diag = dict(safe=False, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
@@ -416,7 +418,8 @@ class PickPlaceEnv(EnvBase):
             ent = g.held_entity({o.entity for o in cell.objects})
             held = next((o for o in cell.objects if o.entity is ent), None)
             if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
-                landing = _carry(_in_hand(cell.bin_pose(held, self.grasp_bin), gp), pp)
+                self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin), gp)
+                landing = _carry(self.last_in_hand, pp)
             g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening)
         else:
             g.open(opening)
