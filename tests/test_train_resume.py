@@ -81,3 +81,18 @@ def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
     info = load_model(run).info
     assert info["offline_updates"] == 9 and info["updates"] == first["updates"] + 3
     assert info["actions"] == 12 and len(TransitionStore(run / "buffer", capacity=100000)) == 12
+
+
+def test_best_model_selection_at_checkpoints(tmp_path):
+    """``checkpoint.select_placements`` scores every checkpoint on held-out placements and keeps the best."""
+    import json
+
+    run = tmp_path / "select"
+    args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
+    args += ["collect.total_actions=16", "exploration.bootstrap_actions=8", "checkpoint.select_placements=2"]
+    proc = _run("train", "quickstart", *args, "--run-dir", str(run), "--no-eval")
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    lines = [json.loads(x) for x in (run / "selection.jsonl").read_text().splitlines()]
+    assert [x["actions"] for x in lines] == [8, 16]
+    assert all(x["n"] <= 2 for x in lines)

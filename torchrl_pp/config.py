@@ -131,6 +131,7 @@ class LoggerConfig:
 class CheckpointConfig:
     every_actions: int = _f(100, "Save nets, optimiser, buffer state and counters every this many actions.")
     keep_last: int = _f(2, "Checkpoints kept in the run folder's rotation.")
+    select_placements: int = _f(0, "At every checkpoint, score the model on this many held-out isolation placements and keep the best as best_model.pt (0: off).")
 
 
 @dataclass

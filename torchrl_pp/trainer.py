@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import functools
 import json
+import math
 import time
 from collections import deque
 from datetime import datetime
@@ -270,6 +271,11 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         state.actions = len(store)
     policy_nets.load_state_dict(nets.state_dict())
     logger = make_logger(cfg, run_dir, state.run_id)
+    selector = None
+    if cfg.checkpoint.select_placements > 0:
+        from torchrl_pp.model_selection import BestModelSelector
+
+        selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
 
     # 4. collector -------------------------------------------------------------------------------
     done_before = state.actions
@@ -357,6 +363,10 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                                     loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
                     if runner.save(state.actions) is not None:
                         _save_model(run_dir, nets, cfg, state)
+                        if selector is not None:  # the last checkpoint is not the best one (model_selection)
+                            mm = selector(nets, actions=state.actions)
+                            if logger is not None and math.isfinite(mm):
+                                logger.log_scalar("selection_translation_mm", mm, step=state.actions)
                     if stop.requested:
                         print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
                         break
@@ -367,6 +377,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             runner.save(state.actions, force=True)
             _save_model(run_dir, nets, cfg, state)
             store.flush()
+
+    if selector is not None:
+        selector.close()
 
     # 5e. offline phase: more gradient steps on everything collected ---------------------------
     if state.actions >= cfg.collect.total_actions and state.offline_updates < cfg.train.offline_updates:

@@ -1,0 +1,93 @@
+"""Keep a run's best model by a held-out placement error, measured at every checkpoint.
+
+Measured on the ``paper`` runs: the placement error in isolation swings from one checkpoint to
+the next (6.6 mm at 4,500 actions, 12.0 mm 100 actions earlier; 46.6 mm after 2,000 more), so
+the last checkpoint is a poor choice of model. The authors selected by a validation split;
+here the validation is the task itself: a few placements in isolation, one object of each
+type in turn, on seeds disjoint from training (small seeds) and from ``torchrl-pp eval``
+(10,000 and up).
+
+Examples:
+    >>> sel = BestModelSelector(cfg, run_dir, placements=9)  # doctest: +SKIP
+    >>> sel(nets, actions=500)  # doctest: +SKIP
+    7.4
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import torch
+
+#: First seed of the selection scenes (training uses small seeds, ``eval`` 10,000 and up).
+SELECTION_SEED = 50_000
+
+
+class BestModelSelector:
+    """Scores the nets on held-out isolation placements and writes the best to ``best_model.pt``.
+
+    Args:
+        cfg: the run's :class:`~torchrl_pp.config.RecipeConfig` (object set, noise, inference sizes).
+        run_dir: the run folder; ``selection.jsonl`` there holds every score (a resumed run
+            reads its best so far back from it).
+        placements: scored placements per checkpoint (one object type after the other).
+        seed: first scene seed.
+    """
+
+    def __init__(self, cfg, run_dir, *, placements: int, seed: int = SELECTION_SEED):
+        self.cfg, self.placements, self.seed = cfg, int(placements), int(seed)
+        self.path = Path(run_dir) / "best_model.pt"
+        self.log = Path(run_dir) / "selection.jsonl"
+        self.env = None
+        self.best = math.inf
+        if self.log.exists() and self.path.exists():
+            scores = [json.loads(x)["translation_mm"] for x in self.log.read_text().splitlines() if x.strip()]
+            self.best = min((s for s in scores if s is not None), default=math.inf)
+
+    def score(self, nets) -> dict:
+        """Placement stats of ``nets`` (the default system, greedy) on the selection scenes."""
+        from torchrl_pp.envs import PickPlaceEnv
+        from torchrl_pp.eval.placement import placement_experiment
+        from torchrl_pp.inference import PickPlacePolicy
+
+        cfg = self.cfg
+        if self.env is None:  # one env for the run: a new one costs seconds (renderer start)
+            self.env = PickPlaceEnv(object_set=cfg.env.object_set, num_objects=1, goal_mode="random",
+                                    noise=cfg.env.noise, rgb=cfg.env.rgb, seed=self.seed)
+        policy = PickPlacePolicy(copy.deepcopy(nets).eval(), rotations=cfg.policy.rotations,
+                                 num_proposals=cfg.policy.proposals, alpha=cfg.policy.alpha, selection="greedy",
+                                 generator=torch.Generator().manual_seed(self.seed))
+        types = list(range(len(self.env.catalogue)))
+        return placement_experiment(self.env, policy, episodes=self.placements, max_steps=3 * self.placements,
+                                    types=types, seed=self.seed)
+
+    def __call__(self, nets, *, actions: int, save=None) -> float:
+        """Score ``nets``; if they beat the best so far, ``save(path)`` them (default: :func:`save_model`).
+
+        Returns the mean translation error (``inf`` when no placement scored).
+        """
+        r = self.score(nets)
+        t = r["translation_mm"]
+        mm = t["mean"] if t["n"] else math.inf
+        better = mm < self.best
+        if better:
+            self.best = mm
+            if save is None:
+                from torchrl_pp.model_io import save_model
+
+                save_model(self.path, nets, recipe=self.cfg.to_dict(),
+                           info={"actions": actions, "selection_translation_mm": mm, "selection_n": t["n"]})
+            else:
+                save(self.path)
+        with open(self.log, "a") as f:
+            f.write(json.dumps({"actions": actions, "translation_mm": mm if math.isfinite(mm) else None,
+                                "rotation_deg": r["rotation_deg"]["mean"] if t["n"] else None, "n": t["n"],
+                                "best": better}) + "\n")
+        return mm
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
