@@ -63,8 +63,8 @@ class BestModelSelector:
         return placement_experiment(self.env, policy, episodes=self.placements, max_steps=3 * self.placements,
                                     types=types, seed=self.seed)
 
-    def __call__(self, nets, *, actions: int, save=None) -> float:
-        """Score ``nets``; if they beat the best so far, ``save(path)`` them (default: :func:`save_model`).
+    def __call__(self, nets, *, actions: int) -> float:
+        """Score ``nets``; if they beat the best so far, write them to ``best_model.pt``.
 
         Returns the mean translation error (``inf`` when no placement scored).
         """
@@ -73,14 +73,11 @@ class BestModelSelector:
         mm = t["mean"] if t["n"] else math.inf
         better = mm < self.best
         if better:
-            self.best = mm
-            if save is None:
-                from torchrl_pp.model_io import save_model
+            from torchrl_pp.model_io import save_model
 
-                save_model(self.path, nets, recipe=self.cfg.to_dict(),
-                           info={"actions": actions, "selection_translation_mm": mm, "selection_n": t["n"]})
-            else:
-                save(self.path)
+            self.best = mm
+            save_model(self.path, nets, recipe=self.cfg.to_dict(),
+                       info={"actions": actions, "selection_translation_mm": mm, "selection_n": t["n"]})
         with open(self.log, "a") as f:
             f.write(json.dumps({"actions": actions, "translation_mm": mm if math.isfinite(mm) else None,
                                 "rotation_deg": r["rotation_deg"]["mean"] if t["n"] else None, "n": t["n"],

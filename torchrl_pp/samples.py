@@ -785,7 +785,7 @@ class GraspJiggleSample(SampleTransform):
     Args:
         minimum, mode, maximum: magnitude of the shift along the jaws (m), triangular.
         flip: share of samples turned by a half turn instead (any shift up to ``maximum``).
-        jiggle_key: if set, the drawn ``(dy, dtheta)`` is written there.
+        jiggle_key: if set, the drawn ``(dx, dy, dtheta)`` is written there (``dx`` always 0).
 
     Examples:
         >>> from torchrl_pp.samples import GraspJiggleSample, make_synthetic_transitions

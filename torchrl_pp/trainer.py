@@ -316,15 +316,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     if len(store) >= cfg.train.min_transitions:
                         nets.train()
                         for _ in range(cfg.train.updates_per_batch):
-                            samples = sampler.sample()
-                            loss_td = loss_fn(samples)
-                            total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
-                            optim.zero_grad(set_to_none=True)
-                            total.backward()
-                            optim.step()
-                            state.updates += 1
-                            samples_trained += samples.numel()
-                        last_loss = float(total.detach())
+                            loss_td, total = gradient_step(loss_fn, optim, sampler, state)
+                            samples_trained += cfg.train.batch_size
+                        last_loss = total
                         if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
                             sampler.apply_confident_learning(graph, threshold=cfg.train.confident_threshold)
 
@@ -403,6 +397,17 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     return run_dir
 
 
+def gradient_step(loss_fn, optim, sampler, state: RunState):
+    """One Adam step on a fresh batch of the paper's sample types; returns the loss terms and their sum."""
+    loss_td = loss_fn(sampler.sample())
+    total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
+    optim.zero_grad(set_to_none=True)
+    total.backward()
+    optim.step()
+    state.updates += 1
+    return loss_td, float(total.detach())
+
+
 def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, state: RunState, runner,
                   logger) -> None:
     """``train.offline_updates`` gradient steps on the stored buffer, after collection.
@@ -424,12 +429,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     try:
         with StopOnSignal() as stop:
             while state.offline_updates < cfg.train.offline_updates:
-                loss_td = loss_fn(sampler.sample())
-                total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
-                optim.zero_grad(set_to_none=True)
-                total.backward()
-                optim.step()
-                state.updates += 1
+                loss_td, _ = gradient_step(loss_fn, optim, sampler, state)
                 state.offline_updates += 1
                 for k, v in loss_td.items():
                     if isinstance(k, str) and v.numel() == 1:
