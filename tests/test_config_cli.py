@@ -68,6 +68,8 @@ def _cli(*args):
     (["resume", "/nonexistent/run"], "run folder"),
     (["eval", "models/quickstart.pt", "--counts", "selection=many"], "--counts item 'selection=many'"),
     (["eval", "models/quickstart.pt", "--counts", "dancing=3"], "--counts item 'dancing=3'"),
+    (["train", "quickstart", "train.jiggle_mode=[0.002, 0.002]", "--run-dir", "/nonexistent/x"], "three components"),
+    (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
 ])
 def test_cli_errors_are_one_line_without_traceback(args, needle):
     r = _cli(*args)
@@ -113,12 +115,16 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
     np.save(wrong_dtype, np.zeros((110, 110), np.int32))
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint")
+    stray_checkpoint = tmp_path / "checkpoint-000000000010"  # a TorchRL checkpoint outside a run folder
+    stray_checkpoint.mkdir()
+    (stray_checkpoint / "manifest.json").write_text("{}")
     cases = [
         (["infer", str(model), "--grasp", str(wrong_shape), "--place", str(good), "--goal", str(good)], "has shape (1, 64, 64)"),
         (["infer", str(model), "--grasp", str(good), "--place", str(wrong_dtype), "--goal", str(good)], "dtype int32"),
         (["infer", str(corrupt), "--grasp", str(good), "--place", str(good), "--goal", str(good)], "corrupt"),
         (["infer", str(tmp_path / "missing.pt"), "--grasp", str(good), "--place", str(good), "--goal", str(good)], "does not exist"),
         (["eval", str(tmp_path / "missing.pt"), "--quick"], "does not exist"),
+        (["eval", str(stray_checkpoint), "--quick"], "is not inside a run folder"),
     ]
     for args, needle in cases:
         r = _cli(*args)

@@ -293,6 +293,21 @@ def test_sampler_renormalises_unavailable_types():
     assert s.probabilities()[SampleType.FURTHER_HINDSIGHT] == 0.0
 
 
+def test_sampler_transform_options_set_the_jiggle_range(data):
+    fine = TrainingSampler(data, mix={"augmented_hindsight": 1.0}, seed=0,
+                           transform_options={"augmented_hindsight": {"mode": (0.002, 0.002, 0.1),
+                                                                      "maximum": (0.004, 0.004, 0.2)}})
+    tr = fine.transform(SampleType.AUGMENTED_HINDSIGHT)
+    assert tr.mode == (0.002, 0.002, 0.1) and tr.maximum == (0.004, 0.004, 0.2)
+    default = TrainingSampler(data, mix={"augmented_hindsight": 1.0}, seed=0)
+    assert default.transform(SampleType.AUGMENTED_HINDSIGHT).maximum == (0.05, 0.05, 1.5)
+    with pytest.raises(ValueError, match="minimum <= mode <= maximum"):
+        TrainingSampler(data, mix={"augmented_hindsight": 1.0},
+                        transform_options={"augmented_hindsight": {"mode": (0.0005, 0.002, 0.1)}})
+    with pytest.raises(ValueError, match="must be numbers"):
+        TrainingSampler(data, mix={"hindsight": None})
+
+
 def test_store_survives_and_resumes(tmp_path):
     folder = tmp_path / "buffer"
     store = TransitionStore(folder, capacity=100)

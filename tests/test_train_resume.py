@@ -57,6 +57,8 @@ def test_sigkill_then_resume(tmp_path):
     assert torch.equal(after[:n_killed][GRASP_IMAGE], kept)
     info = load_model(run).info
     assert info["actions"] == TOTAL and info["updates"] > 0
+    ckpt = load_model(sorted((run / "checkpoints").glob("checkpoint-*"))[-1])
+    assert ckpt.info["weights"] == "learner" and ckpt.info["actions"] == TOTAL
 
 
 def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
@@ -83,16 +85,35 @@ def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
     assert info["actions"] == 12 and len(TransitionStore(run / "buffer", capacity=100000)) == 12
 
 
-def test_best_model_selection_at_checkpoints(tmp_path):
-    """``checkpoint.select_placements`` scores every checkpoint on held-out placements and keeps the best."""
+def test_best_model_selection_and_weight_average_at_checkpoints(tmp_path):
+    """``checkpoint.select_placements`` scores every checkpoint on held-out placements and keeps the best;
+    with ``train.ema_decay`` the model written is the weight average, and the learning rate anneals."""
     import json
 
     run = tmp_path / "select"
     args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
-    args += ["collect.total_actions=16", "exploration.bootstrap_actions=8", "checkpoint.select_placements=2"]
-    proc = _run("train", "quickstart", *args, "--run-dir", str(run), "--no-eval")
+    args += ["collect.total_actions=20", "exploration.bootstrap_actions=8", "checkpoint.select_placements=2",
+             "checkpoint.select_after_actions=10",
+             "train.ema_decay=0.5", "train.lr_anneal_actions=8", "eval.episodes=1", "eval.baselines=false"]
+    proc = _run("train", "quickstart", *args, "--run-dir", str(run))
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
+    evaluated = run / ("best_model.pt" if (run / "best_model.pt").exists() else "model.pt")
+    assert f"evaluating {evaluated}" in out  # the final evaluation takes the selected model
     lines = [json.loads(x) for x in (run / "selection.jsonl").read_text().splitlines()]
-    assert [x["actions"] for x in lines] == [8, 16]
+    assert [x["actions"] for x in lines] == [16, 20]  # every checkpoint from 10 actions on, and the final weights
     assert all(x["n"] <= 2 for x in lines)
+
+    # the model file holds the average of the last checkpoint, not the learner's own weights
+    from torchrl.checkpoint import Checkpoint
+
+    last = sorted((run / "checkpoints").glob("checkpoint-*"))[-1]
+    average = load_model(last)  # a checkpoint loads with its served weights
+    assert average.info["weights"] == "weight average" and average.info["actions"] == 20
+    learner = load_model(run).nets
+    Checkpoint(nets=learner).load(last, components={"nets"})
+    written = load_model(run).nets.state_dict()
+    assert all(torch.equal(v, written[k]) for k, v in average.nets.state_dict().items())
+    assert not all(torch.equal(v, written[k]) for k, v in learner.state_dict().items())
+    lrs = [json.loads(x)["lr"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert lrs[0] == pytest.approx(2e-4) and lrs[-1] == pytest.approx(2e-5)

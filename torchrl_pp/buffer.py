@@ -213,7 +213,9 @@ class TrainingSampler(torch.nn.Module):
         mix: ``{SampleType or its name ("hindsight", ...): weight}``; missing types get 0.
             Defaults to :data:`DEFAULT_MIX`.
         transforms: ``{SampleType: SampleTransform}`` to override the default transform of a
-            type (e.g. another jiggle range, ``FurtherHindsightSample(t_bin=3)``).
+            type (e.g. ``FurtherHindsightSample(t_bin=3)``).
+        transform_options: ``{SampleType or name: kwargs}`` for the default transform of a type,
+            which keeps its seed (e.g. ``{"augmented_hindsight": {"mode": (0.002, 0.002, 0.1)}}``).
         batch_size: default batch size of :meth:`sample`.
         shuffle: shuffle the concatenated batch (types come out grouped otherwise).
         seed: seeds the index draws and every default transform.
@@ -237,6 +239,7 @@ class TrainingSampler(torch.nn.Module):
         *,
         mix: Mapping[SampleType, float] | None = None,
         transforms: Mapping[SampleType, SampleTransform] | None = None,
+        transform_options: Mapping[SampleType, dict] | None = None,
         batch_size: int = 64,
         shuffle: bool = True,
         seed: int | None = None,
@@ -244,6 +247,9 @@ class TrainingSampler(torch.nn.Module):
         super().__init__()
         self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
         mix = dict(DEFAULT_MIX if mix is None else mix)
+        bad = [f"{t}: {w!r}" for t, w in mix.items() if isinstance(w, bool) or not isinstance(w, (int, float))]
+        if bad:
+            raise ValueError(f"mix weights must be numbers, got {', '.join(bad)}")
         self.mix = {_as_type(t): float(w) for t, w in mix.items() if float(w) > 0}
         if not self.mix:
             raise ValueError("the mix needs at least one type with a positive weight")
@@ -251,11 +257,12 @@ class TrainingSampler(torch.nn.Module):
         self.shuffle = shuffle
         self.generator = _generator(seed)
         transforms = dict(transforms or {})
+        options = {_as_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
         self.sample_transforms = torch.nn.ModuleDict()
         for i, t in enumerate(self.mix):
             tr = transforms.get(t)
             if tr is None:
-                tr = SAMPLE_TRANSFORMS[t](seed=None if seed is None else seed + 1 + i)
+                tr = SAMPLE_TRANSFORMS[t](seed=None if seed is None else seed + 1 + i, **options.get(t, {}))
             if hasattr(tr, "set_source"):
                 tr.set_source(self.index)
                 tr.auto_refresh = False  # refreshed once per batch here

@@ -105,6 +105,11 @@ class TrainConfig:
          "augmented_hindsight": 0.25, "goal": 0.1, "other_hindsight": 0.1, "grasp_only": 0.1},
         "Share of each sample type in a batch (grasp_only: grasps of all transitions, for the Grasp NN only).",
     )
+    ema_decay: float = _f(0.0, "Keep an exponential moving average of the weights and BatchNorm statistics (e.g. 0.995); the model file, checkpoint selection and evaluation use it (0: off).")
+    lr_anneal_actions: int = _f(0, "Cosine-anneal the learning rate to lr * lr_final_factor over the last this many actions of collection (0: constant).")
+    lr_final_factor: float = _f(0.1, "End of the annealing, as a fraction of lr (the offline phase runs at it).")
+    jiggle_mode: list = _f([0.006, 0.006, 0.32], "Augmented hindsight: most likely jiggle per component (m, m, rad; authors' code 6 mm, 6 mm, 0.32 rad); smaller asks the nets for finer ranking.")
+    jiggle_max: list = _f([0.05, 0.05, 1.5], "Augmented hindsight: largest jiggle per component (m, m, rad; the minimum stays 1 mm, 1 mm, 0.06 rad).")
     offline_updates: int = _f(0, "Gradient steps on the whole buffer after collection ends (the authors trained offline for many epochs).")
     offline_checkpoint_every: int = _f(100, "Offline phase: checkpoint and write the model every this many gradient steps.")
     confident_threshold: float = _f(0.7, "Goals whose predicted contrastive loss is above this leave the noise set.")
@@ -131,7 +136,8 @@ class LoggerConfig:
 class CheckpointConfig:
     every_actions: int = _f(100, "Save nets, optimiser, buffer state and counters every this many actions.")
     keep_last: int = _f(2, "Checkpoints kept in the run folder's rotation.")
-    select_placements: int = _f(0, "At every checkpoint, score the model on this many held-out isolation placements and keep the best as best_model.pt (0: off).")
+    select_placements: int = _f(0, "At every checkpoint, score the model on this many held-out isolation placements and keep the best as best_model.pt, which the final evaluation then takes (0: off).")
+    select_after_actions: int = _f(0, "Checkpoint selection starts at this many actions (earlier models are not candidates).")
 
 
 @dataclass

@@ -2,8 +2,9 @@
 
 A model file holds the nets' config and weights (:meth:`PickPlaceNets.checkpoint`), the
 resolved recipe it was trained with, and a few facts about the run (actions, wall time).
-``load_model`` accepts a model file, a run folder (its ``model.pt``), or a run's
-``checkpoints/`` folder, and turns every problem into a one-line :class:`UserError`.
+``load_model`` accepts a model file, a run folder (its ``model.pt``), a run's
+``checkpoints/`` folder, or one checkpoint in it (to evaluate any of them), and turns every
+problem into a one-line :class:`UserError`.
 
 Examples:
     >>> import tempfile, os
@@ -59,11 +60,13 @@ def resolve_model_path(path) -> Path:
 
 
 def load_model(path, *, map_location="cpu") -> LoadedModel:
-    """Load a model file, a run folder or a run's checkpoints folder.
+    """Load a model file, a run folder, a run's checkpoints folder or one of its checkpoints.
 
     Raises:
         UserError: missing, corrupt or foreign file.
     """
+    if Path(path).is_dir() and (Path(path) / "manifest.json").is_file():
+        return load_training_checkpoint(path)
     p = resolve_model_path(path)
     try:
         ckpt = torch.load(p, map_location=map_location, weights_only=False)
@@ -79,3 +82,40 @@ def load_model(path, *, map_location="cpu") -> LoadedModel:
                         "use a model written by this version of torchrl-pp")
     nets.eval()
     return LoadedModel(nets=nets, recipe=ckpt.get("recipe", {}), info=ckpt.get("info", {}), path=p)
+
+
+def load_training_checkpoint(path) -> LoadedModel:
+    """The model of one training checkpoint (``RUN/checkpoints/checkpoint-N``), to evaluate any of them.
+
+    Its weights are the served ones: the weight average when the run kept one
+    (``train.ema_decay``), else the learner's. The architecture and recipe come from the run's
+    ``model.pt``.
+
+    Raises:
+        UserError: the folder is not inside a run, or the checkpoint does not load.
+    """
+    from torchrl.checkpoint import Checkpoint
+
+    from torchrl_pp.weight_average import WeightAverage
+
+    p = Path(path)
+    run_model = p.parent.parent / MODEL_FILE
+    if not run_model.is_file():
+        raise UserError(f"checkpoint '{p}' is not inside a run folder (no {run_model}).",
+                        "give RUN/checkpoints/checkpoint-N of a run that `torchrl-pp train` wrote")
+    base = load_model(run_model)
+    try:
+        manifest = Checkpoint.manifest(p)
+        if "ema" in manifest["components"]:
+            average = WeightAverage(base.nets, decay=0.5)  # the decay does not matter for loading
+            Checkpoint(ema=average).load(p, components={"ema"})
+            nets, weights = average.module, "weight average"
+        else:
+            Checkpoint(nets=base.nets).load(p, components={"nets"})
+            nets, weights = base.nets, "learner"
+    except (RuntimeError, KeyError, OSError, ValueError) as e:
+        raise UserError(f"checkpoint '{p}' does not load ({type(e).__name__}: {str(e).splitlines()[0][:120]}).",
+                        "use another checkpoint of the run")
+    info = {**base.info, "actions": int(manifest["metadata"].get("step", 0)), "from_checkpoint": str(p),
+            "weights": weights}
+    return LoadedModel(nets=nets.eval(), recipe=base.recipe, info=info, path=p)

@@ -21,6 +21,9 @@ from pathlib import Path
 
 import torch
 
+#: The selected model, in the run folder.
+BEST_MODEL_FILE = "best_model.pt"
+
 #: First seed of the selection scenes (training uses small seeds, ``eval`` 10,000 and up).
 SELECTION_SEED = 50_000
 
@@ -38,13 +41,15 @@ class BestModelSelector:
 
     def __init__(self, cfg, run_dir, *, placements: int, seed: int = SELECTION_SEED):
         self.cfg, self.placements, self.seed = cfg, int(placements), int(seed)
-        self.path = Path(run_dir) / "best_model.pt"
+        self.path = Path(run_dir) / BEST_MODEL_FILE
         self.log = Path(run_dir) / "selection.jsonl"
         self.env = None
         self.best = math.inf
+        self.scored: set[int] = set()  # action counts already scored
         if self.log.exists() and self.path.exists():
-            scores = [json.loads(x)["translation_mm"] for x in self.log.read_text().splitlines() if x.strip()]
-            self.best = min((s for s in scores if s is not None), default=math.inf)
+            lines = [json.loads(x) for x in self.log.read_text().splitlines() if x.strip()]
+            self.best = min((x["translation_mm"] for x in lines if x["translation_mm"] is not None), default=math.inf)
+            self.scored = {int(x["actions"]) for x in lines}
 
     def score(self, nets) -> dict:
         """Placement stats of ``nets`` (the default system, greedy) on the selection scenes."""
@@ -69,6 +74,7 @@ class BestModelSelector:
         Returns the mean translation error (``inf`` when no placement scored).
         """
         r = self.score(nets)
+        self.scored.add(int(actions))
         t = r["translation_mm"]
         mm = t["mean"] if t["n"] else math.inf
         better = mm < self.best

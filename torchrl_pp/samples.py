@@ -144,6 +144,8 @@ def sample_jiggle(
         >>> bool((j[:, :2].abs() >= 0.001).all()), bool((j[:, 2].abs() >= 0.06).all())
         (True, True)
     """
+    if not len(minimum) == len(mode) == len(maximum) == 3:
+        raise ValueError(f"need three components (dx, dy, dtheta) each, got {minimum}, {mode}, {maximum}")
     a = torch.tensor(minimum, dtype=torch.float64)
     c = torch.tensor(mode, dtype=torch.float64)
     b = torch.tensor(maximum, dtype=torch.float64)

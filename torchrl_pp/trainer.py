@@ -37,7 +37,9 @@ from torchrl_pp.curriculum import CurriculumTransform, Stage
 from torchrl_pp.errors import UserError
 from torchrl_pp.exploration import PickPlaceExploration, RandomPickPlacePolicy
 from torchrl_pp.model_io import MODEL_FILE, save_model
+from torchrl_pp.model_selection import BEST_MODEL_FILE
 from torchrl_pp.nets import NetConfig, PickPlaceNets, make_training_graph
+from torchrl_pp.weight_average import WeightAverage, make_weight_average, served
 
 
 # --- run folder ---------------------------------------------------------------------------------
@@ -191,6 +193,7 @@ class RunState:
         self.actions = 0
         self.updates = 0
         self.offline_updates = 0  # of train.offline_updates, after collection
+        self.ema_updates = 0  # steps in the weight average (train.ema_decay)
         self.wall_time = 0.0
         self.run_id = run_id
 
@@ -218,11 +221,14 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer, StopOnSignal
     from tqdm import tqdm
 
-    from torchrl_pp.buffer import TrainingSampler, TransitionStore
+    from torchrl_pp.buffer import TransitionStore
     from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.loss import PickPlaceLoss
 
     # 1. run folder --------------------------------------------------------------------------
+    # a bad mix, jiggle range or averaging decay fails here, before a folder exists
+    make_training_sampler(cfg, None)
+    make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
     run_dir = Path(run_dir) if _resume else make_run_dir(cfg, run_dir)
     _lock = lock_run_dir(run_dir)  # noqa: F841  (released when the process ends)
     torch.manual_seed(cfg.run.seed)
@@ -236,6 +242,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight,
                             place_weight=cfg.train.place_weight, merge_weight=cfg.train.merge_weight)
     optim = torch.optim.Adam(nets.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    # With train.ema_decay, the weights written, selected and evaluated are an average (weight_average).
+    ema = make_weight_average(nets, decay=cfg.train.ema_decay)
     # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
     # it gets the learner's weights after every training phase.
     policy_nets = copy.deepcopy(nets).eval()
@@ -255,16 +263,18 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
     # 3. transition store and the sampler of the paper's sample types -------------------------
     store = TransitionStore(run_dir / "buffer", capacity=cfg.collect.buffer_size)
-    sampler = TrainingSampler(store.buffer, mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed)
+    sampler = make_training_sampler(cfg, store.buffer)
 
     checkpoint = Checkpoint(nets=nets, optimizer=optim, exploration=policy, run_state=state, sampler=sampler,
-                            rng=GlobalRNGState())
+                            rng=GlobalRNGState(), **({"ema": ema} if ema is not None else {}))
     ckpt_dir = run_dir / "checkpoints"
     runner = RunCheckpointer(checkpoint, directory=ckpt_dir, interval=max(1, cfg.checkpoint.every_actions),
-                             keep_last=cfg.checkpoint.keep_last,
+                             keep_last=cfg.checkpoint.keep_last, optional=("logger", "replay_buffer", "ema"),
                              resume_path=ckpt_dir if _resume and any(ckpt_dir.glob("*")) else None)
     if _resume and runner.resume_path is not None:
         runner.restore()
+        if ema is not None and state.ema_updates == 0:  # a run that had no average: start it here
+            ema.module.load_state_dict(nets.state_dict())
     # Transitions written after the last checkpoint are on disk too: count them as collected.
     if len(store) > state.actions:
         policy.step(len(store) - state.actions)
@@ -315,8 +325,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     loss_td = None
                     if len(store) >= cfg.train.min_transitions:
                         nets.train()
+                        set_learning_rate(optim, learning_rate_at(cfg, state.actions))
                         for _ in range(cfg.train.updates_per_batch):
-                            loss_td, total = gradient_step(loss_fn, optim, sampler, state)
+                            loss_td, total = gradient_step(loss_fn, optim, sampler, state, ema=ema)
                             samples_trained += cfg.train.batch_size
                         last_loss = total
                         if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
@@ -335,6 +346,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                         "actions_per_s": (state.actions - done_before) / max(elapsed, 1e-6),
                         "train_samples_per_s": samples_trained / max(elapsed, 1e-6),
                         "buffer": float(len(store)),
+                        "lr": float(optim.param_groups[0]["lr"]),
                     }
                     err = batch["next", K.PLACE_ERROR_MM].reshape(-1)
                     err = err[torch.isfinite(err)]
@@ -356,9 +368,10 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
                                     loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
                     if runner.save(state.actions) is not None:
-                        _save_model(run_dir, nets, cfg, state)
-                        if selector is not None:  # the last checkpoint is not the best one (model_selection)
-                            mm = selector(nets, actions=state.actions)
+                        _save_model(run_dir, served(nets, ema), cfg, state)
+                        if selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
+                            # the last checkpoint is not the best one (model_selection)
+                            mm = selector(served(nets, ema), actions=state.actions)
                             if logger is not None and math.isfinite(mm):
                                 logger.log_scalar("selection_translation_mm", mm, step=state.actions)
                     if stop.requested:
@@ -369,10 +382,13 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             collector.shutdown()
             state.wall_time += time.time() - t0
             runner.save(state.actions, force=True)
-            _save_model(run_dir, nets, cfg, state)
+            _save_model(run_dir, served(nets, ema), cfg, state)
             store.flush()
 
     if selector is not None:
+        if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
+                and state.actions not in selector.scored):
+            selector(served(nets, ema), actions=state.actions)  # the final weights compete too
         selector.close()
 
     # 5e. offline phase: more gradient steps on everything collected ---------------------------
@@ -381,13 +397,15 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
                             "collect more (raise collect.total_actions) before an offline phase")
         train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, state=state,
-                      runner=runner, logger=logger)
+                      runner=runner, logger=logger, ema=ema)
 
     # 6. evaluation ------------------------------------------------------------------------------------
     if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
         from torchrl_pp.evaluate import evaluate_model
 
-        report = evaluate_model(run_dir / MODEL_FILE, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
+        model_path = final_model_path(cfg, run_dir)
+        print(f"evaluating {model_path}")
+        report = evaluate_model(model_path, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
                                 out_dir=run_dir / "eval", logger=logger, experiments=list(cfg.eval.experiments),
                                 clutter=cfg.eval.clutter, objects=cfg.env.object_set)
         print(report["markdown"])
@@ -397,7 +415,30 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     return run_dir
 
 
-def gradient_step(loss_fn, optim, sampler, state: RunState):
+def final_model_path(cfg: RecipeConfig, run_dir: Path) -> Path:
+    """The model a run's final evaluation takes: the selected one when ``checkpoint.select_placements``
+    found one, else the last weights (measured on the paper runs: selected checkpoints placed at
+    6.1-6.7 mm, the last ones at 10.8-12.9 mm)."""
+    best = Path(run_dir) / BEST_MODEL_FILE
+    return best if cfg.checkpoint.select_placements > 0 and best.is_file() else Path(run_dir) / MODEL_FILE
+
+
+def make_training_sampler(cfg: RecipeConfig, source):
+    """The sampler of the paper's types with the recipe's mix and jiggle ranges (``source=None``: validate only)."""
+    from torchrl_pp.buffer import TrainingSampler
+    from torchrl_pp.samples import make_synthetic_transitions
+
+    try:
+        return TrainingSampler(make_synthetic_transitions(2) if source is None else source,
+                               mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed,
+                               transform_options={"augmented_hindsight": {"mode": tuple(cfg.train.jiggle_mode),
+                                                                          "maximum": tuple(cfg.train.jiggle_max)}})
+    except ValueError as e:  # the mix or the jiggle ranges
+        raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
+                        "fix train.sample_mix, train.jiggle_mode or train.jiggle_max") from None
+
+
+def gradient_step(loss_fn, optim, sampler, state: RunState, *, ema=None):
     """One Adam step on a fresh batch of the paper's sample types; returns the loss terms and their sum."""
     loss_td = loss_fn(sampler.sample())
     total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
@@ -405,11 +446,33 @@ def gradient_step(loss_fn, optim, sampler, state: RunState):
     total.backward()
     optim.step()
     state.updates += 1
+    if ema is not None:
+        ema.update()
+        state.ema_updates += 1
     return loss_td, float(total.detach())
 
 
+def learning_rate_at(cfg: RecipeConfig, actions: int) -> float:
+    """``train.lr``, cosine-annealed to ``lr * lr_final_factor`` over the last ``lr_anneal_actions``.
+
+    A function of the action count alone, so a resumed run continues the same schedule, and a
+    run extended with a larger ``collect.total_actions`` anneals over its new end.
+    """
+    t = cfg.train
+    if t.lr_anneal_actions <= 0:
+        return t.lr
+    start = cfg.collect.total_actions - t.lr_anneal_actions
+    frac = min(1.0, max(0.0, (actions - start) / t.lr_anneal_actions))
+    return t.lr * (t.lr_final_factor + (1.0 - t.lr_final_factor) * 0.5 * (1.0 + math.cos(math.pi * frac)))
+
+
+def set_learning_rate(optim, lr: float) -> None:
+    for group in optim.param_groups:
+        group["lr"] = lr
+
+
 def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, state: RunState, runner,
-                  logger) -> None:
+                  logger, ema: WeightAverage | None = None) -> None:
     """``train.offline_updates`` gradient steps on the stored buffer, after collection.
 
     The steps are the online loop's (the same sampler of the paper's types, loss and
@@ -425,11 +488,12 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     t0, start = time.time(), state.offline_updates
     bar = tqdm(total=cfg.train.offline_updates, initial=state.offline_updates, unit="step", dynamic_ncols=True,
                desc=f"offline {cfg.run.name}")
+    set_learning_rate(optim, learning_rate_at(cfg, cfg.collect.total_actions))  # the end of the schedule
     nets.train()
     try:
         with StopOnSignal() as stop:
             while state.offline_updates < cfg.train.offline_updates:
-                loss_td, _ = gradient_step(loss_fn, optim, sampler, state)
+                loss_td, _ = gradient_step(loss_fn, optim, sampler, state, ema=ema)
                 state.offline_updates += 1
                 for k, v in loss_td.items():
                     if isinstance(k, str) and v.numel() == 1:
@@ -453,7 +517,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
                     state.wall_time += time.time() - t0
                     t0, start = time.time(), state.offline_updates
                     runner.save(step, force=True)
-                    _save_model(run_dir, nets, cfg, state)
+                    _save_model(run_dir, served(nets, ema), cfg, state)
                     nets.train()
                 if stop.requested:
                     print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
@@ -462,7 +526,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
         bar.close()
         state.wall_time += time.time() - t0
         runner.save(state.actions + state.offline_updates, force=True)
-        _save_model(run_dir, nets, cfg, state)
+        _save_model(run_dir, served(nets, ema), cfg, state)
     nets.eval()
 
 

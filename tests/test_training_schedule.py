@@ -1,0 +1,88 @@
+"""The learning-rate annealing and the weight average of the trainer (no simulator)."""
+import pytest
+import torch
+
+from torchrl_pp.config import load_recipe
+from torchrl_pp.errors import UserError
+from torchrl_pp.trainer import final_model_path, learning_rate_at
+from torchrl_pp.weight_average import WeightAverage, make_weight_average
+
+
+def test_learning_rate_is_constant_without_annealing():
+    cfg = load_recipe("quickstart", ["train.lr=3e-4", "collect.total_actions=100"])
+    assert {learning_rate_at(cfg, a) for a in (0, 50, 100, 1000)} == {3e-4}
+
+
+def test_learning_rate_anneals_over_the_last_actions_only():
+    cfg = load_recipe("quickstart", ["train.lr=1e-3", "collect.total_actions=1000", "train.lr_anneal_actions=400",
+                                     "train.lr_final_factor=0.2"])
+    assert learning_rate_at(cfg, 0) == learning_rate_at(cfg, 600) == pytest.approx(1e-3)
+    assert learning_rate_at(cfg, 800) == pytest.approx(1e-3 * (0.2 + 0.8 * 0.5))  # cosine midpoint
+    assert learning_rate_at(cfg, 1000) == learning_rate_at(cfg, 5000) == pytest.approx(2e-4)
+    lrs = [learning_rate_at(cfg, a) for a in range(600, 1001, 50)]
+    assert all(a > b for a, b in zip(lrs, lrs[1:]))
+
+
+def test_extending_a_run_moves_the_annealing_to_its_new_end():
+    short = load_recipe("quickstart", ["collect.total_actions=1000", "train.lr_anneal_actions=200"])
+    longer = load_recipe("quickstart", ["collect.total_actions=2000", "train.lr_anneal_actions=200"])
+    assert learning_rate_at(short, 1000) < short.train.lr
+    assert learning_rate_at(longer, 1000) == longer.train.lr
+
+
+def _net():
+    torch.manual_seed(0)
+    return torch.nn.Sequential(torch.nn.Conv2d(1, 2, 3), torch.nn.BatchNorm2d(2))
+
+
+def test_weight_average_follows_weights_and_batchnorm_statistics():
+    net = _net()
+    avg = WeightAverage(net, decay=0.75)
+    avg.update()  # the first update copies
+    assert torch.equal(avg.module[0].weight, net[0].weight)
+    old_w = net[0].weight.detach().clone()
+    old_mean = net[1].running_mean.clone()
+    with torch.no_grad():
+        net[0].weight.add_(1.0)
+    net.train()
+    net(torch.randn(4, 1, 6, 6))  # moves the BatchNorm statistics
+    avg.update()
+    torch.testing.assert_close(avg.module[0].weight, 0.75 * old_w + 0.25 * net[0].weight)
+    torch.testing.assert_close(avg.module[1].running_mean, 0.75 * old_mean + 0.25 * net[1].running_mean)
+    assert not any(p is q for p, q in zip(avg.module.parameters(), net.parameters()))
+
+
+def test_weight_average_survives_a_torchrl_checkpoint(tmp_path):
+    from torchrl.checkpoint import Checkpoint
+
+    net = _net()
+    avg = WeightAverage(net, decay=0.9)
+    for _ in range(3):
+        with torch.no_grad():
+            net[0].weight.mul_(1.5)
+        avg.update()
+    Checkpoint(ema=avg).save(tmp_path / "ck")
+    other = WeightAverage(_net(), decay=0.9)
+    assert not torch.equal(other.module[0].weight, avg.module[0].weight)
+    Checkpoint(ema=other).load(tmp_path / "ck")
+    assert torch.equal(other.module[0].weight, avg.module[0].weight)
+    assert int(other.averaged.n_averaged) == 3
+
+
+@pytest.mark.parametrize("decay", [1.0, -0.1, 2.0])
+def test_bad_ema_decay_is_a_user_error(decay):
+    with pytest.raises(UserError, match="ema_decay"):
+        make_weight_average(_net(), decay=decay)
+
+
+def test_ema_decay_zero_means_no_average():
+    assert make_weight_average(_net(), decay=0.0) is None
+
+
+def test_final_evaluation_takes_the_selected_model(tmp_path):
+    on = load_recipe("quickstart", ["checkpoint.select_placements=9"])
+    off = load_recipe("quickstart")
+    assert final_model_path(on, tmp_path) == tmp_path / "model.pt"  # nothing selected yet
+    (tmp_path / "best_model.pt").write_bytes(b"")
+    assert final_model_path(on, tmp_path) == tmp_path / "best_model.pt"
+    assert final_model_path(off, tmp_path) == tmp_path / "model.pt"  # a stale file of an earlier setting
