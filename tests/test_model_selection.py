@@ -32,3 +32,13 @@ def test_keeps_the_best_and_resumes_with_it(tmp_path):
     again = Scripted(cfg, tmp_path, placements=2, scores=[5.0])  # a resumed run: 5 mm does not beat 4 mm
     again(nets, actions=500)
     assert load_model(tmp_path / "best_model.pt").info["actions"] == 300
+
+
+def test_a_resumed_selector_knows_what_it_scored(tmp_path):
+    cfg = load_recipe("quickstart", ["policy.width=0.25"])
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    sel = Scripted(cfg, tmp_path, placements=2, scores=[None, None])
+    sel(nets, actions=100), sel(nets, actions=200)
+    assert sel.scored == {100, 200}
+    again = Scripted(cfg, tmp_path, placements=2, scores=[])  # nothing ever scored a placement: no best file
+    assert again.scored == {100, 200} and again.best == float("inf")

@@ -46,10 +46,12 @@ class BestModelSelector:
         self.env = None
         self.best = math.inf
         self.scored: set[int] = set()  # action counts already scored
-        if self.log.exists() and self.path.exists():
+        if self.log.exists():  # a resumed run
             lines = [json.loads(x) for x in self.log.read_text().splitlines() if x.strip()]
-            self.best = min((x["translation_mm"] for x in lines if x["translation_mm"] is not None), default=math.inf)
             self.scored = {int(x["actions"]) for x in lines}
+            if self.path.exists():
+                self.best = min((x["translation_mm"] for x in lines if x["translation_mm"] is not None),
+                                default=math.inf)
 
     def score(self, nets) -> dict:
         """Placement stats of ``nets`` (the default system, greedy) on the selection scenes."""
