@@ -66,7 +66,7 @@ def test_weight_average_survives_a_torchrl_checkpoint(tmp_path):
     assert not torch.equal(other.module[0].weight, avg.module[0].weight)
     Checkpoint(ema=other).load(tmp_path / "ck")
     assert torch.equal(other.module[0].weight, avg.module[0].weight)
-    assert int(other.averaged.n_averaged) == 3
+    assert other.updates == 3
 
 
 @pytest.mark.parametrize("decay", [1.0, -0.1, 2.0])

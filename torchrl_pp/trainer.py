@@ -193,7 +193,6 @@ class RunState:
         self.actions = 0
         self.updates = 0
         self.offline_updates = 0  # of train.offline_updates, after collection
-        self.ema_updates = 0  # steps in the weight average (train.ema_decay)
         self.wall_time = 0.0
         self.run_id = run_id
 
@@ -273,7 +272,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                              resume_path=ckpt_dir if _resume and any(ckpt_dir.glob("*")) else None)
     if _resume and runner.resume_path is not None:
         runner.restore()
-        if ema is not None and state.ema_updates == 0:  # a run that had no average: start it here
+        if ema is not None and ema.updates == 0:  # a run that had no average: start it here
             ema.module.load_state_dict(nets.state_dict())
     # Transitions written after the last checkpoint are on disk too: count them as collected.
     if len(store) > state.actions:
@@ -448,7 +447,6 @@ def gradient_step(loss_fn, optim, sampler, state: RunState, *, ema=None):
     state.updates += 1
     if ema is not None:
         ema.update()
-        state.ema_updates += 1
     return loss_td, float(total.detach())
 
 

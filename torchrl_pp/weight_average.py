@@ -39,6 +39,11 @@ class WeightAverage:
     def module(self) -> torch.nn.Module:
         return self.averaged.module
 
+    @property
+    def updates(self) -> int:
+        """Updates averaged so far (0: the average holds no weights yet)."""
+        return int(self.averaged.n_averaged)
+
     def update(self) -> None:
         self.averaged.update_parameters(self.source)
 
