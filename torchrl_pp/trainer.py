@@ -272,8 +272,6 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                              resume_path=ckpt_dir if _resume and any(ckpt_dir.glob("*")) else None)
     if _resume and runner.resume_path is not None:
         runner.restore()
-        if ema is not None and ema.updates == 0:  # a run that had no average: start it here
-            ema.module.load_state_dict(nets.state_dict())
     # Transitions written after the last checkpoint are on disk too: count them as collected.
     if len(store) > state.actions:
         policy.step(len(store) - state.actions)

@@ -1,8 +1,9 @@
 """An exponential moving average of the weights, kept beside the learner's (``train.ema_decay``).
 
-Measured on the ``paper`` runs: the placement error in isolation swings from one checkpoint to
-the next (model_selection), so a run writes, selects and evaluates the average of its last few
-hundred steps rather than its latest weights, while the learner keeps training its own.
+The placement error in isolation swings from one checkpoint to the next (model_selection); an
+average of the last few hundred steps is the usual remedy. With it on, a run writes, selects and
+evaluates the average while the learner keeps training its own weights. Measured on the
+``paper`` run (docs/NOTES.md, Session 4), it did not steady the last weights there.
 """
 from __future__ import annotations
 
@@ -62,5 +63,9 @@ def make_weight_average(nets, *, decay: float) -> WeightAverage | None:
 
 
 def served(nets, ema: WeightAverage | None):
-    """The weights a run writes, selects and evaluates: the average when there is one."""
-    return ema.module if ema is not None else nets
+    """The weights a run writes, selects and evaluates: the average once it holds any update.
+
+    Before its first update (a fresh run before training starts, or a run resumed from a
+    checkpoint without an average) the average is not yet the learner's, so the learner serves.
+    """
+    return ema.module if ema is not None and ema.updates > 0 else nets
