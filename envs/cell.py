@@ -161,6 +161,12 @@ class Cell:
         self.objects.append(obj)
         return obj
 
+    def remove_objects(self) -> None:
+        """Take every object out of the scene (fixtures, bins and ghosts stay)."""
+        for obj in self.objects:
+            self.scene.remove_entity(obj.entity)
+        self.objects = []
+
     def ghost(self, catalogue_id: int, k: int) -> sapien.Entity:
         """The ``k``-th render-only copy of an object type (for demonstrated goal images)."""
         key = (catalogue_id, k)

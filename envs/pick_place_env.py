@@ -63,7 +63,10 @@ class PickPlaceEnv(EnvBase):
     **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin is empty or
     after ``max_failed_grasps`` failed grasps in a row; ``bin_episode`` then increments.
     Objects that leave the bins (or keep moving) are put back into the grasp bin and counted
-    (``objects_put_back``). The env never terminates; ``max_steps`` truncates.
+    (``objects_put_back``). The env never terminates; ``max_steps`` truncates. Without
+    ``respawn_every``, the objects drawn at the reset stay for the whole episode; with it, every
+    ``respawn_every``-th bin swap replaces them with a fresh draw (a person swapping the objects),
+    so that a long self-supervised run sees every type of the set.
 
     Units and frames are those of :mod:`torchrl_pp.geometry` (metres, radians, bin frames,
     heightmaps ``(C, 110, 110)`` with row 0 = +y); keys are those of :mod:`torchrl_pp.keys`.
@@ -91,6 +94,8 @@ class PickPlaceEnv(EnvBase):
         rgb: add three colour channels to every image (``C = 4``).
         max_failed_grasps: failed grasps in a row that swap the bins (12, as the paper's code).
         max_steps: truncate after this many steps (``None``: never).
+        respawn_every: at every this many bin swaps, replace all objects with a fresh draw of
+            ``num_objects`` into the new grasp bin (0: never; the objects of the reset stay).
         seed: seed; the same seed gives bitwise-identical images and poses.
         device: torch device of the outputs.
 
@@ -107,11 +112,14 @@ class PickPlaceEnv(EnvBase):
 
     def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
-                 seed: int | None = 0, device="cpu", goal_capacity: int = 256):
+                 seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.rgb = bool(rgb)
         self.channels = 4 if self.rgb else 1
         self.max_failed_grasps = int(max_failed_grasps)
+        if int(respawn_every) < 0:
+            raise ValueError(f"respawn_every must be >= 0 (0: never), got {respawn_every!r}")
+        self.respawn_every = int(respawn_every)
         self.max_steps = max_steps
         self._config = {}
         self.configure(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts, noise=noise)
@@ -255,14 +263,8 @@ class PickPlaceEnv(EnvBase):
         self.cell.noise = self.noise
         self.cell.build(seed=self._seed)
         self.goal_db.clear()
-        if self.spawn_ids:
-            ids = list(self.spawn_ids)
-        else:
-            lo, hi = self.num_objects
-            n = int(self.rng.integers(lo, hi + 1))
-            ids = self.rng.integers(0, len(self.catalogue), n) if n else []
         self.grasp_bin, self.place_bin = 0, 1
-        self.cell.spawn(self.grasp_bin, [int(i) for i in ids], self.rng)
+        self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
         self.bin_episode = 0
         self.bin_step = 0
         self.failed_in_row = 0
@@ -272,6 +274,22 @@ class PickPlaceEnv(EnvBase):
         self._choose_goal()
         self._oracle = self._compute_oracle()
         return self._observation(result=self._images[self.place_bin], diag=None, reset=True)
+
+    def _draw_objects(self) -> list[int]:
+        """Catalogue ids for a new set of objects: ``spawn_ids``, or ``num_objects`` uniform draws."""
+        if self.spawn_ids:
+            return [int(i) for i in self.spawn_ids]
+        lo, hi = self.num_objects
+        n = int(self.rng.integers(lo, hi + 1))
+        return [int(i) for i in self.rng.integers(0, len(self.catalogue), n)] if n else []
+
+    def _respawn(self) -> None:
+        """Replace every object with a fresh draw in the grasp bin; the goals of the old ones go."""
+        self._apply_config()
+        self.cell.remove_objects()
+        self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
+        self.goal_db.clear()
+        self._images = self.cell.render_both(rng=self.rng)
 
     # ------------------------------------------------------------------ goals / oracle
     def _bin_objects(self, b):
@@ -390,6 +408,8 @@ class PickPlaceEnv(EnvBase):
             self.bin_episode += 1
             self.bin_step = 0
             self.failed_in_row = 0
+            if self.respawn_every and self.bin_episode % self.respawn_every == 0:
+                self._respawn()
         self._choose_goal()
         self._oracle = self._compute_oracle()
         td = self._observation(result=result, diag=diag, reset=False)

@@ -35,6 +35,7 @@ def test_round_trip_through_dict():
     ("train.lr=abc", "'train.lr' must be float"),
     ("collect.total_actions=1.5", "'collect.total_actions' must be int"),
     ("noequals", "not of the form key=value"),
+    ("env.respawn_every=-1", "env.respawn_every must be >= 0"),
 ])
 def test_bad_overrides_name_the_problem(override, needle):
     with pytest.raises(UserError, match=needle):

@@ -171,6 +171,39 @@ def test_isolation_placement_cycles_through_the_object_types():
         env.close()
 
 
+def test_respawn_replaces_the_objects_at_bin_swaps():
+    """Without a respawn, a one-object run carries one object type back and forth for ever; the
+    shipped `paper` model trained that way (one type in its 1,500-action isolation stage)."""
+    from torchrl_pp.trainer import make_env as make_training_env
+    from torchrl_pp.config import load_recipe
+
+    def types_over_swaps(respawn_every):
+        env = make_env(num_objects=1, goal_mode="random", respawn_every=respawn_every, seed=3)
+        try:
+            td, pol, types, episodes = env.reset(), OraclePolicy(), [], set()
+            for _ in range(4):
+                td = env.step(pol(td))["next"]
+                assert len(env.cell.objects) == 1  # a respawn takes the old object out of the scene
+                types.append(env.cell.objects[0].catalogue_id)
+                episodes.add(int(td[K.BIN_EPISODE]))
+            assert len(episodes) == 4  # the oracle moved the object every time: one bin swap per action
+            return set(types)
+        finally:
+            env.close()
+
+    assert len(types_over_swaps(0)) == 1
+    assert len(types_over_swaps(1)) >= 2
+    with pytest.raises(ValueError, match="respawn_every"):
+        PickPlaceEnv(respawn_every=-1)
+    # training turns it on by default
+    cfg = load_recipe("quickstart").to_dict()
+    train_env = make_training_env(cfg, seed=0)
+    try:
+        assert train_env.base_env.respawn_every == 1
+    finally:
+        train_env.close()
+
+
 def test_placement_error_splits_into_plan_and_release():
     """An oracle whose place is moved 5 mm: the plan's own error is those 5 mm, the release adds little."""
     from torchrl_pp.eval.placement import placement_experiment

@@ -48,6 +48,7 @@ class EnvConfig:
     noise: bool = _f(True, "Depth-camera noise model (1 mm noise, shadows, pose jitter).")
     rgb: bool = _f(False, "RGBD images (4 channels) instead of depth only.")
     max_failed_grasps: int = _f(12, "Swap bins after this many failed grasps in a row.")
+    respawn_every: int = _f(1, "Replace the objects with a fresh uniform draw at every this many bin swaps, so that training sees every type of the set (0: keep the objects of each curriculum stage).")
 
 
 @dataclass
@@ -266,6 +267,9 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     tree["recipe"] = origin
     cfg = _build(RecipeConfig, tree, "")
     cfg.stages()  # validates the curriculum entries
+    if cfg.env.respawn_every < 0:
+        raise UserError(f"env.respawn_every must be >= 0, got {cfg.env.respawn_every}.",
+                        "write env.respawn_every=1 (fresh objects at every bin swap) or 0 (never)")
     return cfg
 
 

@@ -101,7 +101,7 @@ def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float 
     cfg = config_from_dict(cfg_dict)
     stages = curriculum_stages(cfg)
     env = PickPlaceEnv(object_set=cfg.env.object_set, noise=cfg.env.noise, rgb=cfg.env.rgb,
-                       max_failed_grasps=cfg.env.max_failed_grasps, num_objects=stages[0].num_objects,
+                       max_failed_grasps=cfg.env.max_failed_grasps, respawn_every=cfg.env.respawn_every, num_objects=stages[0].num_objects,
                        seed=seed)
     return TransformedEnv(env, CurriculumTransform(stages, start_actions=start_actions, share=share))
 
