@@ -284,11 +284,14 @@ class PickPlaceEnv(EnvBase):
         return [int(i) for i in self.rng.integers(0, len(self.catalogue), n)] if n else []
 
     def _respawn(self) -> None:
-        """Replace every object with a fresh draw in the grasp bin; the goals of the old ones go."""
+        """Replace every object with a fresh draw in the grasp bin.
+
+        The goal database keeps the states seen so far (the paper's "range of previously seen
+        states"): goals may show earlier objects, as on a robot whose objects a person swapped.
+        """
         self._apply_config()
         self.cell.remove_objects()
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
-        self.goal_db.clear()
         self._images = self.cell.render_both(rng=self.rng)
 
     # ------------------------------------------------------------------ goals / oracle
