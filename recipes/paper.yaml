@@ -35,3 +35,6 @@ eval:
   episodes: 50
 checkpoint:
   every_actions: 250
+  select_placements: 18     # score each checkpoint on 18 held-out isolation placements...
+  select_after_actions: 3000  # ...from the 6-object stage on; best_model.pt is the shipped model
+  keep_last: 4
