@@ -289,7 +289,6 @@ class PickPlaceEnv(EnvBase):
         The goal database keeps the states seen so far (the paper's "range of previously seen
         states"): goals may show earlier objects, as on a robot whose objects a person swapped.
         """
-        self._apply_config()
         self.cell.remove_objects()
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
         self._images = self.cell.render_both(rng=self.rng)
