@@ -20,7 +20,9 @@ from torchrl_pp.samples import (
     GraspOnlySample,
     HindsightSample,
     NegativeForesightSample,
+    OtherGraspSample,
     OtherHindsightSample,
+    TransitionIndex,
     jiggle_poses,
     make_synthetic_transitions,
     sample_jiggle,
@@ -232,6 +234,27 @@ def test_other_hindsight_is_an_independent_result(data):
     torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE][j], data[K.PLACE_POSE][j]))
     torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE]))
     assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+
+
+def test_other_grasp_is_the_real_place_pair_with_an_independent_grasp(data):
+    tr = OtherGraspSample(source=data, seed=0)
+    tr.partner_key = "partner"
+    out = tr(data.clone())
+    j = out["partner"]
+    ep = data["next", K.BIN_EPISODE]
+    assert (j >= 0).all() and (ep[j] != ep).all(), "the grasp must come from another bin episode"
+    assert data["next", K.GRASP_SUCCESS][j].all(), "its grasp window must hold an object"
+    torch.testing.assert_close(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE][j], data[K.GRASP_POSE][j]))
+    assert not torch.allclose(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], data[K.GRASP_POSE]))
+    hind = HindsightSample()(data.clone())
+    torch.testing.assert_close(out[K.PLACE_WINDOW], hind[K.PLACE_WINDOW])
+    torch.testing.assert_close(out[K.TARGET_WINDOW], hind[K.TARGET_WINDOW])
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+    # place samples only for i's successful grasps, like every place type
+    assert out[PLACE_VALID].flatten().tolist() == data["next", K.GRASP_SUCCESS].flatten().tolist()
+    # a store of a single bin episode has no independent grasp: not eligible
+    one = make_synthetic_transitions(4, steps_per_episode=4, seed=0)
+    assert not OtherGraspSample().eligible(TransitionIndex(one).refresh()).any()
 
 
 def test_grasp_only(data):

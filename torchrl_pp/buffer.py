@@ -74,6 +74,7 @@ DEFAULT_MIX: dict[SampleType, float] = {
     SampleType.OTHER_HINDSIGHT: 0.1,
     SampleType.GRASP_ONLY: 0.0,
     SampleType.GRASP_JIGGLE: 0.0,
+    SampleType.OTHER_GRASP: 0.0,
 }
 
 _METADATA = "buffer_metadata.json"

@@ -103,8 +103,8 @@ class TrainConfig:
     merge_weight: float = _f(2.0, "Loss weight of the final place reward xi (paper doubles it).")
     sample_mix: dict = _f(
         {"hindsight": 0.25, "further_hindsight": 0.1, "negative_foresight": 0.1,
-         "augmented_hindsight": 0.25, "goal": 0.1, "other_hindsight": 0.1, "grasp_only": 0.1},
-        "Share of each sample type in a batch (grasp_only: grasps of all transitions, for the Grasp NN only).",
+         "augmented_hindsight": 0.25, "goal": 0.1, "other_hindsight": 0.1, "other_grasp": 0.1, "grasp_only": 0.1},
+        "Share of each sample type in a batch (grasp_only: grasps of all transitions, for the Grasp NN only; other_grasp: hindsight with another action's grasp, for the Merge NN only).",
     )
     ema_decay: float = _f(0.0, "Keep an exponential moving average of the weights and BatchNorm statistics (e.g. 0.995); the model file, checkpoint selection and evaluation use it (0: off).")
     lr_anneal_actions: int = _f(0, "Cosine-anneal the learning rate to lr * lr_final_factor over the last this many actions of collection (0: constant).")

@@ -85,7 +85,7 @@ class PickPlaceLoss(LossModule):
         grasp_types: sample types whose grasp window trains the Grasp NN.
         place_type_weights, merge_type_weights: ``{SampleType: weight}`` multiplying a type's
             samples in the place / merge term (missing types: 1). Default place weight 0 for
-            other hindsight and grasp jiggle (both are about the grasp/place match).
+            other hindsight, grasp jiggle and other grasp (all about the grasp/place match).
         log_types: write per-type diagnostics (``bce_place_<type>``, ``bce_merge_<type>``:
             unweighted mean BCE on the corrected logits, detached; ``xi_<type>``: mean
             ``sigmoid(z)`` of the merge logit). They do not start with ``loss`` on purpose:
@@ -158,8 +158,9 @@ class PickPlaceLoss(LossModule):
         self.register_buffer("_grasp_types", torch.zeros(n, dtype=torch.bool))
         for t in grasp_types:
             self._grasp_types[int(t)] = True
-        # xi_p sees no grasp: these two types are about the grasp/place match, so Merge NN only
-        ptw = ({SampleType.OTHER_HINDSIGHT: 0.0, SampleType.GRASP_JIGGLE: 0.0} if place_type_weights is None
+        # xi_p sees no grasp: these types are about the grasp/place match, so Merge NN only
+        ptw = ({SampleType.OTHER_HINDSIGHT: 0.0, SampleType.GRASP_JIGGLE: 0.0, SampleType.OTHER_GRASP: 0.0}
+               if place_type_weights is None
                else dict(place_type_weights))
         self.register_buffer("_place_type_w", torch.ones(n))
         self.register_buffer("_merge_type_w", torch.ones(n))

@@ -65,6 +65,8 @@ __all__ = [
     "AugmentedHindsightSample",
     "GoalSample",
     "OtherHindsightSample",
+    "OtherGraspSample",
+    "PartneredSample",
     "GraspOnlySample",
     "GraspJiggleSample",
     "TransitionIndex",
@@ -443,7 +445,42 @@ class HindsightSample(SampleTransform):
         return torch.ones_like(index.success)
 
 
-class FurtherHindsightSample(SampleTransform):
+class PartneredSample(SampleTransform):
+    """Base of the types that pair a transition with *other* stored transitions (its partners).
+
+    Holds the :class:`TransitionIndex` they draw partners from and records, if asked, which
+    partner each sample used.
+
+    Args:
+        source: the stored transitions (replay buffer, storage, TensorDict) or a shared
+            :class:`TransitionIndex`.
+        auto_refresh: re-read the source's columns at every call; the mixer switches it off
+            and refreshes once per batch.
+    """
+
+    def __init__(self, *, source=None, auto_refresh: bool = True, **kwargs):
+        super().__init__(**kwargs)
+        self.auto_refresh = auto_refresh
+        self.index = source if isinstance(source, TransitionIndex) or source is None else TransitionIndex(source)
+        self.partner_key: NestedKey | None = None  # set to a key to record the partner's storage index
+
+    def set_source(self, source) -> "PartneredSample":
+        self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
+        return self
+
+    def _ready_index(self) -> TransitionIndex:
+        if self.index is None:
+            raise RuntimeError(f"{type(self).__name__} needs a source of transitions (set_source)")
+        if self.auto_refresh or self.index.episode is None:
+            self.index.refresh()
+        return self.index
+
+    def _record_partner(self, td, j: torch.Tensor) -> None:
+        if self.partner_key is not None:
+            td.set(self.partner_key, j)
+
+
+class FurtherHindsightSample(PartneredSample):
     """Further hindsight (positive, C = 1).
 
     Paper §III-C: "If further objects are placed into the same bin for t_bin steps after the
@@ -475,37 +512,26 @@ class FurtherHindsightSample(SampleTransform):
 
     sample_type = SampleType.FURTHER_HINDSIGHT
 
-    def __init__(self, *, source=None, t_bin: int | None = None, auto_refresh: bool = True, **kwargs):
+    def __init__(self, *, t_bin: int | None = None, **kwargs):
         super().__init__(**kwargs)
         if t_bin is not None and t_bin < 1:
             raise ValueError("t_bin must be >= 1")
         self.t_bin = t_bin
-        self.auto_refresh = auto_refresh
-        self.index = source if isinstance(source, TransitionIndex) or source is None else TransitionIndex(source)
-        self.partner_key: NestedKey | None = None  # set to a key to record the partner's storage index
-
-    def set_source(self, source) -> "FurtherHindsightSample":
-        self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
-        return self
 
     def eligible(self, index):
         return index.success & (index.later_counts(t_bin=self.t_bin) > 0)
 
     def _place_pair(self, td):
-        if self.index is None:
-            raise RuntimeError("FurtherHindsightSample needs a source of transitions (set_source)")
         tk = self.tensor_keys
-        if self.auto_refresh or self.index.episode is None:
-            self.index.refresh()
+        index = self._ready_index()
         ep = _flat(_req(td, tk.bin_episode)).long()
         st = _flat(_req(td, tk.bin_step)).long()
-        j = self.index.draw_later(ep, st, t_bin=self.t_bin, generator=self.generator)
-        later = self.index.gather(j, tk.result_image)
+        j = index.draw_later(ep, st, t_bin=self.t_bin, generator=self.generator)
+        later = index.gather(j, tk.result_image)
         poses = _req(td, tk.place_pose)
         before = _crop(_req(td, tk.place_image), poses, self.window)
         target = _crop(later, poses, self.window)
-        if self.partner_key is not None:
-            td.set(self.partner_key, j)
+        self._record_partner(td, j)
         return before, target, j >= 0
 
 
@@ -702,7 +728,7 @@ class GoalSample(SampleTransform):
         return before, goal, valid
 
 
-class OtherHindsightSample(SampleTransform):
+class OtherHindsightSample(PartneredSample):
     """Other hindsight (negative, C = 0).
 
     Paper §III-C: "place images of independent actions a_g and a_p are used. In particular,
@@ -728,39 +754,80 @@ class OtherHindsightSample(SampleTransform):
 
     sample_type = SampleType.OTHER_HINDSIGHT
 
-    def __init__(self, *, source=None, auto_refresh: bool = True, **kwargs):
-        super().__init__(**kwargs)
-        self.auto_refresh = auto_refresh
-        self.index = source if isinstance(source, TransitionIndex) or source is None else TransitionIndex(source)
-        self.partner_key: NestedKey | None = None
-
-    def set_source(self, source) -> "OtherHindsightSample":
-        self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
-        return self
-
     def eligible(self, index):
-        # needs a successful transition of another episode: true unless a single episode exists
-        ok = index.success.clone()
-        if index.success.any():
-            eps = index.episode[index.success].unique()
-            if eps.numel() == 1:
-                ok &= index.episode != eps[0]
-        return ok
+        return _has_independent_partner(index)
 
     def _place_pair(self, td):
-        if self.index is None:
-            raise RuntimeError("OtherHindsightSample needs a source of transitions (set_source)")
         tk = self.tensor_keys
-        if self.auto_refresh or self.index.episode is None:
-            self.index.refresh()
-        j = self.index.draw_independent(_flat(_req(td, tk.bin_episode)).long(), generator=self.generator)
-        other = self.index.gather(j, tk.result_image)
-        other_pose = self.index.gather(j, tk.place_pose)
+        index = self._ready_index()
+        j = index.draw_independent(_flat(_req(td, tk.bin_episode)).long(), generator=self.generator)
+        other = index.gather(j, tk.result_image)
+        other_pose = index.gather(j, tk.place_pose)
         before = _crop(_req(td, tk.place_image), _req(td, tk.place_pose), self.window)
         target = _crop(other, other_pose, self.window)
-        if self.partner_key is not None:
-            td.set(self.partner_key, j)
+        self._record_partner(td, j)
         return before, target, j >= 0
+
+
+def _has_independent_partner(index: TransitionIndex) -> torch.Tensor:
+    """Successful transitions for which a successful one of *another* bin episode exists."""
+    ok = index.success.clone()
+    if index.success.any():
+        eps = index.episode[index.success].unique()
+        if eps.numel() == 1:
+            ok &= index.episode != eps[0]
+    return ok
+
+
+class OtherGraspSample(PartneredSample):
+    """Other grasp (negative, C = 0): the real place pair with an independent action's grasp.
+
+    Paper §III-C, "other hindsight", read the other way round: "place images of independent
+    actions a_g and a_p are used. In particular, this results in mismatching object types as
+    negative samples." :class:`OtherHindsightSample` follows the authors' code and swaps the
+    *place* side (another episode's result as target), which the Merge NN can reject from
+    the place windows alone. Here the place pair is ``i``'s own hindsight pair and the *grasp*
+    window is that of an independent transition ``j`` (a successful grasp of another bin
+    episode, cut at ``j``'s grasp pose): the object in the hand is, most often, not the one
+    that made this result. Only the Merge NN can see the mismatch, which is what it must
+    judge in clutter: whether the grasped object is the one the goal shows.
+
+    ``j`` may hold an object of the same type (a false negative, about 1 in 9 with the nine
+    primitives); no object identity is read, so recorded real-robot data works the same. As
+    for the other grasp/place-match types, the Place NN (``xi_p`` ignores the grasp, so the
+    pair is a positive for it) and the Grasp NN do not train on these samples.
+
+    Args:
+        source: the stored transitions or a shared :class:`TransitionIndex`.
+        auto_refresh: as in :class:`FurtherHindsightSample`.
+
+    Examples:
+        >>> from torchrl_pp.samples import OtherGraspSample, make_synthetic_transitions
+        >>> data = make_synthetic_transitions(6, steps_per_episode=2, seed=0)
+        >>> s = OtherGraspSample(source=data, seed=0)(data.clone())
+        >>> s["contrastive_label"].unique().tolist(), bool(s["place_valid"].all())
+        ([0.0], True)
+    """
+
+    sample_type = SampleType.OTHER_GRASP
+
+    def eligible(self, index):
+        return _has_independent_partner(index)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        td = super().forward(tensordict)
+        tk = self.tensor_keys
+        index = self._ready_index()
+        j = index.draw_independent(_flat(_req(td, tk.bin_episode)).long(), generator=self.generator)
+        window = _crop(index.gather(j, tk.grasp_image), index.gather(j, tk.grasp_pose), self.window)
+        td.set(tk.grasp_window, window)
+        td.set(tk.place_valid, _req(td, tk.place_valid) & (j >= 0).unsqueeze(-1))
+        self._record_partner(td, j)
+        return td
+
+    def _place_pair(self, td):
+        before, after = self._hindsight_windows(td)
+        return before, after, torch.ones(td.shape[0], dtype=torch.bool)
 
 
 class GraspJiggleSample(SampleTransform):
@@ -865,6 +932,7 @@ SAMPLE_TRANSFORMS = {
     SampleType.OTHER_HINDSIGHT: OtherHindsightSample,
     SampleType.GRASP_ONLY: GraspOnlySample,
     SampleType.GRASP_JIGGLE: GraspJiggleSample,
+    SampleType.OTHER_GRASP: OtherGraspSample,
 }
 
 
