@@ -146,6 +146,24 @@ def test_a_run_folder_has_one_writer(tmp_path):
     lock_run_dir(tmp_path).close()  # free again once the holder is gone
 
 
+def test_a_run_folder_deleted_under_a_run_is_not_written(tmp_path):
+    import shutil
+
+    from torchrl_pp.trainer import holds_run_dir, lock_run_dir
+
+    run = tmp_path / "run"
+    run.mkdir()
+    old = lock_run_dir(run)
+    assert holds_run_dir(old, run)
+    shutil.rmtree(run)  # deleted while the old process is still stopping...
+    assert not holds_run_dir(old, run)
+    run.mkdir()  # ...and a new run of the same name starts there
+    new = lock_run_dir(run)
+    assert holds_run_dir(new, run) and not holds_run_dir(old, run)
+    old.close()
+    new.close()
+
+
 @pytest.mark.parametrize("argv", [
     ["resume", "--no-eval", "RUN", "train.lr=1e-4", "collect.total_actions=50"],
     ["resume", "RUN", "--no-eval", "train.lr=1e-4", "collect.total_actions=50"],

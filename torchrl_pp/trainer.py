@@ -82,6 +82,22 @@ def lock_run_dir(run_dir: Path):
     return f
 
 
+def holds_run_dir(lock, run_dir: Path) -> bool:
+    """Whether ``lock`` (from :func:`lock_run_dir`) is still the lock of the folder at ``run_dir``.
+
+    A lock holds a file, not a path: if the folder is deleted (and perhaps made again by a new
+    run of the same name) while this process stops, its last checkpoint must not go there.
+    """
+    import os
+
+    try:
+        here = os.stat(Path(run_dir) / ".lock")
+    except FileNotFoundError:
+        return False
+    mine = os.fstat(lock.fileno())
+    return (here.st_ino, here.st_dev) == (mine.st_ino, mine.st_dev)
+
+
 # --- environment ----------------------------------------------------------------------------------
 
 
@@ -229,7 +245,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     make_training_sampler(cfg, None)
     make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
     run_dir = Path(run_dir) if _resume else make_run_dir(cfg, run_dir)
-    _lock = lock_run_dir(run_dir)  # noqa: F841  (released when the process ends)
+    lock = lock_run_dir(run_dir)  # released when the process ends
     torch.manual_seed(cfg.run.seed)
     if cfg.run.threads:
         torch.set_num_threads(cfg.run.threads)
@@ -309,6 +325,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         try:
             with StopOnSignal() as stop:
                 for batch in collector:
+                    if not holds_run_dir(lock, run_dir):
+                        raise UserError(f"run folder '{run_dir}' was removed or replaced while this run used it; "
+                                        "nothing more is written there.", "start the run again")
                     # 5a. store: memmapped on disk as soon as extend returns
                     batch = batch.reshape(-1)
                     n = batch.numel()
@@ -378,9 +397,10 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             bar.close()
             collector.shutdown()
             state.wall_time += time.time() - t0
-            runner.save(state.actions, force=True)
-            _save_model(run_dir, served(nets, ema), cfg, state)
-            store.flush()
+            if holds_run_dir(lock, run_dir):  # a folder deleted under the run gets nothing
+                runner.save(state.actions, force=True)
+                _save_model(run_dir, served(nets, ema), cfg, state)
+                store.flush()
 
     if selector is not None:
         if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
