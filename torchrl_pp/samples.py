@@ -742,7 +742,7 @@ class OtherHindsightSample(PartneredSample):
 
     Args:
         source: the stored transitions or a shared :class:`TransitionIndex`.
-        auto_refresh: as in :class:`FurtherHindsightSample`.
+        auto_refresh: as in :class:`PartneredSample`.
 
     Examples:
         >>> from torchrl_pp.samples import OtherHindsightSample, make_synthetic_transitions
@@ -799,7 +799,7 @@ class OtherGraspSample(PartneredSample):
 
     Args:
         source: the stored transitions or a shared :class:`TransitionIndex`.
-        auto_refresh: as in :class:`FurtherHindsightSample`.
+        auto_refresh: as in :class:`PartneredSample`.
 
     Examples:
         >>> from torchrl_pp.samples import OtherGraspSample, make_synthetic_transitions
