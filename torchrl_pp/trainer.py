@@ -401,6 +401,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                 runner.save(state.actions, force=True)
                 _save_model(run_dir, served(nets, ema), cfg, state)
                 store.flush()
+            else:
+                tqdm.write(f"run folder '{run_dir}' was removed or replaced: no final checkpoint written")
 
     if selector is not None:
         if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
