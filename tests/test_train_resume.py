@@ -85,6 +85,37 @@ def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
     assert info["actions"] == 12 and len(TransitionStore(run / "buffer", capacity=100000)) == 12
 
 
+def test_offline_phase_stops_when_its_run_folder_is_replaced(tmp_path, monkeypatch):
+    """A run folder deleted and made again by a new run during the offline phase gets nothing
+    more from the old run: it stops with a one-line error at its next checkpoint."""
+    import shutil
+
+    import torchrl_pp.trainer as trainer
+    from torchrl_pp.config import load_recipe
+    from torchrl_pp.errors import UserError
+
+    run = tmp_path / "offline"
+    args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
+    cfg = load_recipe("quickstart", args + ["collect.total_actions=12", "exploration.bootstrap_actions=12",
+                                             "train.offline_updates=6", "train.offline_checkpoint_every=3"])
+    step, new_lock = trainer.gradient_step, []
+
+    def step_then_replace(loss_fn, optim, sampler, state, **kw):
+        out = step(loss_fn, optim, sampler, state, **kw)
+        if state.offline_updates == 1 and not new_lock:  # the second offline step
+            shutil.rmtree(run)
+            run.mkdir()
+            new_lock.append(trainer.lock_run_dir(run))  # a new run of the same name
+        return out
+
+    monkeypatch.setattr(trainer, "gradient_step", step_then_replace)
+    with pytest.raises(UserError, match="removed or replaced"):
+        trainer.train(cfg, run_dir=run, evaluate=False)
+    assert new_lock, "the offline phase never ran"
+    assert sorted(p.name for p in run.iterdir()) == [".lock"]  # nothing written into the new run
+    new_lock[0].close()
+
+
 def test_best_model_selection_and_weight_average_at_checkpoints(tmp_path):
     """``checkpoint.select_placements`` scores every checkpoint on held-out placements and keeps the best;
     with ``train.ema_decay`` the model written is the weight average, and the learning rate anneals."""

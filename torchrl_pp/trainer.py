@@ -82,20 +82,31 @@ def lock_run_dir(run_dir: Path):
     return f
 
 
-def holds_run_dir(lock, run_dir: Path) -> bool:
+def holds_run_dir(lock, run_dir: Path, *, say=None) -> bool:
     """Whether ``lock`` (from :func:`lock_run_dir`) is still the lock of the folder at ``run_dir``.
 
     A lock holds a file, not a path: if the folder is deleted (and perhaps made again by a new
     run of the same name) while this process stops, its last checkpoint must not go there.
+    ``say``, if given, is called with a one-line message when the answer is no.
     """
     import os
 
     try:
         here = os.stat(Path(run_dir) / ".lock")
     except FileNotFoundError:
-        return False
+        here = None
     mine = os.fstat(lock.fileno())
-    return (here.st_ino, here.st_dev) == (mine.st_ino, mine.st_dev)
+    held = here is not None and (here.st_ino, here.st_dev) == (mine.st_ino, mine.st_dev)
+    if not held and say is not None:
+        say(f"run folder '{run_dir}' was removed or replaced: no final checkpoint written")
+    return held
+
+
+def check_run_dir(lock, run_dir: Path) -> None:
+    """Raise a :class:`UserError` unless ``lock`` still holds the folder at ``run_dir`` (:func:`holds_run_dir`)."""
+    if not holds_run_dir(lock, run_dir):
+        raise UserError(f"run folder '{run_dir}' was removed or replaced while this run used it; "
+                        "nothing more is written there.", "start the run again")
 
 
 # --- environment ----------------------------------------------------------------------------------
@@ -325,9 +336,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         try:
             with StopOnSignal() as stop:
                 for batch in collector:
-                    if not holds_run_dir(lock, run_dir):
-                        raise UserError(f"run folder '{run_dir}' was removed or replaced while this run used it; "
-                                        "nothing more is written there.", "start the run again")
+                    check_run_dir(lock, run_dir)
                     # 5a. store: memmapped on disk as soon as extend returns
                     batch = batch.reshape(-1)
                     n = batch.numel()
@@ -397,12 +406,10 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             bar.close()
             collector.shutdown()
             state.wall_time += time.time() - t0
-            if holds_run_dir(lock, run_dir):  # a folder deleted under the run gets nothing
+            if holds_run_dir(lock, run_dir, say=tqdm.write):  # a folder deleted under the run gets nothing
                 runner.save(state.actions, force=True)
                 _save_model(run_dir, served(nets, ema), cfg, state)
                 store.flush()
-            else:
-                tqdm.write(f"run folder '{run_dir}' was removed or replaced: no final checkpoint written")
 
     if selector is not None:
         if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
@@ -416,7 +423,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
                             "collect more (raise collect.total_actions) before an offline phase")
         train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, state=state,
-                      runner=runner, logger=logger, ema=ema)
+                      runner=runner, logger=logger, ema=ema, lock=lock)
 
     # 6. evaluation ------------------------------------------------------------------------------------
     if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
@@ -490,13 +497,14 @@ def set_learning_rate(optim, lr: float) -> None:
 
 
 def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, state: RunState, runner,
-                  logger, ema: WeightAverage | None = None) -> None:
+                  logger, ema: WeightAverage | None = None, lock=None) -> None:
     """``train.offline_updates`` gradient steps on the stored buffer, after collection.
 
     The steps are the online loop's (the same sampler of the paper's types, loss and
     optimiser); no actions are collected. Checkpoints are numbered ``actions + offline steps``,
     so a killed offline phase resumes where it stopped. The model file is rewritten at every
-    checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``.
+    checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``. With the run's
+    ``lock``, a run folder removed or replaced meanwhile stops the phase and gets nothing more.
     """
     from torchrl.checkpoint import StopOnSignal
     from tqdm import tqdm
@@ -518,6 +526,8 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
                         sums[k] = sums.get(k, 0.0) + float(v.detach())
                 bar.update(1)
                 if state.offline_updates % every == 0 or state.offline_updates == cfg.train.offline_updates:
+                    if lock is not None:  # before anything is written for this report
+                        check_run_dir(lock, run_dir)
                     n = state.offline_updates - start  # steps since the last report
                     metrics = {k: v / n for k, v in sums.items()}
                     metrics["train_samples_per_s"] = n * cfg.train.batch_size / max(time.time() - t0, 1e-6)
@@ -543,8 +553,9 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     finally:
         bar.close()
         state.wall_time += time.time() - t0
-        runner.save(state.actions + state.offline_updates, force=True)
-        _save_model(run_dir, served(nets, ema), cfg, state)
+        if lock is None or holds_run_dir(lock, run_dir, say=tqdm.write):
+            runner.save(state.actions + state.offline_updates, force=True)
+            _save_model(run_dir, served(nets, ema), cfg, state)
     nets.eval()
 
 
