@@ -423,7 +423,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
                             "collect more (raise collect.total_actions) before an offline phase")
         train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, state=state,
-                      runner=runner, logger=logger, ema=ema, lock=lock)
+                      runner=runner, logger=logger, lock=lock, ema=ema)
 
     # 6. evaluation ------------------------------------------------------------------------------------
     if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
@@ -497,14 +497,14 @@ def set_learning_rate(optim, lr: float) -> None:
 
 
 def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, state: RunState, runner,
-                  logger, ema: WeightAverage | None = None, lock=None) -> None:
+                  logger, lock, ema: WeightAverage | None = None) -> None:
     """``train.offline_updates`` gradient steps on the stored buffer, after collection.
 
     The steps are the online loop's (the same sampler of the paper's types, loss and
     optimiser); no actions are collected. Checkpoints are numbered ``actions + offline steps``,
     so a killed offline phase resumes where it stopped. The model file is rewritten at every
-    checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``. With the run's
-    ``lock``, a run folder removed or replaced meanwhile stops the phase and gets nothing more.
+    checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``. A run folder removed
+    or replaced meanwhile (no longer held by the run's ``lock``) stops the phase and gets nothing more.
     """
     from torchrl.checkpoint import StopOnSignal
     from tqdm import tqdm
@@ -526,8 +526,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
                         sums[k] = sums.get(k, 0.0) + float(v.detach())
                 bar.update(1)
                 if state.offline_updates % every == 0 or state.offline_updates == cfg.train.offline_updates:
-                    if lock is not None:  # before anything is written for this report
-                        check_run_dir(lock, run_dir)
+                    check_run_dir(lock, run_dir)  # before anything is written for this report
                     n = state.offline_updates - start  # steps since the last report
                     metrics = {k: v / n for k, v in sums.items()}
                     metrics["train_samples_per_s"] = n * cfg.train.batch_size / max(time.time() - t0, 1e-6)
@@ -553,7 +552,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     finally:
         bar.close()
         state.wall_time += time.time() - t0
-        if lock is None or holds_run_dir(lock, run_dir, say=tqdm.write):
+        if holds_run_dir(lock, run_dir, say=tqdm.write):
             runner.save(state.actions + state.offline_updates, force=True)
             _save_model(run_dir, served(nets, ema), cfg, state)
     nets.eval()
