@@ -148,3 +148,30 @@ def test_best_model_selection_and_weight_average_at_checkpoints(tmp_path):
     assert not all(torch.equal(v, written[k]) for k, v in learner.state_dict().items())
     lrs = [json.loads(x)["lr"] for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert lrs[0] == pytest.approx(2e-4) and lrs[-1] == pytest.approx(2e-5)
+
+
+def test_a_run_starts_from_init_model(tmp_path):
+    """train.init_model loads a model file's weights; with no gradient step, the run's model is that model."""
+    from torchrl_pp.model_io import save_model
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    torch.manual_seed(123)
+    start = save_model(tmp_path / "start.pt", PickPlaceNets(NetConfig(width=0.25)), recipe={})
+    args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions",
+                                                 "train.min_transitions"))]
+    args += ["collect.total_actions=8", "exploration.bootstrap_actions=4", "train.min_transitions=1000",
+             f"train.init_model={start}", "checkpoint.select_placements=1"]
+    run = tmp_path / "run"
+    proc = _run("train", "quickstart", *args, "--run-dir", str(run), "--no-eval")
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 0, out
+    got, want = load_model(run / "model.pt").nets.state_dict(), load_model(start).nets.state_dict()
+    assert got.keys() == want.keys()
+    assert all(torch.equal(got[k], want[k]) for k in want)
+    # the starting model was a selection candidate before the first action
+    import json
+    first = json.loads((run / "selection.jsonl").read_text().splitlines()[0])
+    assert first["actions"] == 0 and first["best"] == (first["translation_mm"] is not None)
+    torch.manual_seed(0)  # the run's seed: without init_model it would hold these weights
+    other = PickPlaceNets(NetConfig(width=0.25)).state_dict()
+    assert not all(torch.equal(other[k], want[k]) for k in want)

@@ -111,6 +111,7 @@ class TrainConfig:
     lr_final_factor: float = _f(0.1, "End of the annealing, as a fraction of lr (the offline phase runs at it).")
     jiggle_mode: list = _f([0.006, 0.006, 0.32], "Augmented hindsight: most likely jiggle per component (m, m, rad; authors' code 6 mm, 6 mm, 0.32 rad); smaller asks the nets for finer ranking.")
     jiggle_max: list = _f([0.05, 0.05, 1.5], "Augmented hindsight: largest jiggle per component (m, m, rad; the minimum stays 1 mm, 1 mm, 0.06 rad).")
+    init_model: str = _f("", "Start the nets from this model file's weights, e.g. models/paper.pt, to train on (fine-tune) rather than from scratch; policy.width, primitives, embedding and env.rgb must match it ('' : from scratch).")
     offline_updates: int = _f(0, "Gradient steps on the whole buffer after collection ends (the authors trained offline for many epochs).")
     offline_checkpoint_every: int = _f(100, "Offline phase: checkpoint and write the model every this many gradient steps.")
     confident_threshold: float = _f(0.7, "Goals whose predicted contrastive loss is above this leave the noise set.")

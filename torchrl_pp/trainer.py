@@ -62,6 +62,26 @@ def net_config(cfg: RecipeConfig) -> NetConfig:
                      embedding_size=cfg.policy.embedding, width=cfg.policy.width)
 
 
+def initial_weights(cfg: RecipeConfig) -> dict | None:
+    """The state dict of ``train.init_model`` (None: train from scratch).
+
+    Raises:
+        UserError: the file does not load, or its nets differ in shape from the recipe's.
+    """
+    if not cfg.train.init_model:
+        return None
+    from torchrl_pp.model_io import load_model
+
+    loaded = load_model(cfg.train.init_model)
+    theirs, ours = loaded.nets.config.to_dict(), net_config(cfg).to_dict()
+    differ = {k: (theirs.get(k), v) for k, v in ours.items() if theirs.get(k) != v}
+    if differ:
+        said = ", ".join(f"{k} {a} (recipe: {b})" for k, (a, b) in differ.items())
+        raise UserError(f"train.init_model '{cfg.train.init_model}' has other nets: {said}.",
+                        "set policy.width / primitives / embedding and env.rgb to the model's, or drop train.init_model")
+    return loaded.nets.state_dict()
+
+
 def lock_run_dir(run_dir: Path):
     """Hold an exclusive lock on the run folder for this process's lifetime (two writers corrupt a run)."""
     import fcntl
@@ -255,6 +275,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     # a bad mix, jiggle range or averaging decay fails here, before a folder exists
     make_training_sampler(cfg, None)
     make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
+    # A resumed run restores its own weights, unless it stopped before its first checkpoint.
+    restores = _resume and any((Path(run_dir) / "checkpoints").glob("*"))
+    initial = None if restores else initial_weights(cfg)
     run_dir = Path(run_dir) if _resume else make_run_dir(cfg, run_dir)
     lock = lock_run_dir(run_dir)  # released when the process ends
     torch.manual_seed(cfg.run.seed)
@@ -264,6 +287,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
     # 2. nets, loss, optimiser, policy ------------------------------------------------------
     nets = PickPlaceNets(net_config(cfg))
+    if initial is not None:
+        nets.load_state_dict(initial)
     graph = make_training_graph(nets)
     loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight,
                             place_weight=cfg.train.place_weight, merge_weight=cfg.train.merge_weight)
@@ -310,6 +335,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         from torchrl_pp.model_selection import BestModelSelector
 
         selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
+        if initial is not None and 0 not in selector.scored:
+            # the model the run starts from competes too: a fine-tune never ships a worse model
+            selector(nets, actions=0)
 
     # 4. collector -------------------------------------------------------------------------------
     done_before = state.actions
