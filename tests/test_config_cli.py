@@ -17,6 +17,19 @@ def test_every_shipped_recipe_loads():
         assert cfg.stages()
 
 
+def test_documented_experiment_recipes_load_and_match_their_models():
+    from pathlib import Path
+
+    from torchrl_pp.trainer import initial_weights
+
+    paths = sorted((Path(__file__).parent.parent / "docs" / "experiments").glob("*.yaml"))
+    assert paths
+    for path in paths:
+        cfg = load_recipe(str(path))
+        assert cfg.collect.total_actions > 0 and cfg.stages()
+        initial_weights(cfg)  # a UserError if its init_model is gone or has other nets (run from the repo root)
+
+
 def test_overrides_are_typed_and_nested():
     cfg = load_recipe("quickstart", ["train.lr=1e-3", "collect.total_actions=7", "env.noise=false", "run.name=x"])
     assert cfg.train.lr == pytest.approx(1e-3) and isinstance(cfg.train.lr, float)
