@@ -60,6 +60,18 @@ def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys)
     assert all(math.isfinite(v) for v in lg.scalars.values())
 
 
+def test_clutter_cap_sets_the_clutter_object_count_and_the_report_says_so(tiny_model, tmp_path):
+    from torchrl_pp.evaluate import evaluate_model
+
+    report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
+                            clutter_cap=3, out_dir=tmp_path / "eval", log=None)
+    cells = report["results"]["placement"]["primitives"]
+    assert cells["default/clutter"]["objects"] == 3 and cells["default/isolation"]["objects"] == 1
+    assert "clutter capped at 3 objects" in report["markdown"]
+    with pytest.raises(UserError, match="--clutter-cap 1 leaves no clutter"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], clutter_cap=1, out_dir=tmp_path / "e2")
+
+
 def test_missing_objects_folder_is_one_line_user_error(tiny_model, capsys):
     from torchrl_pp.cli import main
     from torchrl_pp.evaluate import evaluate_model

@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Run only these experiments: placement noise_off selection insertion multistep sequence.")
     e.add_argument("--no-baselines", action="store_true", help="Only the model (no separated, random, oracle).")
     e.add_argument("--no-clutter", action="store_true", help="Placement and insertion in isolation only.")
+    e.add_argument("--clutter-cap", type=int, default=None, metavar="N",
+                   help="At most N objects in a clutter grasp bin (default: the paper's 25 trained, 80 screws, 10 unknown).")
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
     e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "

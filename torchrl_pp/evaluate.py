@@ -75,8 +75,8 @@ def _resolve_objects(objects):
 
 def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool = True, out_dir=None, logger=None,
                    quick: bool = False, objects: str | None = None, seed: int = 10_000, noise: bool = True,
-                   clutter: bool | None = None, experiments=None, counts: dict | None = None, pictures: int = 1,
-                   threads: int | None = 1, log=print) -> dict:
+                   clutter: bool | None = None, clutter_cap: int | None = None, experiments=None,
+                   counts: dict | None = None, pictures: int = 1, threads: int | None = 1, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -91,6 +91,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         seed: evaluation seed (training uses the recipe's small seeds).
         noise: the depth-camera noise model (the noise-off comparison runs anyway).
         clutter: also evaluate placement in clutter (default True).
+        clutter_cap: at most this many objects in a clutter grasp bin (default: the paper's 25
+            trained, 80 screws, 10 unknown; ``quick`` 8). The ``paper`` recipe trains with at most 6.
         experiments: names from :data:`EXPERIMENTS` (default all).
         counts: per-experiment episode counts overriding :data:`FULL_COUNTS` / :data:`QUICK_COUNTS`.
         pictures: example pictures saved per experiment and system.
@@ -116,14 +118,15 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         torch.set_num_threads(int(threads))
     try:
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
-                         objects=objects, seed=seed, noise=noise, clutter=clutter, experiments=experiments,
+                         objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
+                         experiments=experiments,
                          counts=counts, pictures=pictures, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
-def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, experiments,
-              counts, pictures, log) -> dict:
+def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
+              experiments, counts, pictures, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -145,7 +148,11 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
     n.update(counts or {})
-    opt = QUICK_OPTIONS if quick else FULL_OPTIONS
+    opt = dict(QUICK_OPTIONS if quick else FULL_OPTIONS)
+    if clutter_cap is not None:
+        if int(clutter_cap) < 2:
+            raise UserError(f"--clutter-cap {clutter_cap} leaves no clutter.", "give at least 2 objects, or use --no-clutter")
+        opt["clutter_cap"] = int(clutter_cap)
     out_dir = Path(out_dir) if out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
     out_dir.mkdir(parents=True, exist_ok=True)
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines)
@@ -236,6 +243,7 @@ def evaluate_cli(args) -> None:
                             out_dir=args.out, seed=args.seed, noise=not args.no_noise,
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
-                            clutter=not getattr(args, "no_clutter", False), threads=getattr(args, "threads", 1))
+                            clutter=not getattr(args, "no_clutter", False), clutter_cap=getattr(args, "clutter_cap", None),
+                            threads=getattr(args, "threads", 1))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

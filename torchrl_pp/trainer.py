@@ -336,7 +336,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
         selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
         if initial is not None and 0 not in selector.scored:
-            # the model the run starts from competes too: a fine-tune never ships a worse model
+            # the model the run starts from competes too: best_model.pt is never worse on these scenes
             selector(nets, actions=0)
 
     # 4. collector -------------------------------------------------------------------------------

@@ -168,11 +168,11 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
             with scene_env(env, object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb,
                            seed=seed) as e:
                 _run_systems(e, systems, out[str(obj)], obj=obj, setting=setting, episodes=episodes, seed=seed,
-                             budget=budget, record=record, log=log)
+                             budget=budget, record=record, log=log, objects=n_obj)
     return out
 
 
-def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, record, log):
+def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, record, log, objects):
     for s in systems:
         env.set_seed(seed)
         steps = max(1, int(round(budget * episodes / (2 if s.name == "random" else 1))))
@@ -181,6 +181,6 @@ def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, rec
         r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
                                  tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "",
                                  types=types, seed=seed)
-        out[f"{s.name}/{setting}"] = r
+        out[f"{s.name}/{setting}"] = {**r, "objects": objects}  # objects in the grasp bin
         log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
             f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")

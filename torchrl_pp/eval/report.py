@@ -143,11 +143,17 @@ def _grasp_md(res: dict) -> list:
     return lines
 
 
+def _cap_note(results: dict) -> str:
+    cap = (results.get("options") or {}).get("clutter_cap")
+    return f", clutter capped at {cap} objects" if cap else ""
+
+
 def report_markdown(results: dict) -> str:
     """The whole report (``results`` as :func:`torchrl_pp.evaluate.evaluate_model` returns them)."""
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
-             f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}; "
+             f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
+             f"{_cap_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
