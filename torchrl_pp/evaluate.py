@@ -119,8 +119,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
     try:
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
-                         experiments=experiments,
-                         counts=counts, pictures=pictures, log=log)
+                         experiments=experiments, counts=counts, pictures=pictures, log=log)
     finally:
         torch.set_num_threads(old_threads)
 

@@ -321,7 +321,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     ckpt_dir = run_dir / "checkpoints"
     runner = RunCheckpointer(checkpoint, directory=ckpt_dir, interval=max(1, cfg.checkpoint.every_actions),
                              keep_last=cfg.checkpoint.keep_last, optional=("logger", "replay_buffer", "ema"),
-                             resume_path=ckpt_dir if _resume and any(ckpt_dir.glob("*")) else None)
+                             resume_path=ckpt_dir if restores else None)
     if _resume and runner.resume_path is not None:
         runner.restore()
     # Transitions written after the last checkpoint are on disk too: count them as collected.
