@@ -49,6 +49,8 @@ def test_round_trip_through_dict():
     ("collect.total_actions=1.5", "'collect.total_actions' must be int"),
     ("noequals", "not of the form key=value"),
     ("env.respawn_every=-1", "env.respawn_every must be >= 0"),
+    ("curriculum=[{num_objects: [25, 6]}]", "must be a count 0..100 or \\[low, high\\] with low <= high, got \\[25, 6\\]"),
+    ("curriculum=[{num_objects: many}]", "'curriculum\\[\\].num_objects' must be int or list, got 'many'"),
 ])
 def test_bad_overrides_name_the_problem(override, needle):
     with pytest.raises(UserError, match=needle):

@@ -16,3 +16,19 @@ def test_stage_boundary_resets_into_the_next_stage():
     truncated = td["next", "truncated"].reshape(-1).tolist()
     assert truncated == [False, False, True, False, False]  # the 3rd action ends stage 0
     assert len(env.base_env.object_poses()) == 4  # the reset built the 4-object scene
+
+
+def test_a_stage_with_a_count_range_draws_the_count_at_each_reset(tmp_path):
+    from torchrl_pp.config import load_recipe
+    from torchrl_pp.trainer import curriculum_stages
+
+    recipe = tmp_path / "range.yaml"
+    recipe.write_text("curriculum:\n  - {until_actions: 0, num_objects: [2, 4]}\n")
+    stages = curriculum_stages(load_recipe(str(recipe)))
+    assert stages[0].num_objects == (2, 4)
+    env = TransformedEnv(PickPlaceEnv(num_objects=1, noise=False, seed=0), CurriculumTransform(stages))
+    counts = set()
+    for _ in range(8):
+        env.reset()
+        counts.add(len(env.base_env.object_poses()))
+    assert counts <= {2, 3, 4} and len(counts) > 1

@@ -15,6 +15,7 @@ Examples:
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -54,8 +55,18 @@ class EnvConfig:
 @dataclass
 class CurriculumStage:
     until_actions: int = _f(0, "The stage lasts until this many actions were collected (0: forever).")
-    num_objects: int = _f(1, "Objects in the grasp bin at each bin reset.")
+    num_objects: int | list = _f(1, "Objects in the grasp bin at each bin reset: a count, or [low, high] to draw one uniformly at each reset.")
     object_set: str = _f("", "Object set of the stage ('' keeps env.object_set).")
+
+    def __post_init__(self):
+        n = self.num_objects
+        ok = isinstance(n, int) and 0 <= n <= 100
+        if isinstance(n, list):
+            ok = len(n) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in n) and 0 <= n[0] <= n[1] <= 100
+            self.num_objects = tuple(n) if ok else n
+        if not ok:
+            raise UserError(f"'curriculum[].num_objects' must be a count 0..100 or [low, high] with low <= high, got {n!r}.",
+                            "write e.g. num_objects: 6 or num_objects: [6, 25]")
 
 
 @dataclass
@@ -187,6 +198,14 @@ def _coerce(value: Any, tp, where: str):
     """Check (and gently convert) a YAML value against a field type; one-line error otherwise."""
     if isinstance(tp, str):
         tp = {"str": str, "int": int, "float": float, "bool": bool, "dict": dict, "list": list}.get(tp, tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):  # e.g. int | list: the first type that fits
+        for member in typing.get_args(tp):
+            try:
+                return _coerce(value, member, where)
+            except UserError:
+                pass
+        names = " or ".join(_type_name(m) for m in typing.get_args(tp))
+        raise UserError(f"'{where}' must be {names}, got {value!r}.", f"write {where}=<{names}>")
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if tp is float and isinstance(value, str):

@@ -18,7 +18,7 @@ from torchrl.envs.transforms import Transform
 @dataclass
 class Stage:
     until_actions: int  # 0: the last stage, forever
-    num_objects: int
+    num_objects: int | tuple[int, int]  # a count, or (low, high) drawn at each reset
     object_set: str = ""
 
 
