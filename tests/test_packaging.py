@@ -24,3 +24,15 @@ def test_import_torchrl_pp_does_not_import_sapien():
            "print('sapien' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_every_shipped_model_loads_fits_20_mb_and_is_documented():
+    from torchrl_pp.model_io import load_model
+
+    doc = (ROOT / "models" / "README.md").read_text()
+    models = sorted((ROOT / "models").glob("*.pt"))
+    assert {m.name for m in models} >= {"paper.pt", "paper_fullbin.pt", "quickstart.pt", "screws.pt"}
+    for m in models:
+        assert m.stat().st_size <= 20 * 2**20, m
+        assert f"## `{m.name}`" in doc, f"{m.name} has no entry in models/README.md"
+        assert sum(p.numel() for p in load_model(m).nets.parameters()) > 0

@@ -1,0 +1,42 @@
+# paper_fullbin: the paper recipe with one change, its last curriculum stage: 6 to 25 objects in the
+# grasp bin (a count drawn at each bin reset) instead of 6, so that training reaches the evaluation's
+# 25-object clutter while the buffer keeps the earlier stages' data. Its best checkpoint ships as
+# models/paper_fullbin.pt (87 min on a 2-core CPU, 2026-12-16): against models/paper.pt, better in
+# clutter and on unknown objects, worse on trained objects in isolation (README, Results).
+run:
+  name: paper_fullbin
+  threads: 1
+curriculum:
+  - {until_actions: 1500, num_objects: 1}
+  - {until_actions: 3000, num_objects: 3}
+  - {until_actions: 0, num_objects: [6, 25]}
+policy:
+  rotations: 37
+  proposals: 200
+  alpha: 6.0
+  width: 1.0
+exploration:
+  bootstrap_grasp: oracle
+  bootstrap_actions: 1000
+  eps_start: 0.8
+  eps_end: 0.1
+  eps_decay_actions: 2500
+  greedy_after: 4000
+collect:
+  total_actions: 4500
+  actions_per_batch: 50
+  workers: 1
+  backend: multi_async
+train:
+  batch_size: 64
+  lr: 2.0e-4
+  updates_per_batch: 25
+  min_transitions: 200
+  confident_after_updates: 3000
+eval:
+  episodes: 50
+checkpoint:
+  every_actions: 250
+  select_placements: 18     # score each checkpoint on 18 held-out isolation placements...
+  select_after_actions: 3000  # ...from the 6-to-25-object stage on; best_model.pt is the shipped model
+  keep_last: 7
