@@ -60,13 +60,12 @@ class CurriculumStage:
 
     def __post_init__(self):
         n = self.num_objects
-        ok = isinstance(n, int) and 0 <= n <= 100
-        if isinstance(n, list):
-            ok = len(n) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in n) and 0 <= n[0] <= n[1] <= 100
-            self.num_objects = tuple(n) if ok else n
-        if not ok:
+        low_high = tuple(n) if isinstance(n, (list, tuple)) else (n, n)
+        if not (len(low_high) == 2 and all(type(v) is int for v in low_high) and 0 <= low_high[0] <= low_high[1] <= 100):
             raise UserError(f"'curriculum[].num_objects' must be a count 0..100 or [low, high] with low <= high, got {n!r}.",
                             "write e.g. num_objects: 6 or num_objects: [6, 25]")
+        if isinstance(n, (list, tuple)):
+            self.num_objects = low_high
 
 
 @dataclass
