@@ -86,6 +86,8 @@ def _cli(*args):
     (["eval", "models/quickstart.pt", "--counts", "dancing=3"], "--counts item 'dancing=3'"),
     (["train", "quickstart", "train.jiggle_mode=[0.002, 0.002]", "--run-dir", "/nonexistent/x"], "three components"),
     (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
+    (["train", "quickstart", "train.offline_sample_mix={grasp_jiggle: 1}", "--run-dir", "/nonexistent/x"],
+     "bad train.offline_sample_mix: grasp_jiggle not in the sampler's types"),
     (["train", "quickstart", "train.init_model=models/paper.pt", "--run-dir", "/nonexistent/x"], "has other nets: width 1.0 (recipe: 0.5)"),
     (["train", "quickstart", "train.init_model=/nonexistent/m.pt", "--run-dir", "/nonexistent/x"], "'/nonexistent/m.pt' does not exist"),
 ])

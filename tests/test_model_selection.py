@@ -42,3 +42,29 @@ def test_a_resumed_selector_knows_what_it_scored(tmp_path):
     assert sel.scored == {100, 200}
     again = Scripted(cfg, tmp_path, placements=2, scores=[])  # nothing ever scored a placement: no best file
     assert again.scored == {100, 200} and again.best == float("inf")
+
+
+def test_the_offline_phase_trains_the_selected_model_and_is_the_run_model(tmp_path):
+    import torch
+
+    from torchrl_pp.model_io import MODEL_FILE, save_model
+    from torchrl_pp.model_selection import BEST_MODEL_FILE
+    from torchrl_pp.trainer import final_model_path, start_offline_from_selected
+
+    cfg = load_recipe("quickstart", ["policy.width=0.25", "checkpoint.select_placements=2"])
+    torch.manual_seed(0)
+    best, last = PickPlaceNets(NetConfig(width=0.25)), PickPlaceNets(NetConfig(width=0.25))
+    save_model(tmp_path / BEST_MODEL_FILE, best, recipe={})
+    optim = torch.optim.Adam(last.parameters())
+    loss = sum(p.sum() for p in last.parameters())
+    loss.backward()
+    optim.step()
+    assert optim.state and not torch.equal(last.merge.mlp[0].weight, best.merge.mlp[0].weight)
+    assert final_model_path(cfg, tmp_path) == tmp_path / BEST_MODEL_FILE
+    assert start_offline_from_selected(cfg, tmp_path, nets=last, optim=optim)
+    assert all(torch.equal(a, b) for a, b in zip(last.state_dict().values(), best.state_dict().values()))
+    assert not optim.state  # a fresh Adam for the selected weights
+    offline = load_recipe("quickstart", ["policy.width=0.25", "checkpoint.select_placements=2", "train.offline_updates=5"])
+    assert final_model_path(offline, tmp_path) == tmp_path / MODEL_FILE
+    no_selection = load_recipe("quickstart", ["policy.width=0.25"])
+    assert not start_offline_from_selected(no_selection, tmp_path, nets=last, optim=optim)

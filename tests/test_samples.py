@@ -359,3 +359,19 @@ def test_apply_confident_learning_with_a_model(data):
     assert s.apply_confident_learning(model, threshold=0.7, max_samples=1000) == n_succ
     b = s.sample(20)  # no goal left: all hindsight now
     assert (b[K.SAMPLE_TYPE] == SampleType.HINDSIGHT).all()
+
+
+def test_sampler_set_mix_reweights_its_own_types_only(data):
+    s = TrainingSampler(data, mix={"hindsight": 1.0, "goal": 1.0, "other_grasp": 1.0}, seed=0)
+    s.set_mix({"other_grasp": 3.0, "hindsight": 1.0})  # goal left out: 0
+    b = s.sample(40)
+    counts = torch.bincount(b[K.SAMPLE_TYPE], minlength=len(SampleType)).tolist()
+    assert counts[SampleType.OTHER_GRASP] == 30 and counts[SampleType.HINDSIGHT] == 10 and counts[SampleType.GOAL] == 0
+    lp = b[K.LOG_P][b[K.SAMPLE_TYPE] == SampleType.OTHER_GRASP]
+    torch.testing.assert_close(lp, torch.full_like(lp, math.log(0.75)))
+    with pytest.raises(ValueError, match="grasp_jiggle not in the sampler's types"):
+        s.set_mix({"grasp_jiggle": 1.0})
+    with pytest.raises(ValueError, match="at least one type with a positive weight"):
+        s.set_mix({"hindsight": 0.0})
+    with pytest.raises(ValueError, match="numbers >= 0"):
+        s.set_mix({"hindsight": -1.0})

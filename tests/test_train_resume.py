@@ -43,6 +43,14 @@ def test_sigkill_then_resume(tmp_path):
         pytest.fail("no checkpoint within the time limit")
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    # the killed run's checkpoint carries the time it ran, so a resumed run's wall time is the total
+    from torchrl.checkpoint import Checkpoint
+
+    from torchrl_pp.trainer import RunState
+
+    state = RunState("check")
+    Checkpoint(run_state=state).load(ckpts[-1], components={"run_state"})
+    assert state.actions >= 16 and state.wall_time > 0
     before = TransitionStore(run / "buffer", capacity=100000)
     n_killed = len(before)
     assert 16 <= n_killed < TOTAL

@@ -270,6 +270,39 @@ class TrainingSampler(torch.nn.Module):
             self.sample_transforms[t.name] = tr
         self.last_counts: dict[SampleType, int] = {}
 
+    def set_mix(self, mix: Mapping[SampleType, float]) -> None:
+        """Reweight the types drawn from now on (e.g. for an offline phase).
+
+        Only types this sampler was built with can get a positive weight (their transforms,
+        seeds and confident-learning state are kept); a type left out gets 0.
+
+        Examples:
+            >>> from torchrl_pp.buffer import TrainingSampler
+            >>> from torchrl_pp.samples import make_synthetic_transitions
+            >>> m = TrainingSampler(make_synthetic_transitions(8, steps_per_episode=2, seed=0),
+            ...                     mix={"hindsight": 1, "other_grasp": 1}, seed=0)
+            >>> m.set_mix({"other_grasp": 3, "hindsight": 1})
+            >>> sorted(m.sample(8)["sample_type"].tolist()).count(int(SampleType.OTHER_GRASP))
+            6
+        """
+        weights = {}
+        for t, w in dict(mix).items():
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or w < 0:
+                raise ValueError(f"mix weights must be numbers >= 0, got {t}: {w!r}")
+            weights[_as_type(t)] = float(w)
+        unknown = sorted(t.name.lower() for t, w in weights.items() if w > 0 and t not in self.sample_transforms_types)
+        if unknown:
+            raise ValueError(f"{', '.join(unknown)} not in the sampler's types "
+                             f"{sorted(t.name.lower() for t in self.sample_transforms_types)}")
+        if not any(w > 0 for w in weights.values()):
+            raise ValueError("the mix needs at least one type with a positive weight")
+        self.mix = {t: weights[t] for t in self.sample_transforms_types if weights.get(t, 0.0) > 0}
+
+    @property
+    def sample_transforms_types(self) -> list[SampleType]:
+        """The types this sampler can draw (those of its mix at construction)."""
+        return [SampleType[name] for name in self.sample_transforms]
+
     def transform(self, sample_type: SampleType) -> SampleTransform:
         """The transform of one type (e.g. ``mixer.transform(SampleType.GOAL).update_confident``)."""
         return self.sample_transforms[SampleType(sample_type).name]

@@ -359,6 +359,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         last_loss = float("nan")
         next_picture = (state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every
         t0, samples_trained = time.time(), 0
+        t_wall = t0  # state.wall_time holds the time up to here; every checkpoint carries it on
         bar = tqdm(total=cfg.collect.total_actions, initial=state.actions, unit="act", dynamic_ncols=True,
                    desc=f"train {cfg.run.name}")
         try:
@@ -420,6 +421,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     bar.update(n)
                     bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
                                     loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
+                    state.wall_time, t_wall = state.wall_time + time.time() - t_wall, time.time()
                     if runner.save(state.actions) is not None:
                         _save_model(run_dir, served(nets, ema), cfg, state)
                         if selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
@@ -433,7 +435,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         finally:
             bar.close()
             collector.shutdown()
-            state.wall_time += time.time() - t0
+            state.wall_time += time.time() - t_wall
             if holds_run_dir(lock, run_dir, say=tqdm.write):  # a folder deleted under the run gets nothing
                 runner.save(state.actions, force=True)
                 _save_model(run_dir, served(nets, ema), cfg, state)
@@ -450,6 +452,10 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         if len(store) < cfg.train.min_transitions:
             raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
                             "collect more (raise collect.total_actions) before an offline phase")
+        if state.offline_updates == 0 and start_offline_from_selected(cfg, run_dir, nets=nets, optim=optim, ema=ema):
+            print(f"offline phase: from {run_dir / BEST_MODEL_FILE}, the selected model")
+        if cfg.train.offline_sample_mix:
+            sampler.set_mix(cfg.train.offline_sample_mix)
         train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, state=state,
                       runner=runner, logger=logger, lock=lock, ema=ema)
 
@@ -472,24 +478,55 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 def final_model_path(cfg: RecipeConfig, run_dir: Path) -> Path:
     """The model a run's final evaluation takes: the selected one when ``checkpoint.select_placements``
     found one, else the last weights (measured on the paper runs: selected checkpoints placed at
-    6.1-6.7 mm, the last ones at 10.8-12.9 mm)."""
+    6.1-6.7 mm, the last ones at 10.8-12.9 mm); after an offline phase, which trains the selected
+    model on, its result."""
     best = Path(run_dir) / BEST_MODEL_FILE
+    if cfg.train.offline_updates > 0:  # the offline phase trained the selected model on: its result
+        return Path(run_dir) / MODEL_FILE
     return best if cfg.checkpoint.select_placements > 0 and best.is_file() else Path(run_dir) / MODEL_FILE
 
 
 def make_training_sampler(cfg: RecipeConfig, source):
-    """The sampler of the paper's types with the recipe's mix and jiggle ranges (``source=None``: validate only)."""
+    """The sampler of the paper's types with the recipe's mix and jiggle ranges (``source=None``: validate only,
+    the offline phase's mix too)."""
     from torchrl_pp.buffer import TrainingSampler
     from torchrl_pp.samples import make_synthetic_transitions
 
     try:
-        return TrainingSampler(make_synthetic_transitions(2) if source is None else source,
-                               mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed,
-                               transform_options={"augmented_hindsight": {"mode": tuple(cfg.train.jiggle_mode),
-                                                                          "maximum": tuple(cfg.train.jiggle_max)}})
+        sampler = TrainingSampler(make_synthetic_transitions(2) if source is None else source,
+                                  mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed,
+                                  transform_options={"augmented_hindsight": {"mode": tuple(cfg.train.jiggle_mode),
+                                                                             "maximum": tuple(cfg.train.jiggle_max)}})
     except ValueError as e:  # the mix or the jiggle ranges
         raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
                         "fix train.sample_mix, train.jiggle_mode or train.jiggle_max") from None
+    if source is None and cfg.train.offline_sample_mix:
+        try:
+            sampler.set_mix(cfg.train.offline_sample_mix)
+        except ValueError as e:
+            raise UserError(f"bad train.offline_sample_mix: {str(e).splitlines()[0]}.",
+                            "give weights >= 0 to types that train.sample_mix has, or {} for the same mix") from None
+    return sampler
+
+
+def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim, ema=None) -> bool:
+    """Before the first offline step: train the selected model (``best_model.pt``), not the last weights.
+
+    With checkpoint selection on, the collection's last weights are seldom its best ones
+    (model_selection), so the offline phase starts from the model the run would otherwise ship,
+    with a fresh Adam state (its moments belong to the weights it left). Returns whether it did.
+    """
+    from torchrl_pp.model_io import load_model
+
+    best = Path(run_dir) / BEST_MODEL_FILE
+    if cfg.checkpoint.select_placements <= 0 or not best.is_file():
+        return False
+    weights = load_model(best).nets.state_dict()
+    nets.load_state_dict(weights)
+    if ema is not None:
+        ema.module.load_state_dict(weights)
+    optim.state.clear()
+    return True
 
 
 def gradient_step(loss_fn, optim, sampler, state: RunState, *, ema=None):

@@ -1,0 +1,49 @@
+"""The diagnostic scripts under scripts/ that read a run's buffer (no simulator)."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import torch
+
+from torchrl_pp import keys as K
+from torchrl_pp.buffer import TransitionStore
+from torchrl_pp.model_io import save_model
+from torchrl_pp.nets import NetConfig, PickPlaceNets
+from torchrl_pp.samples import make_synthetic_transitions
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def store_with_types(path: Path, n: int, seed: int) -> None:
+    """Synthetic transitions whose ``object_id`` is a function of the grasped box: tall or flat."""
+    td = make_synthetic_transitions(n, seed=seed)
+    height = td[K.GRASP_POSE][:, 2]  # the box's height is its grasp height
+    keep = (height - 0.025).abs() > 0.004  # no box at the border between the two types
+    td = td[keep]
+    td.set(("next", K.OBJECT_ID), (height[keep] > 0.025).long())
+    TransitionStore(path, capacity=n).extend(td)
+
+
+def test_type_probe_reads_a_type_the_windows_show(tmp_path):
+    probe = load_script("embedding_type_probe")
+    store_with_types(tmp_path / "train", 240, seed=0)
+    store_with_types(tmp_path / "test", 120, seed=1)
+    model = save_model(tmp_path / "model.pt", PickPlaceNets(NetConfig(width=0.25)), recipe={})
+    rows = probe.probe(model, [str(tmp_path / "train")], [str(tmp_path / "test"), f"{tmp_path / 'test'}:0:40"],
+                       supervised=True, epochs=15, seed=0)
+    assert rows["n"][0] > 80 and rows["n"][1] < rows["n"][0]  # the range reads only its part
+    chance = rows["chance (most frequent type)"][0]
+    assert 0.3 < chance < 0.7
+    # the boxes' heights are the window's pixel values: a CNN trained on the label must read them
+    assert rows["supervised CNN on grasp window"][0] > max(0.85, chance + 0.2)
+    assert rows["supervised CNN on place pair (before, result)"][0] > max(0.85, chance + 0.2)
+    for name in ("z_g", "z_p", "z_g - z_p"):
+        assert 0.0 <= rows[f"linear probe on {name}"][0] <= 1.0
