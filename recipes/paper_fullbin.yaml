@@ -33,6 +33,10 @@ train:
   updates_per_batch: 25
   min_transitions: 200
   confident_after_updates: 3000
+  offline_updates: 2000       # after collection, 2,000 gradient steps on the whole buffer, from best_model.pt,
+  offline_sample_mix:         # with other-grasp negatives a third of each batch (1 in 11 while collecting)
+    {hindsight: 0.25, further_hindsight: 0.1, negative_foresight: 0.1, augmented_hindsight: 0.25, goal: 0.1,
+     other_hindsight: 0.1, other_grasp: 0.5, grasp_only: 0.1}
 eval:
   episodes: 50
 checkpoint:
