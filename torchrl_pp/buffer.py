@@ -290,16 +290,16 @@ class TrainingSampler(torch.nn.Module):
             if isinstance(w, bool) or not isinstance(w, (int, float)) or w < 0:
                 raise ValueError(f"mix weights must be numbers >= 0, got {t}: {w!r}")
             weights[_as_type(t)] = float(w)
-        unknown = sorted(t.name.lower() for t, w in weights.items() if w > 0 and t not in self.sample_transforms_types)
+        unknown = sorted(t.name.lower() for t, w in weights.items() if w > 0 and t not in self.sample_types)
         if unknown:
             raise ValueError(f"{', '.join(unknown)} not in the sampler's types "
-                             f"{sorted(t.name.lower() for t in self.sample_transforms_types)}")
+                             f"{sorted(t.name.lower() for t in self.sample_types)}")
         if not any(w > 0 for w in weights.values()):
             raise ValueError("the mix needs at least one type with a positive weight")
-        self.mix = {t: weights[t] for t in self.sample_transforms_types if weights.get(t, 0.0) > 0}
+        self.mix = {t: weights[t] for t in self.sample_types if weights.get(t, 0.0) > 0}
 
     @property
-    def sample_transforms_types(self) -> list[SampleType]:
+    def sample_types(self) -> list[SampleType]:
         """The types this sampler can draw (those of its mix at construction)."""
         return [SampleType[name] for name in self.sample_transforms]
 
