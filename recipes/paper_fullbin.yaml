@@ -1,8 +1,9 @@
-# paper_fullbin: the paper recipe with one change, its last curriculum stage: 6 to 25 objects in the
-# grasp bin (a count drawn at each bin reset) instead of 6, so that training reaches the evaluation's
-# 25-object clutter while the buffer keeps the earlier stages' data. Its best checkpoint ships as
-# models/paper_fullbin.pt (87 min on a 2-core CPU, 2026-12-16): against models/paper.pt, better in
-# clutter and on unknown objects, worse on trained objects in isolation (README, Results).
+# paper_fullbin: the paper recipe with two changes. Its last curriculum stage holds 6 to 25 objects in the
+# grasp bin (a count drawn at each bin reset) instead of 6, so that training reaches the evaluation's 25-object
+# clutter while the buffer keeps the earlier stages' data; and an offline phase ends it: 2,000 gradient steps on
+# the whole buffer from the selected checkpoint, with other-grasp negatives a third of each batch. Its model ships
+# as models/paper_fullbin.pt (87 + 34 min on a 2-core CPU, 2026-12-16): against models/paper.pt, better in
+# isolation, on unknown objects and at selection (README, Results).
 run:
   name: paper_fullbin
   threads: 1
