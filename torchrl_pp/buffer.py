@@ -188,6 +188,17 @@ def _as_type(t) -> SampleType:
     return SampleType(t)
 
 
+def _positive_weights(mix: Mapping) -> dict[SampleType, float]:
+    """``{SampleType: weight}`` of the types with a positive weight; a ValueError for a non-number or none."""
+    bad = [f"{t}: {w!r}" for t, w in dict(mix).items() if isinstance(w, bool) or not isinstance(w, (int, float))]
+    if bad:
+        raise ValueError(f"mix weights must be numbers, got {', '.join(bad)}")
+    weights = {_as_type(t): float(w) for t, w in dict(mix).items() if float(w) > 0}
+    if not weights:
+        raise ValueError("the mix needs at least one type with a positive weight")
+    return weights
+
+
 def _largest_remainder(weights: torch.Tensor, total: int) -> torch.Tensor:
     """Integer counts summing to ``total``, proportional to ``weights`` (Hamilton's method)."""
     exact = weights / weights.sum() * total
@@ -247,13 +258,7 @@ class TrainingSampler(torch.nn.Module):
     ):
         super().__init__()
         self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
-        mix = dict(DEFAULT_MIX if mix is None else mix)
-        bad = [f"{t}: {w!r}" for t, w in mix.items() if isinstance(w, bool) or not isinstance(w, (int, float))]
-        if bad:
-            raise ValueError(f"mix weights must be numbers, got {', '.join(bad)}")
-        self.mix = {_as_type(t): float(w) for t, w in mix.items() if float(w) > 0}
-        if not self.mix:
-            raise ValueError("the mix needs at least one type with a positive weight")
+        self.mix = _positive_weights(DEFAULT_MIX if mix is None else mix)
         self.batch_size = int(batch_size)
         self.shuffle = shuffle
         self.generator = _generator(seed)
@@ -285,18 +290,15 @@ class TrainingSampler(torch.nn.Module):
             >>> sorted(m.sample(8)["sample_type"].tolist()).count(int(SampleType.OTHER_GRASP))
             6
         """
-        weights = {}
-        for t, w in dict(mix).items():
-            if isinstance(w, bool) or not isinstance(w, (int, float)) or w < 0:
-                raise ValueError(f"mix weights must be numbers >= 0, got {t}: {w!r}")
-            weights[_as_type(t)] = float(w)
-        unknown = sorted(t.name.lower() for t, w in weights.items() if w > 0 and t not in self.sample_types)
+        negative = [f"{t}: {w!r}" for t, w in dict(mix).items() if isinstance(w, (int, float)) and w < 0]
+        if negative:
+            raise ValueError(f"mix weights must be numbers >= 0, got {', '.join(negative)}")
+        weights = _positive_weights(mix)
+        unknown = sorted(t.name.lower() for t in weights if t not in self.sample_types)
         if unknown:
             raise ValueError(f"{', '.join(unknown)} not in the sampler's types "
                              f"{sorted(t.name.lower() for t in self.sample_types)}")
-        if not any(w > 0 for w in weights.values()):
-            raise ValueError("the mix needs at least one type with a positive weight")
-        self.mix = {t: weights[t] for t in self.sample_types if weights.get(t, 0.0) > 0}
+        self.mix = {t: weights[t] for t in self.sample_types if t in weights}
 
     @property
     def sample_types(self) -> list[SampleType]:
