@@ -163,8 +163,12 @@ def test_isolation_placement_cycles_through_the_object_types():
         assert len(same["per_type_mm"]) == 1
         r = placement_experiment(env, OraclePolicy(), episodes=4, max_steps=16, types=[0, 1, 2, 3], seed=10_000)
         names = [env.catalogue[i].name for i in range(4)]
-        assert sorted(r["per_type_mm"]) == sorted(names)
+        assert sorted(r["per_type_mm"]) == sorted(names) == sorted(r["per_type_deg"])
         assert r["translation_mm"]["median"] < 1.0
+        # one raw record per scored placement, in order, matching the summary statistics
+        assert [p["type"] for p in r["placements"]] == names
+        assert np.median([p["translation_mm"] for p in r["placements"]]) == pytest.approx(r["translation_mm"]["median"])
+        assert np.mean([p["rotation_deg"] for p in r["placements"]]) == pytest.approx(r["rotation_deg"]["mean"])
         env.reset()
         assert env.spawn_ids == ()  # restored for the next experiment
     finally:

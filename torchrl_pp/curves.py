@@ -2,7 +2,9 @@
 
 Reads the run's ``metrics.jsonl`` (written by the trainer whatever the logger), or, for runs
 logged to wandb only, the offline ``.wandb`` file itself (a LevelDB-style log of protobuf
-records; wandb 0.31 has no Python reader for it), and draws a PNG with OpenCV.
+records; wandb 0.31 has no Python reader for it), and draws a PNG with OpenCV. Where the run
+has them, the checkpoint-selection scores (``selection.jsonl``) join the collection's panels,
+and the offline phase's losses (``offline_metrics.jsonl``) follow, over offline steps.
 
 Examples:
     >>> pts = {"grasp_success": [(10, 0.5), (20, 0.7)]}
@@ -22,7 +24,11 @@ from torchrl_pp.errors import UserError
 
 CURVES = (("grasp_success", "grasp success (last 200 actions)", 1.0),
           ("place_error_mm", "placement error vs goal [mm] (database goals, per batch)", None),
-          ("loss_merge", "merge NCE loss", None))
+          ("loss_merge", "merge NCE loss", None),
+          ("selection_mm", "checkpoint selection score [mm] (held-out isolation placements)", None))
+OFFLINE_CURVES = (("loss_merge", "offline phase: merge NCE loss", None),
+                  ("loss_place", "offline phase: place NCE loss", None),
+                  ("bce_merge_other_grasp", "offline phase: merge BCE on other-grasp negatives", None))
 
 
 def _wandb_history(path: Path) -> list[dict]:
@@ -87,19 +93,52 @@ def read_history(run_dir) -> dict[str, list[tuple[int, float]]]:
             for k, v in row.items():
                 if isinstance(v, (int, float)) and not k.startswith("_") and k not in ("actions", "step"):
                     merged[k][int(step)] = float(v)
-    return {k: sorted(v.items()) for k, v in merged.items()}
+    history = {k: sorted(v.items()) for k, v in merged.items()}
+    selection = _jsonl_series(run_dir / "selection.jsonl", "actions")
+    if selection.get("translation_mm"):
+        history["selection_mm"] = selection["translation_mm"]
+    return history
 
 
-def plot_curves(series: dict, path, *, curves=CURVES, title: str = "") -> str:
-    """Stacked line plots of the chosen metrics over actions; returns the PNG path."""
+def read_offline_history(run_dir) -> dict[str, list[tuple[int, float]]]:
+    """``{metric: [(offline step, value), ...]}`` of a run's offline phase (empty without one)."""
+    return _jsonl_series(Path(run_dir) / "offline_metrics.jsonl", "offline_updates")
+
+
+def _jsonl_series(path: Path, step_key: str) -> dict[str, list[tuple[int, float]]]:
+    series = defaultdict(list)
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            row = json.loads(line) if line.strip() else {}
+            if row.get(step_key) is None:
+                continue
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and k != step_key:
+                    series[k].append((int(row[step_key]), float(v)))
+    return {k: sorted(v) for k, v in series.items()}
+
+
+def plot_curves(series: dict, path, *, curves=CURVES, title: str = "", x_unit: str = "actions",
+                more: tuple = ()) -> str:
+    """Stacked line plots of the chosen metrics; returns the PNG path.
+
+    Args:
+        series: ``{metric: [(step, value), ...]}``.
+        path: the PNG to write.
+        curves: ``(metric, label, y top or None)`` panels, drawn where ``series`` has the metric.
+        title: the figure's title.
+        x_unit: what the steps count, for the x-axis label.
+        more: further ``(series, curves, x_unit)`` groups stacked below (e.g. the offline phase).
+    """
     import cv2
 
-    panels = [(k, label, top) for k, label, top in curves if series.get(k)]
+    panels = [(group[k], label, top, unit) for group, cs, unit in ((series, curves, x_unit), *more)
+              for k, label, top in cs if group.get(k)]
     W, H, pad = 760, 200, 46
     img = np.full((max(1, len(panels)) * H + 30, W, 3), 255, np.uint8)
     cv2.putText(img, title, (pad, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    for i, (k, label, top) in enumerate(panels):
-        pts = np.array(series[k], dtype=np.float64)
+    for i, (points, label, top, unit) in enumerate(panels):
+        pts = np.array(points, dtype=np.float64)
         pts = pts[np.isfinite(pts[:, 1])]
         y0 = 30 + i * H
         x_max = max(1.0, pts[:, 0].max())
@@ -112,7 +151,7 @@ def plot_curves(series: dict, path, *, curves=CURVES, title: str = "") -> str:
         xs = pad + (pts[:, 0] / x_max) * (W - 10 - pad)
         ys = y0 + H - 25 - np.clip(pts[:, 1] / v_top, 0, 1) * (H - 45)
         cv2.polylines(img, [np.stack([xs, ys], 1).astype(np.int32)], False, (200, 90, 20), 2, cv2.LINE_AA)
-        cv2.putText(img, f"{int(x_max)} actions", (W - 120, y0 + H - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1)
+        cv2.putText(img, f"{int(x_max)} {unit}", (W - 140, y0 + H - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1)
     cv2.imwrite(str(path), img)
     return str(path)
 
@@ -120,4 +159,6 @@ def plot_curves(series: dict, path, *, curves=CURVES, title: str = "") -> str:
 def curves_cli(args) -> None:
     series = read_history(args.run_dir)
     out = args.out or str(Path(args.run_dir) / "curves.png")
-    print(f"wrote {plot_curves(series, out, title=f'{Path(args.run_dir).name}')}")
+    offline = read_offline_history(args.run_dir)
+    more = ((offline, OFFLINE_CURVES, "offline steps"),) if offline else ()
+    print(f"wrote {plot_curves(series, out, title=f'{Path(args.run_dir).name}', more=more)}")

@@ -79,8 +79,9 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     Returns:
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
         ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
-        ``grasp_rate``, ``toppled`` count, ``steps``, ``per_type_mm`` (translation stats per object type),
-        and the error's two parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen
+        ``grasp_rate``, ``toppled`` count, ``steps``, ``per_type_mm`` / ``per_type_deg`` (translation /
+        rotation stats per object type), ``placements`` (one record per scored placement: type,
+        truth and image errors, toppled; to pool runs or look at the spread), and the error's two parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen
         grasp and place put the object if it were released rigidly from its measured in-hand pose,
         and ``release_mm``, how far it then moved on release (ground truth of the simulator).
     """
@@ -128,13 +129,16 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     if types is not None:
         env.configure(spawn_ids=spawn_before)
     per_type = {k: stats([m for m, n in zip(gt_mm, kinds) if n == k]) for k in sorted(set(kinds))}
+    per_type_deg = {k: stats([d for d, n in zip(gt_deg, kinds) if n == k]) for k in sorted(set(kinds))}
+    placements = [{"type": n, "translation_mm": m, "rotation_deg": d, "image_translation_mm": a, "image_rotation_deg": b,
+                   "toppled": t} for n, m, d, a, b, t in zip(kinds, gt_mm, gt_deg, im_mm, im_deg, toppled)]
     return {
         "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
         "image_translation_mm": stats(im_mm), "image_rotation_deg": stats(im_deg),
         "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
         "grasp_rate": stats([float(g) for g in grasps]),
         "toppled": int(sum(toppled)), "steps": steps,
-        "per_type_mm": per_type,
+        "per_type_mm": per_type, "per_type_deg": per_type_deg, "placements": placements,
         "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),
     }
 

@@ -71,12 +71,13 @@ def _placement_md(res: dict, noise: bool) -> list:
                 lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | {fmt(r['translation_mm'], ' mm')} | "
                              f"{fmt(r['plan_translation_mm'], ' mm')} | {fmt(r['plan_rotation_deg'], '°')} | "
                              f"{fmt(r['release_mm'], ' mm')} |")
-    per = [(obj, key, r["per_type_mm"]) for obj, rows in res.items() for key, r in rows.items()
+    per = [(obj, key, r["per_type_mm"], r.get("per_type_deg", {})) for obj, rows in res.items() for key, r in rows.items()
            if key.endswith("/isolation") and len(r.get("per_type_mm", {})) > 1]
     if per:
-        lines += ["", "**Translation per object type** (truth, isolation):", ""]
-        for obj, key, pt in per:
-            lines.append(f"- {obj}, {key.split('/')[0]}: " + "; ".join(f"{k} {fmt(v, ' mm')}" for k, v in pt.items()))
+        lines += ["", "**Placement error per object type** (truth, isolation; translation, rotation):", ""]
+        for obj, key, pt, pd in per:
+            lines.append(f"- {obj}, {key.split('/')[0]}: " + "; ".join(
+                f"{k} {fmt(v, ' mm')}" + (f", {pd[k]['mean']:.0f}°" if pd.get(k, {}).get("n") else "") for k, v in pt.items()))
     return lines
 
 
