@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0, help="Scene seed.")
     d.add_argument("--objects", default="primitives", help="Object set or folder of meshes.")
 
-    c = sub.add_parser("curves", help="Plot a run's learning curves (grasp success, placement error) as a PNG.")
+    c = sub.add_parser("curves", help="Plot a run's learning curves (grasp success, placement error, checkpoint selection, "
+                                            "offline phase) as a PNG.")
     c.add_argument("run_dir", help="The run folder.")
     c.add_argument("--out", default=None, help="PNG path (default: RUN_DIR/curves.png).")
 
