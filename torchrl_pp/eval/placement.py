@@ -81,9 +81,10 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
         ``grasp_rate``, ``toppled`` count, ``steps``, ``per_type_mm`` / ``per_type_deg`` (translation /
         rotation stats per object type), ``placements`` (one record per scored placement: type,
-        truth and image errors, toppled; to pool runs or look at the spread), and the error's two parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen
-        grasp and place put the object if it were released rigidly from its measured in-hand pose,
-        and ``release_mm``, how far it then moved on release (ground truth of the simulator).
+        truth and image errors, toppled; to pool runs or look at the spread), and the error's two
+        parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen grasp and place
+        put the object if it were released rigidly from its measured in-hand pose, and
+        ``release_mm``, how far it then moved on release (ground truth of the simulator).
     """
     from torchrl_pp.placement_error import image_placement_error
 
@@ -128,8 +129,10 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             tried = tries
     if types is not None:
         env.configure(spawn_ids=spawn_before)
-    per_type = {k: stats([m for m, n in zip(gt_mm, kinds) if n == k]) for k in sorted(set(kinds))}
-    per_type_deg = {k: stats([d for d, n in zip(gt_deg, kinds) if n == k]) for k in sorted(set(kinds))}
+
+    def per_type(values):
+        return {k: stats([v for v, n in zip(values, kinds) if n == k]) for k in sorted(set(kinds))}
+
     placements = [{"type": n, "translation_mm": m, "rotation_deg": d, "image_translation_mm": a, "image_rotation_deg": b,
                    "toppled": t} for n, m, d, a, b, t in zip(kinds, gt_mm, gt_deg, im_mm, im_deg, toppled)]
     return {
@@ -138,7 +141,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
         "grasp_rate": stats([float(g) for g in grasps]),
         "toppled": int(sum(toppled)), "steps": steps,
-        "per_type_mm": per_type, "per_type_deg": per_type_deg, "placements": placements,
+        "per_type_mm": per_type(gt_mm), "per_type_deg": per_type(gt_deg), "placements": placements,
         "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),
     }
 
