@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 from pathlib import Path
 
 import torch
@@ -47,3 +48,23 @@ def test_type_probe_reads_a_type_the_windows_show(tmp_path):
     assert rows["supervised CNN on place pair (before, result)"][0] > max(0.85, chance + 0.2)
     for name in ("z_g", "z_p", "z_g - z_p"):
         assert 0.0 <= rows[f"linear probe on {name}"][0] <= 1.0
+
+
+def test_pose_sensitivity_recuts_the_pair_and_reads_no_change_at_zero(tmp_path):
+    """Each perturbation re-cuts the pair (the logits move, both ways for an untrained net), and a
+    zero perturbation is the executed pose itself (no change, never strictly higher)."""
+    sens = load_script("pose_sensitivity")
+    TransitionStore(tmp_path / "buf", capacity=64).extend(make_synthetic_transitions(64, seed=3))
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    model = save_model(tmp_path / "model.pt", nets, recipe={})
+    rows = sens.sensitivity(model, f"{tmp_path / 'buf'}:0:64", turns=(10,), moves=(2, 10), limit=40, object_set="none")
+    assert 0 < rows["n"] <= 40
+    assert set(rows) == {"n", "turned 10 deg", "moved 2 mm", "moved 10 mm"}
+    for name in ("turned 10 deg", "moved 2 mm", "moved 10 mm"):
+        for net in ("merge xi", "place xi_p"):
+            change, p = rows[name][net]
+            assert math.isfinite(change) and 0.0 <= p <= 1.0
+    assert 0.0 < rows["moved 10 mm"]["place xi_p"][1] < 1.0  # the windows were cut again, elsewhere
+    # the same pose, unperturbed, must read no change: a zero move is the executed pose itself
+    zero = sens.sensitivity(model, f"{tmp_path / 'buf'}", turns=(), moves=(0,), limit=40, object_set="none")
+    assert zero["moved 0 mm"]["place xi_p"] == (0.0, 0.0)
