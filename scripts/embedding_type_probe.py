@@ -32,23 +32,17 @@ import torch
 import torch.nn as nn
 
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import make_transition_buffer
+from torchrl_pp.buffer import successful_rows
 from torchrl_pp.model_io import load_model
 from torchrl_pp.nets import make_training_graph
-from torchrl_pp.samples import HindsightSample, TransitionIndex
+from torchrl_pp.samples import HindsightSample
 
 OBJECT_ID = ("next", K.OBJECT_ID)
 
 
 def successful_windows(spec: str, *, limit: int, seed: int):
     """Hindsight windows and the object label of up to ``limit`` successful grasps of ``PATH[:LO:HI]``."""
-    path, lo, hi = (spec.split(":") + ["", ""])[:3]
-    index = TransitionIndex(make_transition_buffer(path, resume=True)).refresh()
-    lo, hi = int(lo or 0), min(len(index), int(hi or len(index)))
-    rows = torch.nonzero(index.success[lo:hi]).flatten() + lo
-    if rows.numel() == 0:
-        raise SystemExit(f"{spec}: no successful grasps in that range; check the path and LO:HI")
-    rows = rows[torch.randperm(rows.numel(), generator=torch.Generator().manual_seed(seed))[:limit]]
+    index, rows = successful_rows(spec, limit=limit, seed=seed)
     parts = []
     for s in range(0, rows.numel(), 500):  # the images of 500 transitions at a time
         td = HindsightSample()(index.data()[rows[s:s + 500]])

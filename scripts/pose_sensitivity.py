@@ -27,24 +27,11 @@ import torch
 
 from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import make_transition_buffer
+from torchrl_pp.buffer import successful_rows
 from torchrl_pp.model_io import load_model
 from torchrl_pp.nets import make_training_graph
-from torchrl_pp.samples import TransitionIndex
 
 OBJECT_ID = ("next", K.OBJECT_ID)
-
-
-def held_out_transitions(spec: str, *, limit: int, seed: int):
-    """Up to ``limit`` successful transitions of ``PATH[:LO:HI]`` (a range of storage indices)."""
-    path, lo, hi = (spec.split(":") + ["", ""])[:3]
-    index = TransitionIndex(make_transition_buffer(path, resume=True)).refresh()
-    lo, hi = int(lo or 0), min(len(index), int(hi or len(index)))
-    rows = torch.nonzero(index.success[lo:hi]).flatten() + lo
-    if rows.numel() == 0:
-        raise SystemExit(f"{spec}: no successful grasps in that range; check the path and LO:HI")
-    rows = rows[torch.randperm(rows.numel(), generator=torch.Generator().manual_seed(seed))[:limit]]
-    return index.data()[rows]
 
 
 def rotation_periods(td, object_set) -> torch.Tensor:
@@ -72,7 +59,8 @@ def sensitivity(model, spec: str, *, turns=(3.4, 5, 10, 20, 30), moves=(1, 2, 3,
     """
     loaded = load_model(model)
     graph = make_training_graph(loaded.nets.eval())
-    td = held_out_transitions(spec, limit=limit, seed=seed)
+    index, rows = successful_rows(spec, limit=limit, seed=seed)
+    td = index.data()[rows]
     if object_set is None:
         object_set = (loaded.recipe or {}).get("env", {}).get("object_set", "primitives")
     if object_set != "none" and OBJECT_ID in td.keys(True):

@@ -60,7 +60,8 @@ from torchrl_pp.samples import (
     _generator,
 )
 
-__all__ = ["DEFAULT_MIX", "TransitionStore", "make_transition_buffer", "save_transition_buffer", "TrainingSampler"]
+__all__ = ["DEFAULT_MIX", "TransitionStore", "make_transition_buffer", "save_transition_buffer", "TrainingSampler",
+           "successful_rows"]
 
 #: Default mix weights (normalised by the mixer). The paper gives no proportions; this
 #: keeps ~40 % positives (the loss's per-sample weights 1 + 3 * label then balance the
@@ -115,6 +116,37 @@ def make_transition_buffer(
     if resume and (path / _METADATA).exists():
         rb.loads(path)
     return rb
+
+
+def successful_rows(spec: str, *, limit: int, seed: int = 0) -> tuple[TransitionIndex, torch.Tensor]:
+    """A stored buffer's index and up to ``limit`` random rows with a successful grasp (diagnostics).
+
+    Args:
+        spec: ``PATH[:LO:HI]``: a buffer folder and optionally a range of storage indices
+            (e.g. the isolation part of a curriculum run).
+        limit: rows drawn at most.
+        seed: the draw.
+
+    Returns:
+        the :class:`~torchrl_pp.samples.TransitionIndex` and the rows; ``index.data()[rows]``
+        reads their transitions (images included, so read many in chunks).
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_pp.samples import make_synthetic_transitions
+        >>> d = tempfile.mkdtemp()
+        >>> TransitionStore(d, capacity=16).extend(make_synthetic_transitions(16, seed=0))
+        >>> index, rows = successful_rows(f"{d}:0:8", limit=4)
+        >>> bool((rows < 8).all()) and rows.numel() <= 4
+        True
+    """
+    path, lo, hi = (str(spec).split(":") + ["", ""])[:3]
+    index = TransitionIndex(make_transition_buffer(path, resume=True)).refresh()
+    lo, hi = int(lo or 0), min(len(index), int(hi or len(index)))
+    rows = torch.nonzero(index.success[lo:hi]).flatten() + lo
+    if rows.numel() == 0:
+        raise SystemExit(f"{spec}: no successful grasps in that range; check the path and LO:HI")
+    return index, rows[torch.randperm(rows.numel(), generator=torch.Generator().manual_seed(seed))[:limit]]
 
 
 def save_transition_buffer(rb: TensorDictReplayBuffer, path: str | Path) -> None:
