@@ -129,7 +129,8 @@ def successful_rows(spec: str, *, limit: int, seed: int = 0) -> tuple[Transition
 
     Returns:
         the :class:`~torchrl_pp.samples.TransitionIndex` and the rows; ``index.data()[rows]``
-        reads their transitions (images included, so read many in chunks).
+        reads their transitions (images included, so read many in chunks). A range without a
+        successful grasp ends the (diagnostic) program with a one-line message.
 
     Examples:
         >>> import tempfile
