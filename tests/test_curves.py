@@ -22,6 +22,7 @@ def _run_folder(tmp_path, *, offline: bool):
     if offline:
         _jsonl(run / "offline_metrics.jsonl", [{"offline_updates": s, "loss_merge": 1.9 - s / 1000, "loss_place": 0.5,
                                                 "bce_merge_other_grasp": 0.6 - s / 1000} for s in (100, 200, 300)])
+        _jsonl(run / "offline_selection.jsonl", [{"offline_updates": 200, "translation_mm": 6.5, "n": 18, "best": True}])
     return run
 
 
@@ -33,6 +34,7 @@ def test_curves_read_the_selection_scores_and_the_offline_phase(tmp_path):
     off = read_offline_history(run)
     assert [s for s, _ in off["loss_merge"]] == [100, 200, 300]
     assert off["bce_merge_other_grasp"][0] == (100, pytest.approx(0.5))
+    assert off["selection_mm"] == [(200, 6.5)]
     assert read_offline_history(_run_folder(tmp_path / "b", offline=False)) == {}
 
 
@@ -42,6 +44,6 @@ def test_curves_cli_draws_one_panel_per_present_metric(tmp_path, offline, capsys
     assert main(["curves", str(run)]) in (0, None)
     assert "curves.png" in capsys.readouterr().out
     img = cv2.imread(str(run / "curves.png"))
-    # grasp success, merge loss, selection score; and the offline phase's three losses
-    panels = 3 + (3 if offline else 0)
+    # grasp success, merge loss, selection score; and the offline phase's three losses and its selection score
+    panels = 3 + (4 if offline else 0)
     assert img.shape[0] == panels * 200 + 30

@@ -183,6 +183,30 @@ def test_grasp_jiggle_moves_only_the_grasp_window_along_the_jaws(data):
         GraspJiggleSample(minimum=0.0005)
 
 
+def test_augmented_hindsight_turn_only_share_turns_without_moving(data):
+    big = data[torch.arange(len(data)).repeat(25)]  # 200 draws over the same transitions
+    out = AugmentedHindsightSample(turn_only=0.5, jiggle_key="jiggle", seed=3)(big.clone())
+    jig = out["jiggle"]
+    still = (jig[:, :2] == 0).all(1)
+    assert 0.35 < float(still.float().mean()) < 0.65
+    # the turned-only pairs still turn by at least the minimum; the others also move >= 1 mm
+    assert (jig[still, 2].abs() >= 0.06 - 1e-7).all()
+    assert (jig[~still, :2].abs() >= 0.001 - 1e-7).all()
+    jp = jiggle_poses(big[K.PLACE_POSE], jig)
+    torch.testing.assert_close(jp[still, :2], big[K.PLACE_POSE][still, :2])
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(big["next", K.RESULT_IMAGE], jp))
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all()
+    # off by default, and then the random stream is the one of a sampler without the option
+    a = AugmentedHindsightSample(jiggle_key="jiggle", seed=3)(data.clone())["jiggle"]
+    b = AugmentedHindsightSample(turn_only=0.0, jiggle_key="jiggle", seed=3)(data.clone())["jiggle"]
+    torch.testing.assert_close(a, b)
+    for bad in (-0.1, 1.5, "half"):
+        with pytest.raises(ValueError, match="turn_only"):
+            AugmentedHindsightSample(turn_only=bad)
+    with pytest.raises(ValueError, match="3 deg"):  # a turn-only pair must differ by the paper's 3 deg
+        AugmentedHindsightSample(turn_only=0.5, minimum=(0.001, 0.001, 0.02), mode=(0.006, 0.006, 0.32))
+
+
 def test_augmented_hindsight_rejects_too_small_minimum():
     with pytest.raises(ValueError):
         AugmentedHindsightSample(minimum=(0.0005, 0.0005, 0.03), mode=(0.006, 0.006, 0.32))

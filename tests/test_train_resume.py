@@ -71,13 +71,15 @@ def test_sigkill_then_resume(tmp_path):
 
 def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
     """After collection, ``train.offline_updates`` gradient steps on the buffer; ``resume`` with a
-    larger count continues them without collecting again."""
+    larger count continues them without collecting again. With ``checkpoint.offline_select_every``
+    the phase scores its own checkpoints on the selection scenes, apart from the collection's."""
     import json
 
     run = tmp_path / "offline"
     args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
     args += ["collect.total_actions=12", "exploration.bootstrap_actions=12", "train.offline_updates=6",
-             "train.offline_checkpoint_every=3"]
+             "train.offline_checkpoint_every=3", "checkpoint.select_placements=1", "checkpoint.select_after_actions=12",
+             "checkpoint.offline_select_every=6"]
     out, _ = _run("train", "quickstart", *args, "--run-dir", str(run), "--no-eval").communicate(timeout=300)
     first = load_model(run).info
     assert first["offline_updates"] == 6, out
@@ -91,6 +93,16 @@ def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):
     info = load_model(run).info
     assert info["offline_updates"] == 9 and info["updates"] == first["updates"] + 3
     assert info["actions"] == 12 and len(TransitionStore(run / "buffer", capacity=100000)) == 12
+    # scored at its multiples of 6 and at its end, each once; the collection's scores stay in their own log
+    scores = [json.loads(x) for x in (run / "offline_selection.jsonl").read_text().splitlines()]
+    assert [x["offline_updates"] for x in scores] == [6, 9]
+    assert all("offline_updates" not in json.loads(x) for x in (run / "selection.jsonl").read_text().splitlines())
+    finite = [x for x in scores if x["translation_mm"] is not None]
+    if finite:  # one placement of a 12-action model may miss its grasp; a score that exists decides
+        best = min(finite, key=lambda x: x["translation_mm"])
+        assert load_model(run / "best_offline_model.pt").info["offline_updates"] == best["offline_updates"]
+    else:
+        assert not (run / "best_offline_model.pt").exists()
 
 
 def test_offline_phase_stops_when_its_run_folder_is_replaced(tmp_path, monkeypatch):

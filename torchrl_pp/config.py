@@ -121,6 +121,7 @@ class TrainConfig:
     lr_final_factor: float = _f(0.1, "End of the annealing, as a fraction of lr (the offline phase runs at it).")
     jiggle_mode: list = _f([0.006, 0.006, 0.32], "Augmented hindsight: most likely jiggle per component (m, m, rad; authors' code 6 mm, 6 mm, 0.32 rad); smaller asks the nets for finer ranking.")
     jiggle_max: list = _f([0.05, 0.05, 1.5], "Augmented hindsight: largest jiggle per component (m, m, rad; the minimum stays 1 mm, 1 mm, 0.06 rad).")
+    jiggle_turn_only: float = _f(0.0, "Augmented hindsight: share of jiggles that only turn (no move), so the nets must read rotation to rank them (ours, not the paper's; 0: off).")
     init_model: str = _f("", "Start the nets from this model file's weights, e.g. models/paper.pt, to train on (fine-tune) rather than from scratch; policy.width, primitives, embedding and env.rgb must match it ('' : from scratch).")
     offline_updates: int = _f(0, "Gradient steps on the whole buffer after collection ends (the authors trained offline for many epochs); with checkpoint selection on they train the selected model with a fresh Adam state, and their result is the run's model.")
     offline_sample_mix: dict = _f({}, "Offline phase: share of each sample type in a batch, over types of train.sample_mix ({}: train.sample_mix). paper_fullbin's other_grasp 0.5 beside the default weights (a third of each batch) taught the Merge NN which object is in the hand (docs/NOTES.md, Session 10).")
@@ -151,6 +152,7 @@ class CheckpointConfig:
     keep_last: int = _f(2, "Checkpoints kept in the run folder's rotation.")
     select_placements: int = _f(0, "At every checkpoint, score the model on this many held-out isolation placements and keep the best as best_model.pt, which the final evaluation then takes (0: off).")
     select_after_actions: int = _f(0, "Checkpoint selection starts at this many actions (earlier models are not candidates).")
+    offline_select_every: int = _f(0, "Offline phase: every this many gradient steps (a multiple of train.offline_checkpoint_every) and at its end, score the model on checkpoint.select_placements held-out placements; the best is best_offline_model.pt, the run's model (0: off, the last step is).")
 
 
 @dataclass

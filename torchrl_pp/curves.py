@@ -4,7 +4,8 @@ Reads the run's ``metrics.jsonl`` (written by the trainer whatever the logger), 
 logged to wandb only, the offline ``.wandb`` file itself (a LevelDB-style log of protobuf
 records; wandb 0.31 has no Python reader for it), and draws a PNG with OpenCV. Where the run
 has them, the checkpoint-selection scores (``selection.jsonl``) join the collection's panels,
-and the offline phase's losses (``offline_metrics.jsonl``) follow, over offline steps.
+and the offline phase's losses (``offline_metrics.jsonl``) and selection scores
+(``offline_selection.jsonl``) follow, over offline steps.
 
 Examples:
     >>> pts = {"grasp_success": [(10, 0.5), (20, 0.7)]}
@@ -28,7 +29,8 @@ CURVES = (("grasp_success", "grasp success (last 200 actions)", 1.0),
           ("selection_mm", "checkpoint selection score [mm] (held-out isolation placements)", None))
 OFFLINE_CURVES = (("loss_merge", "offline phase: merge NCE loss", None),
                   ("loss_place", "offline phase: place NCE loss", None),
-                  ("bce_merge_other_grasp", "offline phase: merge BCE on other-grasp negatives", None))
+                  ("bce_merge_other_grasp", "offline phase: merge BCE on other-grasp negatives", None),
+                  ("selection_mm", "offline phase: selection score [mm] (held-out isolation placements)", None))
 
 
 def _wandb_history(path: Path) -> list[dict]:
@@ -101,8 +103,13 @@ def read_history(run_dir) -> dict[str, list[tuple[int, float]]]:
 
 
 def read_offline_history(run_dir) -> dict[str, list[tuple[int, float]]]:
-    """``{metric: [(offline step, value), ...]}`` of a run's offline phase (empty without one)."""
-    return _jsonl_series(Path(run_dir) / "offline_metrics.jsonl", "offline_updates")
+    """``{metric: [(offline step, value), ...]}`` of a run's offline phase (empty without one), with
+    its selection scores as ``selection_mm`` where ``checkpoint.offline_select_every`` wrote them."""
+    history = _jsonl_series(Path(run_dir) / "offline_metrics.jsonl", "offline_updates")
+    selection = _jsonl_series(Path(run_dir) / "offline_selection.jsonl", "offline_updates")
+    if history and selection.get("translation_mm"):
+        history["selection_mm"] = selection["translation_mm"]
+    return history
 
 
 def _jsonl_series(path: Path, step_key: str) -> dict[str, list[tuple[int, float]]]:

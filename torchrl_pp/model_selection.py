@@ -7,9 +7,16 @@ here the validation is the task itself: a few placements in isolation, one objec
 type in turn, on seeds disjoint from training (small seeds) and from ``torchrl-pp eval``
 (10,000 and up).
 
+The offline phase has its own selector (``checkpoint.offline_select_every``): its candidates
+are its own checkpoints, kept apart from the collection's (:data:`BEST_OFFLINE_MODEL_FILE`,
+``offline_selection.jsonl``), because the phase's start is the collection's best and the
+phase is there for what these scenes do not score (which object is in the hand). Measured on
+the ``paper_fullbin`` run continued offline: 4.0, 4.8 and 4.1 mm over 81 isolation placements
+at 2,000, 3,000 and 4,000 steps, so its last step is no surer a choice than the collection's.
+
 Examples:
     >>> sel = BestModelSelector(cfg, run_dir, placements=9)  # doctest: +SKIP
-    >>> sel(nets, actions=500)  # doctest: +SKIP
+    >>> sel(nets, step=500)  # doctest: +SKIP
     7.4
 """
 from __future__ import annotations
@@ -24,6 +31,9 @@ import torch
 #: The selected model, in the run folder.
 BEST_MODEL_FILE = "best_model.pt"
 
+#: The offline phase's selected model, in the run folder.
+BEST_OFFLINE_MODEL_FILE = "best_offline_model.pt"
+
 #: First seed of the selection scenes (training uses small seeds, ``eval`` 10,000 and up).
 SELECTION_SEED = 50_000
 
@@ -33,22 +43,27 @@ class BestModelSelector:
 
     Args:
         cfg: the run's :class:`~torchrl_pp.config.RecipeConfig` (object set, noise, inference sizes).
-        run_dir: the run folder; ``selection.jsonl`` there holds every score (a resumed run
+        run_dir: the run folder; the log file there holds every score (a resumed run
             reads its best so far back from it).
         placements: scored placements per checkpoint (one object type after the other).
         seed: first scene seed.
+        model_file, log_file: where the best model and the scores go, in ``run_dir``.
+        step_key: what a step counts, the name it has in the log (``actions`` while
+            collecting, ``offline_updates`` in the offline phase).
     """
 
-    def __init__(self, cfg, run_dir, *, placements: int, seed: int = SELECTION_SEED):
+    def __init__(self, cfg, run_dir, *, placements: int, seed: int = SELECTION_SEED,
+                 model_file: str = BEST_MODEL_FILE, log_file: str = "selection.jsonl", step_key: str = "actions"):
         self.cfg, self.placements, self.seed = cfg, int(placements), int(seed)
-        self.path = Path(run_dir) / BEST_MODEL_FILE
-        self.log = Path(run_dir) / "selection.jsonl"
+        self.path = Path(run_dir) / model_file
+        self.log = Path(run_dir) / log_file
+        self.step_key = step_key
         self.env = None
         self.best = math.inf
-        self.scored: set[int] = set()  # action counts already scored
+        self.scored: set[int] = set()  # steps already scored
         if self.log.exists():  # a resumed run
             lines = [json.loads(x) for x in self.log.read_text().splitlines() if x.strip()]
-            self.scored = {int(x["actions"]) for x in lines}
+            self.scored = {int(x[step_key]) for x in lines}
             if self.path.exists():
                 self.best = min((x["translation_mm"] for x in lines if x["translation_mm"] is not None),
                                 default=math.inf)
@@ -70,13 +85,14 @@ class BestModelSelector:
         return placement_experiment(self.env, policy, episodes=self.placements, max_steps=3 * self.placements,
                                     types=types, seed=self.seed)
 
-    def __call__(self, nets, *, actions: int) -> float:
-        """Score ``nets``; if they beat the best so far, write them to ``best_model.pt``.
+    def __call__(self, nets, *, step: int, info: dict | None = None) -> float:
+        """Score ``nets`` at ``step``; if they beat the best so far, write them to the model file
+        (with ``info`` beside the score in its info).
 
         Returns the mean translation error (``inf`` when no placement scored).
         """
         r = self.score(nets)
-        self.scored.add(int(actions))
+        self.scored.add(int(step))
         t = r["translation_mm"]
         mm = t["mean"] if t["n"] else math.inf
         better = mm < self.best
@@ -85,9 +101,10 @@ class BestModelSelector:
 
             self.best = mm
             save_model(self.path, nets, recipe=self.cfg.to_dict(),
-                       info={"actions": actions, "selection_translation_mm": mm, "selection_n": t["n"]})
+                       info={**(info or {}), self.step_key: step, "selection_translation_mm": mm,
+                             "selection_n": t["n"]})
         with open(self.log, "a") as f:
-            f.write(json.dumps({"actions": actions, "translation_mm": mm if math.isfinite(mm) else None,
+            f.write(json.dumps({self.step_key: step, "translation_mm": mm if math.isfinite(mm) else None,
                                 "rotation_deg": r["rotation_deg"]["mean"] if t["n"] else None, "n": t["n"],
                                 "best": better}) + "\n")
         return mm

@@ -596,8 +596,16 @@ class AugmentedHindsightSample(SampleTransform):
     score low at inference (where before and goal windows are cut at the same candidate pose).
     Every component is at least its minimum, so no jiggle is below 1 mm and 3 deg.
 
+    ``turn_only`` (ours, not the paper's) keeps a share of the jiggles to their rotation:
+    the pair differs from the real one by a turn alone. Every other jiggle also moves the
+    windows by at least 1 mm, which a net can read without looking at the rotation (measured
+    with ``scripts/pose_sensitivity.py``: no Merge NN trained without these ranked turns below
+    10 deg).
+
     Args:
         minimum, mode, maximum: jiggle magnitudes per component (m, m, rad).
+        turn_only: share of jiggles whose translation is set to zero (their rotation stays at
+            least ``minimum[2]``, which must then be at least 3 deg).
         jiggle_key: if set, the drawn ``(dx, dy, dtheta)`` is written there.
 
     Examples:
@@ -605,6 +613,9 @@ class AugmentedHindsightSample(SampleTransform):
         >>> s = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
         >>> bool((s["jiggle"][:, :2].abs() >= 0.001).all())
         True
+        >>> t = AugmentedHindsightSample(turn_only=1.0, jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
+        >>> t["jiggle"][:, :2].abs().max().item(), bool((t["jiggle"][:, 2].abs() >= 0.06).all())
+        (0.0, True)
     """
 
     sample_type = SampleType.AUGMENTED_HINDSIGHT
@@ -612,19 +623,26 @@ class AugmentedHindsightSample(SampleTransform):
     def __init__(self, *, minimum: Sequence[float] = (0.001, 0.001, 0.06),
                  mode: Sequence[float] = (0.006, 0.006, 0.32),
                  maximum: Sequence[float] = (0.05, 0.05, 1.5),
-                 jiggle_key: NestedKey | None = None, **kwargs):
+                 turn_only: float = 0.0, jiggle_key: NestedKey | None = None, **kwargs):
         super().__init__(**kwargs)
         self.minimum, self.mode, self.maximum = tuple(minimum), tuple(mode), tuple(maximum)
         sample_jiggle(1, minimum=minimum, mode=mode, maximum=maximum)  # validates the ranges
         if not (self.minimum[0] >= 0.001 or self.minimum[1] >= 0.001 or self.minimum[2] >= math.radians(3)):
             # the paper's definition; a smaller minimum would allow near-real pairs as negatives
             raise ValueError("minimum must keep jiggles at least 1 mm or 3 deg")
+        if isinstance(turn_only, bool) or not isinstance(turn_only, (int, float)) or not 0.0 <= turn_only <= 1.0:
+            raise ValueError(f"turn_only must be a share in [0, 1], got {turn_only!r}")
+        if turn_only > 0 and self.minimum[2] < math.radians(3):
+            raise ValueError(f"turn-only jiggles need a rotation minimum of at least 3 deg, got {self.minimum[2]} rad")
+        self.turn_only = float(turn_only)
         self.jiggle_key = jiggle_key
 
     def _place_pair(self, td):
         B = td.shape[0]
         jig = sample_jiggle(B, minimum=self.minimum, mode=self.mode, maximum=self.maximum,
                             generator=self.generator)
+        if self.turn_only > 0:  # no draw otherwise, so runs without it keep their random stream
+            jig[torch.rand(B, generator=self.generator) < self.turn_only, :2] = 0.0
         poses = jiggle_poses(_req(td, self.tensor_keys.place_pose), jig)
         before, after = self._hindsight_windows(td, poses)
         if self.jiggle_key is not None:

@@ -274,6 +274,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     # 1. run folder --------------------------------------------------------------------------
     # a bad mix, jiggle range or averaging decay fails here, before a folder exists
     make_training_sampler(cfg, None)
+    check_offline_selection(cfg)
     make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
     # A resumed run restores its own weights, unless it stopped before its first checkpoint.
     restores = _resume and any((Path(run_dir) / "checkpoints").glob("*"))
@@ -337,7 +338,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
         if initial is not None and 0 not in selector.scored:
             # the model the run starts from competes too: best_model.pt is never worse on these scenes
-            selector(nets, actions=0)
+            selector(nets, step=0)
 
     # 4. collector -------------------------------------------------------------------------------
     done_before = state.actions
@@ -426,7 +427,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                         _save_model(run_dir, served(nets, ema), cfg, state)
                         if selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
                             # the last checkpoint is not the best one (model_selection)
-                            mm = selector(served(nets, ema), actions=state.actions)
+                            mm = selector(served(nets, ema), step=state.actions)
                             if logger is not None and math.isfinite(mm):
                                 logger.log_scalar("selection_translation_mm", mm, step=state.actions)
                     if stop.requested:
@@ -444,7 +445,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     if selector is not None:
         if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
                 and state.actions not in selector.scored):
-            selector(served(nets, ema), actions=state.actions)  # the final weights compete too
+            selector(served(nets, ema), step=state.actions)  # the final weights compete too
         selector.close()
 
     # 5e. offline phase: more gradient steps on everything collected ---------------------------
@@ -456,8 +457,19 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             print(f"offline phase: from {run_dir / BEST_MODEL_FILE}, the selected model")
         if cfg.train.offline_sample_mix:
             sampler.set_mix(cfg.train.offline_sample_mix)
-        train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, state=state,
-                      runner=runner, logger=logger, lock=lock, ema=ema)
+        offline_selector = None
+        if cfg.checkpoint.offline_select_every > 0:
+            from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE, BestModelSelector
+
+            offline_selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements,
+                                                 model_file=BEST_OFFLINE_MODEL_FILE,
+                                                 log_file="offline_selection.jsonl", step_key="offline_updates")
+        try:
+            train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler,
+                          state=state, runner=runner, logger=logger, lock=lock, ema=ema, selector=offline_selector)
+        finally:
+            if offline_selector is not None:
+                offline_selector.close()
 
     # 6. evaluation ------------------------------------------------------------------------------------
     if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
@@ -482,7 +494,10 @@ def final_model_path(cfg: RecipeConfig, run_dir: Path) -> Path:
     model on, its result."""
     best = Path(run_dir) / BEST_MODEL_FILE
     if cfg.train.offline_updates > 0:  # the offline phase trained the selected model on: its result
-        return Path(run_dir) / MODEL_FILE
+        from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE
+
+        best_offline = Path(run_dir) / BEST_OFFLINE_MODEL_FILE
+        return best_offline if cfg.checkpoint.offline_select_every > 0 and best_offline.is_file() else Path(run_dir) / MODEL_FILE
     return best if cfg.checkpoint.select_placements > 0 and best.is_file() else Path(run_dir) / MODEL_FILE
 
 
@@ -496,10 +511,11 @@ def make_training_sampler(cfg: RecipeConfig, source):
         sampler = TrainingSampler(make_synthetic_transitions(2) if source is None else source,
                                   mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed,
                                   transform_options={"augmented_hindsight": {"mode": tuple(cfg.train.jiggle_mode),
-                                                                             "maximum": tuple(cfg.train.jiggle_max)}})
+                                                                             "maximum": tuple(cfg.train.jiggle_max),
+                                                                             "turn_only": cfg.train.jiggle_turn_only}})
     except ValueError as e:  # the mix or the jiggle ranges
         raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
-                        "fix train.sample_mix, train.jiggle_mode or train.jiggle_max") from None
+                        "fix train.sample_mix, train.jiggle_mode, train.jiggle_max or train.jiggle_turn_only") from None
     if source is None and cfg.train.offline_sample_mix:
         try:
             sampler.set_mix(cfg.train.offline_sample_mix)
@@ -507,6 +523,20 @@ def make_training_sampler(cfg: RecipeConfig, source):
             raise UserError(f"bad train.offline_sample_mix: {str(e).splitlines()[0]}.",
                             "give weights >= 0 to types that train.sample_mix has, or {} for the same mix") from None
     return sampler
+
+
+def check_offline_selection(cfg: RecipeConfig) -> None:
+    """A one-line error for an offline selection the run cannot do (before a folder exists)."""
+    every = cfg.checkpoint.offline_select_every
+    if every < 0:
+        raise UserError(f"checkpoint.offline_select_every must be >= 0, got {every}.", "use 0 (off) or a step count")
+    if every and cfg.checkpoint.select_placements <= 0:
+        raise UserError("checkpoint.offline_select_every needs placements to score, and checkpoint.select_placements is 0.",
+                        "set checkpoint.select_placements, e.g. 18")
+    if every and every % max(1, cfg.train.offline_checkpoint_every):
+        raise UserError(f"checkpoint.offline_select_every={every} is not a multiple of "
+                        f"train.offline_checkpoint_every={cfg.train.offline_checkpoint_every}.",
+                        "score at checkpoints: make it a multiple")
 
 
 def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim, ema=None) -> bool:
@@ -562,7 +592,7 @@ def set_learning_rate(optim, lr: float) -> None:
 
 
 def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, state: RunState, runner,
-                  logger, lock, ema: WeightAverage | None = None) -> None:
+                  logger, lock, ema: WeightAverage | None = None, selector=None) -> None:
     """``train.offline_updates`` gradient steps on the stored buffer, after collection.
 
     The steps are the online loop's (the same sampler of the paper's types, loss and
@@ -570,6 +600,8 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     so a killed offline phase resumes where it stopped. The model file is rewritten at every
     checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``. A run folder removed
     or replaced meanwhile (no longer held by the run's ``lock``) stops the phase and gets nothing more.
+    A ``selector`` (:class:`~torchrl_pp.model_selection.BestModelSelector` of the phase) scores the
+    model every ``checkpoint.offline_select_every`` steps and at the last one.
     """
     from torchrl.checkpoint import StopOnSignal
     from tqdm import tqdm
@@ -580,8 +612,22 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     bar = tqdm(total=cfg.train.offline_updates, initial=state.offline_updates, unit="step", dynamic_ncols=True,
                desc=f"offline {cfg.run.name}")
     set_learning_rate(optim, learning_rate_at(cfg, cfg.collect.total_actions))  # the end of the schedule
-    nets.train()
+
+    def select():
+        """Score the model if this step is one of the selector's and not scored yet."""
+        k, select_every = state.offline_updates, cfg.checkpoint.offline_select_every
+        if selector is None or k == 0 or k in selector.scored or (k % select_every and k != cfg.train.offline_updates):
+            return
+        mm = selector(served(nets, ema), step=k, info={"actions": state.actions})
+        if logger is not None:
+            logger.log_scalar("offline/selection_translation_mm", mm, step=state.actions + k)
+        tqdm.write(f"offline step {k}: selection score {mm:.2f} mm (best {selector.best:.2f} mm)")
+
     try:
+        scoring = time.time()
+        select()  # a phase killed while scoring its step scores it on resume
+        paused = time.time() - scoring  # seconds spent scoring since the last report, left out of the throughput
+        nets.train()
         with StopOnSignal() as stop:
             while state.offline_updates < cfg.train.offline_updates:
                 loss_td, _ = gradient_step(loss_fn, optim, sampler, state, ema=ema)
@@ -594,7 +640,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
                     check_run_dir(lock, run_dir)  # before anything is written for this report
                     n = state.offline_updates - start  # steps since the last report
                     metrics = {k: v / n for k, v in sums.items()}
-                    metrics["train_samples_per_s"] = n * cfg.train.batch_size / max(time.time() - t0, 1e-6)
+                    metrics["train_samples_per_s"] = n * cfg.train.batch_size / max(time.time() - t0 - paused, 1e-6)
                     sums = {}
                     step = state.actions + state.offline_updates
                     if logger is not None:
@@ -610,6 +656,9 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
                     t0, start = time.time(), state.offline_updates
                     runner.save(step, force=True)
                     _save_model(run_dir, served(nets, ema), cfg, state)
+                    scoring = time.time()
+                    select()  # after the checkpoint: a kill while scoring loses no steps
+                    paused = time.time() - scoring
                     nets.train()
                 if stop.requested:
                     print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
