@@ -81,7 +81,7 @@ def main() -> None:
         obj = env.catalogue[d["obj"]]
         goal = next(g[1:] for g in unfilled if g[0] == d["obj"])
         with torch.no_grad():
-            canvas = geo.rotate_images(torch.cat([pimg, oimg], 0)[None], policy.angles)[0]
+            canvas = geo.rotate_images(torch.cat([pimg, oimg], 0)[None], policy.place_angles)[0]
             plog, pemb = policy._dense_maps(nets.place, canvas)
             window = geo.crop_windows(gimg[None], gp[[0, 1, 3]][None].float())
             _, zg = nets.grasp(window)

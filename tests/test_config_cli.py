@@ -86,6 +86,7 @@ def _cli(*args):
     (["eval", "models/quickstart.pt", "--counts", "dancing=3"], "--counts item 'dancing=3'"),
     (["train", "quickstart", "train.jiggle_mode=[0.002, 0.002]", "--run-dir", "/nonexistent/x"], "three components"),
     (["train", "quickstart", "train.jiggle_turn_only=2", "--run-dir", "/nonexistent/x"], "turn_only must be a share"),
+    (["train", "quickstart", "policy.place_rotations=-3"], "policy.place_rotations must be >= 0"),
     (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
     (["train", "quickstart", "checkpoint.offline_select_every=100", "--run-dir", "/nonexistent/x"],
      "checkpoint.offline_select_every needs placements to score"),
@@ -219,3 +220,19 @@ def test_eval_counts_parse():
     assert parse_counts(None) == {}
     with pytest.raises(UserError):
         parse_counts(["insertion=0"])
+
+
+def test_a_bad_resume_override_leaves_the_runs_config_as_it_was(tmp_path):
+    import yaml
+
+    from torchrl_pp.config import load_recipe
+    from torchrl_pp.errors import UserError
+    from torchrl_pp.trainer import resume
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(yaml.safe_dump(load_recipe("quickstart").to_dict(), sort_keys=False))
+    before = (run / "config.yaml").read_text()
+    with pytest.raises(UserError, match="not a multiple of train.offline_checkpoint_every"):
+        resume(run, overrides=["checkpoint.select_placements=2", "checkpoint.offline_select_every=150"], evaluate=False)
+    assert (run / "config.yaml").read_text() == before  # the next resume without the override still works

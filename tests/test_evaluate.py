@@ -72,6 +72,18 @@ def test_clutter_cap_sets_the_clutter_object_count_and_the_report_says_so(tiny_m
         evaluate_model(tiny_model, quick=True, experiments=["placement"], clutter_cap=1, out_dir=tmp_path / "e2")
 
 
+def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path):
+    from torchrl_pp.evaluate import evaluate_model
+
+    report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
+                            clutter=False, place_rotations=6, out_dir=tmp_path / "eval", log=None)
+    assert report["results"]["place_rotations"] == 6
+    assert report["results"]["placement"]["primitives"]["default/isolation"]["translation_mm"]["n"] >= 0
+    assert any("heatmaps" in p.name for p in (tmp_path / "eval" / "pictures").glob("*.png"))
+    with pytest.raises(UserError, match="--place-rotations -1 is negative"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], place_rotations=-1, out_dir=tmp_path / "e2")
+
+
 def test_missing_objects_folder_is_one_line_user_error(tiny_model, capsys):
     from torchrl_pp.cli import main
     from torchrl_pp.evaluate import evaluate_model

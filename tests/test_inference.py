@@ -108,6 +108,45 @@ def test_place_pose_lands_on_a_known_spot():
     assert abs(z - (0.02 + 0.004)) < 1e-5 or z > 0.004  # place_height: median + offset
 
 
+def half_bar_place_net():
+    """Place net: channel 0 only; +1 on a block at the window's centre and on a bar from it to the
+    window's right edge, -0.1 elsewhere: it scores an object without symmetry (a block with a
+    tail) highest at one angle only."""
+    trunk = nn.Conv2d(2, 1, 1, bias=False)
+    trunk.weight.data.zero_()
+    trunk.weight.data[0, 0] = 1.0
+    t = -0.1 * torch.ones(32, 32)
+    t[14:18, 14:18] = 1.0
+    t[15:17, 18:26] = 1.0
+    return HandNet(trunk, t * 20.0, 1)
+
+
+def test_full_turn_place_angles_follow_an_object_without_symmetry_around_the_circle():
+    """With ``place_rotations`` the place angle follows a one-sided object through every
+    direction (a constant offset to it); the paper's half turn cannot, for half of them."""
+    nets = HandNets(bar_grasp_net(), half_bar_place_net())
+    grasp = bar_image(0.3, (0, 0))
+    offsets = {}
+    for place_rotations in (None, 72):
+        policy = PickPlacePolicy(nets, rotations=37, place_rotations=place_rotations, num_proposals=1,
+                                 openings=(0.05,), keep_maps=True)
+        assert policy.place_angles.numel() == (37 if place_rotations is None else 72)
+        off = []
+        for phi in (0.3, 1.2, 2.2, -2.6, -1.4):
+            tail = (0.03 * math.cos(phi) / 2, 0.03 * math.sin(phi) / 2)  # from the block at (0, 0) towards phi
+            img = torch.maximum(bar_image(phi, tail, length=0.03, width=0.006, height=0.02),
+                                bar_image(0.0, (0, 0), length=0.0125, width=0.0125, height=0.02))
+            td = policy(TensorDict({GRASP_IMAGE: grasp, PLACE_IMAGE: img, GOAL_IMAGE: img}, []))
+            off.append(td[PLACE_POSE][3].item() - phi)
+        offsets[place_rotations] = [(o + math.pi) % (2 * math.pi) - math.pi for o in off]
+    full = offsets[72]
+    step = 2 * math.pi / 72
+    assert max(abs((o - full[0] + math.pi) % (2 * math.pi) - math.pi) for o in full) <= 2 * step
+    half = offsets[None]
+    far = [abs((o - full[0] + math.pi) % (2 * math.pi) - math.pi) for o in half]
+    assert max(far) > math.pi / 2  # some directions the half turn can only meet the wrong way round
+
+
 def test_pixel_metre_round_trip():
     g = torch.Generator().manual_seed(0)
     rows, cols = torch.rand(50, generator=g) * 109, torch.rand(50, generator=g) * 109

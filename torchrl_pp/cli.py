@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-clutter", action="store_true", help="Placement and insertion in isolation only.")
     e.add_argument("--clutter-cap", type=int, default=None, metavar="N",
                    help="At most N objects in a clutter grasp bin (default: the paper's 25 trained, 80 screws, 10 unknown).")
+    e.add_argument("--place-rotations", type=int, default=None, metavar="N",
+                   help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's policy.place_rotations.")
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
     e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
@@ -65,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--out", default="infer.png", help="Picture with heatmaps, proposals and the chosen actions.")
     i.add_argument("--selection", default="greedy", choices=["greedy", "sample", "random"], help="Selection function.")
     i.add_argument("--proposals", type=int, default=None, help="N proposals (1 = separated); default: the recipe's.")
+    i.add_argument("--place-rotations", type=int, default=None, metavar="N",
+                   help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's.")
 
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
     d.add_argument("--out", default="demo", help="Folder for the pictures.")

@@ -71,6 +71,7 @@ class CurriculumStage:
 @dataclass
 class PolicyConfig:
     rotations: int = _f(37, "Image rotations evaluated per action (paper: 37).")
+    place_rotations: int = _f(0, "Place angles over the full turn, e.g. 81 (the half turn's 4.4 deg step), so an object without symmetry can reach any goal orientation; 0: the grasp's half-turn set (the paper).")
     proposals: int = _f(200, "N grasp and N place proposals merged (paper: 200; 1 = separated).")
     alpha: float = _f(6.0, "Proposal sampling exponent: p ∝ psi^alpha (paper: 6).")
     width: float = _f(1.0, "Channel-width multiplier of the nets (1.0 = the paper's sizes).")
@@ -292,6 +293,9 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.env.respawn_every < 0:
         raise UserError(f"env.respawn_every must be >= 0, got {cfg.env.respawn_every}.",
                         "write env.respawn_every=1 (fresh objects at every bin swap) or 0 (never)")
+    if cfg.policy.place_rotations < 0:
+        raise UserError(f"policy.place_rotations must be >= 0, got {cfg.policy.place_rotations}.",
+                        "write 0 (the grasp's half turn, the paper) or a count over the full turn, e.g. 81")
     return cfg
 
 

@@ -76,7 +76,8 @@ def _resolve_objects(objects):
 def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool = True, out_dir=None, logger=None,
                    quick: bool = False, objects: str | None = None, seed: int = 10_000, noise: bool = True,
                    clutter: bool | None = None, clutter_cap: int | None = None, experiments=None,
-                   counts: dict | None = None, pictures: int = 1, threads: int | None = 1, log=print) -> dict:
+                   counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
+                   place_rotations: int | None = None, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -96,6 +97,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         experiments: names from :data:`EXPERIMENTS` (default all).
         counts: per-experiment episode counts overriding :data:`FULL_COUNTS` / :data:`QUICK_COUNTS`.
         pictures: example pictures saved per experiment and system.
+        place_rotations: place angles over the full turn (0: the grasp's half turn; default:
+            the recipe's ``policy.place_rotations``).
         threads: torch CPU threads during the evaluation (restored after). 1 by default: the
             nets are small, and on a busy 2-core machine (a training beside it) more threads
             oversubscribe the cores: measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
@@ -119,13 +122,13 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
     try:
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
-                         experiments=experiments, counts=counts, pictures=pictures, log=log)
+                         experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
-              experiments, counts, pictures, log) -> dict:
+              experiments, counts, pictures, place_rotations, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -143,6 +146,10 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     rgb = bool(env_cfg.get("rgb", False))
     rotations = int(policy_cfg.get("rotations", 37))
     proposals = int(policy_cfg.get("proposals", 200))
+    if place_rotations is None:
+        place_rotations = int(policy_cfg.get("place_rotations", 0))
+    if place_rotations < 0:
+        raise UserError(f"--place-rotations {place_rotations} is negative.", "give 0 (the half turn) or a count, e.g. 81")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -154,7 +161,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         opt["clutter_cap"] = int(clutter_cap)
     out_dir = Path(out_dir) if out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
     out_dir.mkdir(parents=True, exist_ok=True)
-    systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines)
+    systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
+                           place_rotations=place_rotations)
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -162,7 +170,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     settings = ("isolation", "clutter") if (clutter is None or clutter) else ("isolation",)
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
-               "rotations": rotations, "proposals": proposals, "counts": n, "episodes": n["placement"],
+               "rotations": rotations, "place_rotations": place_rotations, "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
@@ -243,6 +251,6 @@ def evaluate_cli(args) -> None:
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
                             clutter=not getattr(args, "no_clutter", False), clutter_cap=getattr(args, "clutter_cap", None),
-                            threads=getattr(args, "threads", 1))
+                            threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

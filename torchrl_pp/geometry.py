@@ -60,6 +60,20 @@ def default_rotations(n: int = 37, margin: float = 0.1) -> torch.Tensor:
     return torch.linspace(-math.pi / 2 + margin, math.pi / 2 - margin, n)
 
 
+def full_turn_rotations(n: int) -> torch.Tensor:
+    """``n`` angles evenly over the full turn ``[-pi, pi)``: a place set that can turn an object
+    without symmetry by any angle (the paper's half-turn set reaches only a 160 deg window of
+    turns for a given grasp, since the grasp and the place angle each span 160 deg).
+
+    Examples:
+        >>> [round(float(a), 4) for a in full_turn_rotations(4)]
+        [-3.1416, -1.5708, 0.0, 1.5708]
+    """
+    if n < 1:
+        raise ValueError(f"need at least one angle, got {n}")
+    return torch.arange(n, dtype=torch.float32) * (2 * math.pi / n) - math.pi
+
+
 def pixel_to_metric(row, col, *, size: int = CANVAS, pixel_size: float = PIXEL_SIZE):
     """Pixel coordinates (may be fractional; pixel centres at integers) to bin-frame x, y."""
     x = (col + 0.5 - size / 2) * pixel_size

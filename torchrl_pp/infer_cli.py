@@ -18,6 +18,8 @@ def infer_cli(args) -> None:
     imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
     pol_cfg = model.recipe.get("policy", {})
     policy = PickPlacePolicy(model.nets, rotations=int(pol_cfg.get("rotations", 37)),
+                             place_rotations=args.place_rotations if args.place_rotations is not None
+                             else int(pol_cfg.get("place_rotations", 0)),
                              num_proposals=args.proposals or int(pol_cfg.get("proposals", 200)),
                              alpha=float(pol_cfg.get("alpha", 6.0)), selection=args.selection, keep_maps=True,
                              generator=torch.Generator().manual_seed(0))

@@ -57,6 +57,7 @@ from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE
 from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
+    "place_rotations_of",
     "PickPlacePolicy",
     "DEFAULT_OPENINGS",
     "PSI",
@@ -170,6 +171,11 @@ class PickPlacePolicy(TensorDictModuleBase):
             ``place``, ``merge`` FCNN-like nets: ``trunk``/``reward``/``embedding``,
             ``stride``, ``window``, ``trunk_window``).
         rotations: number of angles (``geometry.default_rotations``) or a 1-D tensor of them.
+        place_rotations: the place's own angles: a count over the full turn
+            (``geometry.full_turn_rotations``) or a 1-D tensor; ``None`` or 0: the grasp's
+            (the paper). With the half turn, a grasp followed by a place turns the object by at most
+            160 deg either way, and by one 160 deg window of turns for a given grasp, which
+            leaves most goal orientations of an object without symmetry out of reach.
         num_proposals: ``N`` grasps and ``N`` places (200). ``1`` is the paper's "separated"
             baseline: with ``selection="greedy"`` it takes the best grasp and the best place
             independently (top-1, no sampling).
@@ -216,6 +222,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         nets,
         *,
         rotations: int | torch.Tensor = 37,
+        place_rotations: int | torch.Tensor | None = None,
         num_proposals: int = 200,
         alpha: float = 6.0,
         selection: str = "greedy",
@@ -246,6 +253,12 @@ class PickPlacePolicy(TensorDictModuleBase):
         super().__init__()
         self.nets = nets
         self.angles = geo.default_rotations(rotations) if isinstance(rotations, int) else torch.as_tensor(rotations).float()
+        if place_rotations is None or (isinstance(place_rotations, int) and place_rotations == 0):
+            self.place_angles = self.angles
+        elif isinstance(place_rotations, int):
+            self.place_angles = geo.full_turn_rotations(place_rotations)
+        else:
+            self.place_angles = torch.as_tensor(place_rotations).float()
         self.num_proposals = int(num_proposals)
         self.alpha = float(alpha)
         self.selection = selection
@@ -276,19 +289,19 @@ class PickPlacePolicy(TensorDictModuleBase):
     # -- masks ---------------------------------------------------------------------------------
 
     def masks(self, size: int):
-        """``(grasp (A, P, h, w), place (A, h, w))`` bool safe-cell masks for ``size x size`` images."""
-        key = (size, self.angles.numel())
+        """``(grasp (A, P, h, w), place (A_p, h, w))`` bool safe-cell masks for ``size x size`` images."""
+        key = (size, self.angles.numel(), self.place_angles.numel())
         if key not in self._mask_cache:
             gs = self.nets.grasp.stride
             if self.mask_unsafe:
                 g = safe_grasp_mask(self.angles, size=size, pixel_size=self.pixel_size, openings=self.openings,
                                     stride=gs, **self.jaw_kwargs)
-                p = safe_place_mask(self.angles, size=size, pixel_size=self.pixel_size,
+                p = safe_place_mask(self.place_angles, size=size, pixel_size=self.pixel_size,
                                     opening=self.place_opening, **self.jaw_kwargs)
             else:
                 hg, hp = _map_size(size, gs), _map_size(size, 1)
                 g = torch.ones(self.angles.numel(), len(self.openings), hg, hg, dtype=torch.bool)
-                p = torch.ones(self.angles.numel(), hp, hp, dtype=torch.bool)
+                p = torch.ones(self.place_angles.numel(), hp, hp, dtype=torch.bool)
             self._mask_cache[key] = (g, p)
         return self._mask_cache[key]
 
@@ -395,8 +408,8 @@ class PickPlacePolicy(TensorDictModuleBase):
 
         Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
         ``xi_p``, ``xi``, ``score`` (1,), ``grasp_cell`` (a, p, r, c), ``place_cell``
-        (a, r, c); with ``keep_maps`` also ``angles``, ``grasp_logits`` (A, P, h, w),
-        ``place_logits`` (A, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) /
+        (a, r, c); with ``keep_maps`` also ``angles``, ``place_angles``, ``grasp_logits`` (A, P, h, w),
+        ``place_logits`` (A_p, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) /
         ``place_proposals`` (n, 3) cells, their ``*_proposal_poses`` (n, 3) and
         ``merge_logits`` (n_g, n_p). Runs in eval and inference mode.
         """
@@ -412,7 +425,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         size = grasp_image.shape[-1]
         gmask, pmask = self.masks(size)
         A, P, hg, wg = gmask.shape
-        hp, wp = pmask.shape[-2:]
+        Ap, hp, wp = pmask.shape
         gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge
         N, out = self.num_proposals, {}
 
@@ -420,12 +433,12 @@ class PickPlacePolicy(TensorDictModuleBase):
             gi = gumbel_topk(torch.where(gmask.flatten(), 0.0, -math.inf), 1, generator=gen)
             pi = gumbel_topk(torch.where(pmask.flatten(), 0.0, -math.inf), 1, generator=gen)
             nan = torch.full((1,), math.nan)
-            return self._finish(grasp_image, place_image, gi[0], pi[0], (A, P, hg, wg), (A, hp, wp),
+            return self._finish(grasp_image, place_image, gi[0], pi[0], (A, P, hg, wg), (Ap, hp, wp),
                                 nan, nan, nan, nan, out)
 
         gcanvas = geo.rotate_images(grasp_image[None].float(), self.angles, pixel_size=self.pixel_size)[0]
         pg = torch.cat([place_image, goal_image], 0)[None].float()
-        pcanvas = geo.rotate_images(pg, self.angles, pixel_size=self.pixel_size)[0]
+        pcanvas = geo.rotate_images(pg, self.place_angles, pixel_size=self.pixel_size)[0]
 
         with self._autocast():
             if self.fast:
@@ -453,7 +466,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         gi = gumbel_topk(glog.flatten() if g_top else g_lp.flatten(), ng, generator=gen, noise=not g_top)
         pi = gumbel_topk(plog.flatten() if p_top else p_lp.flatten(), np_, generator=gen, noise=not p_top)
         gcells = torch.stack(torch.unravel_index(gi, (A, P, hg, wg)), -1)  # (n, 4) a, p, r, c
-        pcells = torch.stack(torch.unravel_index(pi, (A, hp, wp)), -1)      # (n, 3) a, r, c
+        pcells = torch.stack(torch.unravel_index(pi, (Ap, hp, wp)), -1)     # (n, 3) a, r, c
 
         with self._autocast():
             if self.fast:
@@ -481,8 +494,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         i, j = divmod(k, score.shape[1])
         if self.keep_maps:
             out.update(grasp_logits=glog, place_logits=plog, grasp_proposals=gcells, place_proposals=pcells,
-                       merge_logits=merge, angles=self.angles.clone())
-        return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (A, hp, wp),
+                       merge_logits=merge, angles=self.angles.clone(), place_angles=self.place_angles.clone())
+        return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
                             psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
                             torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
 
@@ -490,7 +503,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         """``(n, 4)`` grasp cells (a, p, r, c) or ``(n, 3)`` place cells (a, r, c) -> ``(n, 3)`` x, y, theta."""
         a, r, c = (cells[:, 0], cells[:, 2], cells[:, 3]) if grasp else (cells[:, 0], cells[:, 1], cells[:, 2])
         stride = self.nets.grasp.stride if grasp else 1
-        return geo.cell_to_pose(self.angles[a], r.float(), c.float(), stride=stride, size=size,
+        angles = self.angles if grasp else self.place_angles
+        return geo.cell_to_pose(angles[a], r.float(), c.float(), stride=stride, size=size,
                                 pixel_size=self.pixel_size)
 
     def _finish(self, grasp_image, place_image, gflat, pflat, gshape, pshape, psi, xi_p, xi, score, out):

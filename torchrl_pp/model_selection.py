@@ -79,6 +79,7 @@ class BestModelSelector:
             self.env = PickPlaceEnv(object_set=cfg.env.object_set, num_objects=1, goal_mode="random",
                                     noise=cfg.env.noise, rgb=cfg.env.rgb, seed=self.seed)
         policy = PickPlacePolicy(copy.deepcopy(nets).eval(), rotations=cfg.policy.rotations,
+                                 place_rotations=cfg.policy.place_rotations,
                                  num_proposals=cfg.policy.proposals, alpha=cfg.policy.alpha, selection="greedy",
                                  generator=torch.Generator().manual_seed(self.seed))
         types = list(range(len(self.env.catalogue)))

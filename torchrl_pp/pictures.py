@@ -192,7 +192,7 @@ def inference_picture(plan: dict, grasp_image: torch.Tensor, place_image: torch.
     if "grasp_logits" in plan:
         gheat = rotation_averaged_map(plan["grasp_logits"], plan["angles"], stride=policy.nets.grasp.stride,
                                       size=size, pixel_size=ps)
-        pheat = rotation_averaged_map(plan["place_logits"], plan["angles"], stride=1, size=size, pixel_size=ps)
+        pheat = rotation_averaged_map(plan["place_logits"], plan["place_angles"], stride=1, size=size, pixel_size=ps)
         g = heatmap_picture(grasp_image, gheat, proposals=plan["grasp_proposal_poses"], pixel_size=ps, scale=scale)
         p = heatmap_picture(place_image, pheat, proposals=plan["place_proposal_poses"], pixel_size=ps, scale=scale)
     else:  # random exploration: no maps

@@ -272,10 +272,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     from torchrl_pp.loss import PickPlaceLoss
 
     # 1. run folder --------------------------------------------------------------------------
-    # a bad mix, jiggle range or averaging decay fails here, before a folder exists
-    make_training_sampler(cfg, None)
-    check_offline_selection(cfg)
-    make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
+    check_run_config(cfg)  # before a folder exists
     # A resumed run restores its own weights, unless it stopped before its first checkpoint.
     restores = _resume and any((Path(run_dir) / "checkpoints").glob("*"))
     initial = None if restores else initial_weights(cfg)
@@ -299,7 +296,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
     # it gets the learner's weights after every training phase.
     policy_nets = copy.deepcopy(nets).eval()
-    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations, num_proposals=cfg.policy.proposals,
+    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations,
+                                   place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
                                    alpha=cfg.policy.alpha, selection="sample",
                                    generator=torch.Generator().manual_seed(cfg.run.seed))
     grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
@@ -523,6 +521,14 @@ def make_training_sampler(cfg: RecipeConfig, source):
             raise UserError(f"bad train.offline_sample_mix: {str(e).splitlines()[0]}.",
                             "give weights >= 0 to types that train.sample_mix has, or {} for the same mix") from None
     return sampler
+
+
+def check_run_config(cfg: RecipeConfig) -> None:
+    """One-line errors for what the recipe loader cannot see: a bad mix, jiggle range, averaging
+    decay or offline selection (before a run folder exists or a resume rewrites its config)."""
+    make_training_sampler(cfg, None)
+    check_offline_selection(cfg)
+    make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
 
 
 def check_offline_selection(cfg: RecipeConfig) -> None:
@@ -750,5 +756,6 @@ def resume(run_dir, *, overrides: list[str] | None = None, evaluate: bool = True
     cfg = load_recipe(str(cfg_file), overrides or [])
     cfg.recipe = tree.get("recipe", cfg.recipe)
     if overrides:
+        check_run_config(cfg)  # a bad override leaves the run's config as it was
         cfg_file.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     return train(cfg, run_dir=run_dir, evaluate=evaluate, _resume=True)

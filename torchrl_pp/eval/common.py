@@ -55,12 +55,13 @@ class System:
 
 
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
-                 names=("default", "separated", "random", "oracle")) -> list:
+                 names=("default", "separated", "random", "oracle"), place_rotations: int = 0) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
         nets: the trained :class:`~torchrl_pp.nets.PickPlaceNets`.
         rotations: rotations of the inference (the recipe's).
+        place_rotations: the place's angles over the full turn (0: the grasp's; the recipe's).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
@@ -76,7 +77,8 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
     from torchrl_pp.inference import PickPlacePolicy
 
     def model(n):
-        return PickPlacePolicy(nets, rotations=rotations, num_proposals=n, selection="greedy", keep_maps=True,
+        return PickPlacePolicy(nets, rotations=rotations, place_rotations=place_rotations, num_proposals=n,
+                               selection="greedy", keep_maps=True,
                                generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
