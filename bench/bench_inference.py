@@ -12,6 +12,7 @@ near-ties everywhere. Numbers depend on what else runs on the CPU.
 Examples:
     python bench/bench_inference.py                       # paper size: 37 x 110 x 110, N=200
     python bench/bench_inference.py --rotations 9 --proposals 50 --repeats 1 --trials 2
+    python bench/bench_inference.py --place-rotations 81     # also the fast path with full-turn place angles
 """
 from __future__ import annotations
 
@@ -84,6 +85,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="interleaved timed runs per variant (median)")
     ap.add_argument("--trials", type=int, default=3, help="observations for the same-action check")
     ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 fast path")
+    ap.add_argument("--place-rotations", type=int, default=0,
+                    help="also time the fast path with this many place angles over the full turn (0: no)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", default=None, help="also save the fast plan's picture (heatmaps, proposals, action)")
@@ -98,6 +101,8 @@ def main(argv=None):
     variants = {"dense fp32": dict(fast=False), "fast fp32": dict(fast=True)}
     if not args.no_bf16:
         variants["fast bf16"] = dict(fast=True, precision="bfloat16")
+    if args.place_rotations:  # timed beside the others; it plans other places, so no same-action check
+        variants[f"fast fp32, {args.place_rotations} place angles"] = dict(fast=True, place_rotations=args.place_rotations)
     policies = {k: PickPlacePolicy(nets, **kw, **v) for k, v in variants.items()}
     imgs = observation(args.size, args.channels, args.seed)
     calibrate_batchnorm(nets, imgs)
@@ -123,7 +128,7 @@ def main(argv=None):
               f"speed-up x{base_t / t:5.1f} (CPU x{base_c / c:4.1f})  {f / t / 1e9:5.1f} GFLOP/s")
 
     # Same action as dense, same RNG seed, on --trials observations and selection functions.
-    same = {k: 0 for k in policies if k != "dense fp32"}
+    same = {k: 0 for k in policies if k != "dense fp32" and "place angles" not in k}
     err = {k: [] for k in same}
     n = 0
     for trial in range(args.trials):
