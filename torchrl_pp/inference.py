@@ -57,7 +57,6 @@ from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE
 from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
-    "place_rotations_of",
     "PickPlacePolicy",
     "DEFAULT_OPENINGS",
     "PSI",
