@@ -14,6 +14,11 @@ A net that picks the rotation must fall off on both sides of ``delta = 0``. Obje
 symmetry period is below twice the largest turn (the cylinder: continuous) are left out, using
 the simulator's label ``("next", "object_id")`` and the model's object set.
 
+``--half-turn`` adds two rows on the objects without any symmetry (period 360 deg): the place
+pair turned by 180 deg, and the grasp window turned by 180 deg (the same physical grasp seen
+from the other side, so the object would end up the other way round). Only the Merge NN can
+tell these from the executed action; a blind one scores them 0.5.
+
 Usage::
 
     python scripts/pose_sensitivity.py models/paper_fullbin.pt runs/paperC/buffer:0:500
@@ -44,7 +49,7 @@ def rotation_periods(td, object_set) -> torch.Tensor:
 
 
 def sensitivity(model, spec: str, *, turns=(3.4, 5, 10, 20, 30), moves=(1, 2, 3, 5, 10), limit: int = 300,
-                seed: int = 0, object_set: str | None = None) -> dict:
+                seed: int = 0, object_set: str | None = None, half_turn: bool = False) -> dict:
     """``{perturbation: {net: (mean logit change, P(executed > perturbed))}}``, plus ``"n"``.
 
     Args:
@@ -56,6 +61,8 @@ def sensitivity(model, spec: str, *, turns=(3.4, 5, 10, 20, 30), moves=(1, 2, 3,
         seed: the draws.
         object_set: the catalogue of ``("next", "object_id")`` (default: the model's recipe's);
             ``"none"`` keeps every transition.
+        half_turn: also score half turns of the place pair and of the grasp window, on the
+            objects without symmetry (``"n half turn"`` of them).
     """
     loaded = load_model(model)
     graph = make_training_graph(loaded.nets.eval())
@@ -63,17 +70,20 @@ def sensitivity(model, spec: str, *, turns=(3.4, 5, 10, 20, 30), moves=(1, 2, 3,
     td = index.data()[rows]
     if object_set is None:
         object_set = (loaded.recipe or {}).get("env", {}).get("object_set", "primitives")
+    asymmetric = None
     if object_set != "none" and OBJECT_ID in td.keys(True):
         period = rotation_periods(td, object_set)
-        td = td[(period >= 2 * max(turns, default=0.0)).numpy()]
+        keep = period >= 2 * max(turns, default=0.0)
+        td, asymmetric = td[keep.numpy()], (period == 360)[keep]
     gen = torch.Generator().manual_seed(seed + 1)
     pose = td[K.PLACE_POSE].float()
     place, result = td[K.PLACE_IMAGE].float(), td["next", K.RESULT_IMAGE].float()
     grasp = geo.crop_windows(td[K.GRASP_IMAGE].float(), td[K.GRASP_POSE].float())
 
-    def logits(p):
+    def logits(p, grasp_window=None):
         with torch.no_grad():
-            out = graph(td.empty().update({K.GRASP_WINDOW: grasp, K.PLACE_WINDOW: geo.crop_windows(place, p),
+            out = graph(td.empty().update({K.GRASP_WINDOW: grasp if grasp_window is None else grasp_window,
+                                           K.PLACE_WINDOW: geo.crop_windows(place, p),
                                            K.TARGET_WINDOW: geo.crop_windows(result, p)}))
         return {"merge xi": out[K.MERGE_REWARD].flatten(), "place xi_p": out[K.PLACE_REWARD].flatten()}
 
@@ -91,9 +101,21 @@ def sensitivity(model, spec: str, *, turns=(3.4, 5, 10, 20, 30), moves=(1, 2, 3,
         q[:, 0] += d / 1000 * torch.cos(a)
         q[:, 1] += d / 1000 * torch.sin(a)
         perturbed[f"moved {d:g} mm"] = q
+    def compare(out, m):
+        return {k: (float((out[k][m] - base[k][m]).mean()), float((base[k][m] > out[k][m]).float().mean())) for k in base}
+
+    everything = torch.ones(pose.shape[0], dtype=torch.bool)
     for name, q in perturbed.items():
-        out = logits(q)
-        rows[name] = {k: (float((out[k] - base[k]).mean()), float((base[k] > out[k]).float().mean())) for k in base}
+        rows[name] = compare(logits(q), everything)
+    if half_turn and asymmetric is not None and bool(asymmetric.any()):
+        rows["n half turn"] = int(asymmetric.sum())
+        q = pose.clone()
+        q[:, -1] += math.pi
+        rows["place turned 180"] = compare(logits(q), asymmetric)
+        g = td[K.GRASP_POSE].float().clone()
+        g[:, -1] += math.pi
+        rows["grasp turned 180"] = compare(logits(pose, grasp_window=geo.crop_windows(td[K.GRASP_IMAGE].float(), g)),
+                                           asymmetric)
     return rows
 
 
@@ -104,10 +126,16 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=300, help="Successful transitions scored.")
     ap.add_argument("--seed", type=int, default=0, help="Seed of the draws.")
     ap.add_argument("--objects", default=None, help="Object set of the buffer's object_id (default: the model's; none: keep all).")
+    ap.add_argument("--turns", type=float, nargs="*", default=[3.4, 5, 10, 20, 30],
+                    help="Turns in degrees (objects whose symmetry period is below twice the largest are left out).")
+    ap.add_argument("--moves", type=float, nargs="*", default=[1, 2, 3, 5, 10], help="Moves in mm.")
+    ap.add_argument("--half-turn", action="store_true", help="Also score half turns of the place pair and of the grasp window (objects without symmetry).")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    rows = sensitivity(a.model, a.buffer, limit=a.limit, seed=a.seed, object_set=a.objects)
-    print(f"{a.model} on {a.buffer}: {rows.pop('n')} held-out hindsight pairs")
+    rows = sensitivity(a.model, a.buffer, turns=tuple(a.turns), moves=tuple(a.moves), limit=a.limit, seed=a.seed,
+                       object_set=a.objects, half_turn=a.half_turn)
+    print(f"{a.model} on {a.buffer}: {rows.pop('n')} held-out hindsight pairs"
+          + (f", {rows.pop('n half turn')} of objects without symmetry" if "n half turn" in rows else ""))
     print(f"{'':18s} {'merge xi: change, P(executed >)':>32s} {'place xi_p: change, P(executed >)':>36s}")
     for name, r in rows.items():
         (mc, mp), (pc, pp) = r["merge xi"], r["place xi_p"]

@@ -68,3 +68,28 @@ def test_pose_sensitivity_recuts_the_pair_and_reads_no_change_at_zero(tmp_path):
     # the same pose, unperturbed, must read no change: a zero move is the executed pose itself
     zero = sens.sensitivity(model, f"{tmp_path / 'buf'}", turns=(), moves=(0,), limit=40, object_set="none")
     assert zero["moved 0 mm"]["place xi_p"] == (0.0, 0.0)
+
+
+def test_pose_sensitivity_half_turns_score_only_objects_without_symmetry(tmp_path):
+    """``half_turn``: the two 180 deg rows read only the objects without symmetry, and turning the
+    grasp window leaves the Place NN (which never sees the grasp) exactly where it was."""
+    from torchrl_pp.envs import make_object_set
+
+    sens = load_script("pose_sensitivity")
+    names = [o.name for o in make_object_set("primitives")]
+    td = make_synthetic_transitions(64, seed=4)
+    ids = torch.where(torch.arange(64) % 2 == 0, names.index("l_block"), names.index("cube"))
+    td.set(("next", K.OBJECT_ID), ids)
+    TransitionStore(tmp_path / "buf", capacity=64).extend(td)
+    model = save_model(tmp_path / "model.pt", PickPlaceNets(NetConfig(width=0.25)), recipe={})
+    rows = sens.sensitivity(model, str(tmp_path / "buf"), turns=(10,), moves=(), limit=64, object_set="primitives",
+                            half_turn=True)
+    ok = td[td["next", K.GRASP_SUCCESS].flatten()]
+    assert rows["n"] == len(ok)  # a 10 deg turn keeps the cube (period 90) and the L-block
+    assert rows["n half turn"] == int((ok["next", K.OBJECT_ID] == names.index("l_block")).sum()) > 0
+    assert rows["grasp turned 180"]["place xi_p"] == (0.0, 0.0)
+    change, p = rows["grasp turned 180"]["merge xi"]
+    assert math.isfinite(change) and change != 0.0 and 0.0 <= p <= 1.0
+    assert math.isfinite(rows["place turned 180"]["place xi_p"][0])
+    assert "n half turn" not in sens.sensitivity(model, str(tmp_path / "buf"), turns=(10,), moves=(), limit=64,
+                                                 object_set="primitives")

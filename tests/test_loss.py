@@ -112,14 +112,14 @@ def test_weights_and_diagnostics():
     torch.testing.assert_close(b["loss_place"], 0.5 * a["loss_place"])
     torch.testing.assert_close(b["loss_merge"], a["loss_merge"] / 4)
     for t in SampleType:
-        if t not in (SampleType.GRASP_ONLY, SampleType.GRASP_JIGGLE, SampleType.OTHER_GRASP):  # the batch holds types 0-5
+        if t <= SampleType.OTHER_HINDSIGHT:  # the batch holds types 0-5
             assert f"bce_merge_{t.name.lower()}" in a.keys()
             assert not a[f"bce_merge_{t.name.lower()}"].requires_grad
     # only the three terms are losses (TorchRL sums every "loss*" entry)
     assert sorted(k for k in a.keys() if k.startswith("loss")) == ["loss_grasp", "loss_merge", "loss_place"]
 
 
-@pytest.mark.parametrize("stype", [SampleType.GRASP_JIGGLE, SampleType.OTHER_GRASP])
+@pytest.mark.parametrize("stype", [SampleType.GRASP_JIGGLE, SampleType.OTHER_GRASP, SampleType.TURN_JIGGLE])
 def test_grasp_match_types_train_the_merge_nn_only(stype):
     td = batch(6, types=[stype] * 6)
     out = PickPlaceLoss(stub_graph())(td)

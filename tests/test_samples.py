@@ -23,6 +23,7 @@ from torchrl_pp.samples import (
     OtherGraspSample,
     OtherHindsightSample,
     TransitionIndex,
+    TurnJiggleSample,
     jiggle_poses,
     make_synthetic_transitions,
     sample_jiggle,
@@ -207,6 +208,66 @@ def test_augmented_hindsight_turn_only_share_turns_without_moving(data):
         AugmentedHindsightSample(turn_only=0.5, minimum=(0.001, 0.001, 0.02), mode=(0.006, 0.006, 0.32))
 
 
+def _turned(poses):
+    out = poses.clone()
+    out[:, 3] = out[:, 3] + math.pi
+    return out
+
+
+def test_half_turn_cuts_every_window_at_theta_plus_pi_and_keeps_the_labels(data):
+    plain = HindsightSample(seed=1)(data.clone())
+    turned = HindsightSample(half_turn=1.0, seed=1)(data.clone())
+    # the gripper turned by a half turn at both ends: the windows the nets would see at theta + pi
+    torch.testing.assert_close(turned[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], _turned(data[K.GRASP_POSE])),
+                               atol=1e-4, rtol=0)
+    torch.testing.assert_close(turned[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], _turned(data[K.PLACE_POSE])),
+                               atol=1e-4, rtol=0)
+    torch.testing.assert_close(turned[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], _turned(data[K.PLACE_POSE])),
+                               atol=1e-4, rtol=0)
+    assert not torch.allclose(turned[K.GRASP_WINDOW], plain[K.GRASP_WINDOW])
+    for key in (K.GRASP_LABEL, K.CONTRASTIVE_LABEL, K.PRIMITIVE, PLACE_VALID, K.SAMPLE_TYPE):
+        assert torch.equal(turned[key], plain[key])
+    # a share turns some samples and leaves the others as they were
+    big = data[torch.arange(len(data)).repeat(10)]
+    half = HindsightSample(half_turn=0.5, seed=2)(big.clone())
+    ref = HindsightSample(seed=2)(big.clone())
+    same = (half[K.GRASP_WINDOW] == ref[K.GRASP_WINDOW]).flatten(1).all(1)
+    assert 0.3 < float(same.float().mean()) < 0.7
+    assert torch.equal(half[K.TARGET_WINDOW][same], ref[K.TARGET_WINDOW][same])
+    torch.testing.assert_close(half[K.TARGET_WINDOW][~same], ref[K.TARGET_WINDOW][~same].flip(-2, -1))
+    for bad in (-0.5, 1.5, True, "all"):
+        with pytest.raises(ValueError, match="half_turn"):
+            HindsightSample(half_turn=bad)
+
+
+def test_half_turn_comes_after_a_types_own_grasp_window(data):
+    # grasp jiggle cuts its own grasp window; the half turn must turn that one, not the executed one
+    a = GraspJiggleSample(flip=1.0, jiggle_key="jiggle", seed=4)(data.clone())
+    b = GraspJiggleSample(flip=1.0, half_turn=1.0, jiggle_key="jiggle", seed=4)(data.clone())
+    torch.testing.assert_close(b["jiggle"], a["jiggle"])  # the turn's draw comes after the jiggle's
+    torch.testing.assert_close(b[K.GRASP_WINDOW], a[K.GRASP_WINDOW].flip(-2, -1))
+    # flip 1.0 turned the grasp by pi; turned again it is the executed grasp, against the turned place pair
+    torch.testing.assert_close(b[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], jiggle_poses(data[K.GRASP_POSE], a["jiggle"] * torch.tensor([1.0, 1.0, 0.0]))),
+                               atol=1e-4, rtol=0)
+    torch.testing.assert_close(b[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], _turned(data[K.PLACE_POSE])),
+                               atol=1e-4, rtol=0)
+    assert (b[K.CONTRASTIVE_LABEL] == 0).all()
+
+
+def test_turn_jiggle_turns_the_real_pair_without_moving_it(data):
+    out = TurnJiggleSample(jiggle_key="jiggle", seed=5)(data.clone())
+    jig = out["jiggle"]
+    assert (jig[:, :2] == 0).all() and (jig[:, 2].abs() >= 0.06 - 1e-7).all()
+    turned = data[K.PLACE_POSE].clone()
+    turned[:, 3] += jig[:, 2]
+    torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], turned))
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], turned))
+    torch.testing.assert_close(out[K.GRASP_WINDOW], crop(data[K.GRASP_IMAGE], data[K.GRASP_POSE]))  # the executed grasp
+    assert (out[K.CONTRASTIVE_LABEL] == 0).all() and (out[K.SAMPLE_TYPE] == SampleType.TURN_JIGGLE).all()
+    with pytest.raises(ValueError, match="only turns"):
+        TurnJiggleSample(turn_only=0.5)
+
+
 def test_augmented_hindsight_rejects_too_small_minimum():
     with pytest.raises(ValueError):
         AugmentedHindsightSample(minimum=(0.0005, 0.0005, 0.03), mode=(0.006, 0.006, 0.32))
@@ -385,7 +446,7 @@ def test_apply_confident_learning_with_a_model(data):
     assert (b[K.SAMPLE_TYPE] == SampleType.HINDSIGHT).all()
 
 
-def test_sampler_set_mix_reweights_its_own_types_only(data):
+def test_sampler_set_mix_reweights_and_adds_types(data):
     s = TrainingSampler(data, mix={"hindsight": 1.0, "goal": 1.0, "other_grasp": 1.0}, seed=0)
     s.set_mix({"other_grasp": 3.0, "hindsight": 1.0})  # goal left out: 0
     b = s.sample(40)
@@ -393,8 +454,17 @@ def test_sampler_set_mix_reweights_its_own_types_only(data):
     assert counts[SampleType.OTHER_GRASP] == 30 and counts[SampleType.HINDSIGHT] == 10 and counts[SampleType.GOAL] == 0
     lp = b[K.LOG_P][b[K.SAMPLE_TYPE] == SampleType.OTHER_GRASP]
     torch.testing.assert_close(lp, torch.full_like(lp, math.log(0.75)))
-    with pytest.raises(ValueError, match="grasp_jiggle not in the sampler's types"):
-        s.set_mix({"grasp_jiggle": 1.0})
+    # a type the sampler lacks gets its transform, seeded after the others: the one a sampler built
+    # with it would have had, while the old types keep their streams
+    s.set_mix({"turn_jiggle": 1.0, "hindsight": 1.0})
+    built = TrainingSampler(data, mix={"hindsight": 1.0, "goal": 1.0, "other_grasp": 1.0, "turn_jiggle": 1.0}, seed=0)
+    built.set_mix({"turn_jiggle": 1.0, "hindsight": 1.0})
+    built.generator.set_state(s.generator.get_state())  # the same index draws; s has drawn a batch before
+    a, b = s.sample(20), built.sample(20)
+    assert int((a[K.SAMPLE_TYPE] == SampleType.TURN_JIGGLE).sum()) == 10
+    torch.testing.assert_close(a[K.TARGET_WINDOW], b[K.TARGET_WINDOW])
+    with pytest.raises(ValueError, match="unknown sample type 'not_a_type'"):
+        s.set_mix({"not_a_type": 1.0})
     with pytest.raises(ValueError, match="at least one type with a positive weight"):
         s.set_mix({"hindsight": 0.0})
     with pytest.raises(ValueError, match="numbers >= 0"):

@@ -76,6 +76,7 @@ DEFAULT_MIX: dict[SampleType, float] = {
     SampleType.GRASP_ONLY: 0.0,
     SampleType.GRASP_JIGGLE: 0.0,
     SampleType.OTHER_GRASP: 0.0,
+    SampleType.TURN_JIGGLE: 0.0,
 }
 
 _METADATA = "buffer_metadata.json"
@@ -295,24 +296,30 @@ class TrainingSampler(torch.nn.Module):
         self.batch_size = int(batch_size)
         self.shuffle = shuffle
         self.generator = _generator(seed)
-        transforms = dict(transforms or {})
-        options = {_as_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
+        self._seed = seed
+        self._options = {_as_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
         self.sample_transforms = torch.nn.ModuleDict()
-        for i, t in enumerate(self.mix):
-            tr = transforms.get(t)
-            if tr is None:
-                tr = SAMPLE_TRANSFORMS[t](seed=None if seed is None else seed + 1 + i, **options.get(t, {}))
-            if hasattr(tr, "set_source"):
-                tr.set_source(self.index)
-                tr.auto_refresh = False  # refreshed once per batch here
-            self.sample_transforms[t.name] = tr
+        for t in self.mix:
+            self._add_transform(t, dict(transforms or {}).get(t))
         self.last_counts: dict[SampleType, int] = {}
+
+    def _add_transform(self, t: SampleType, tr: SampleTransform | None = None) -> None:
+        """Register the transform of type ``t``: the given one, or the default one seeded by its
+        position (the ``k``-th type gets ``seed + k``), so a type added later does not reseed the others."""
+        if tr is None:
+            seed = None if self._seed is None else self._seed + 1 + len(self.sample_transforms)
+            tr = SAMPLE_TRANSFORMS[t](seed=seed, **self._options.get(t, {}))
+        if hasattr(tr, "set_source"):
+            tr.set_source(self.index)
+            tr.auto_refresh = False  # refreshed once per batch here
+        self.sample_transforms[t.name] = tr
 
     def set_mix(self, mix: Mapping[SampleType, float]) -> None:
         """Reweight the types drawn from now on (e.g. for an offline phase).
 
-        Only types this sampler was built with can get a positive weight (their transforms,
-        seeds and confident-learning state are kept); a type left out gets 0.
+        The types this sampler already has keep their transforms, random streams and
+        confident-learning state; a type it does not have yet gets its default transform (with
+        the construction's ``transform_options``), seeded after the others; a type left out gets 0.
 
         Examples:
             >>> from torchrl_pp.buffer import TrainingSampler
@@ -327,15 +334,22 @@ class TrainingSampler(torch.nn.Module):
         if negative:
             raise ValueError(f"mix weights must be numbers >= 0, got {', '.join(negative)}")
         weights = _positive_weights(mix)
-        unknown = sorted(t.name.lower() for t in weights if t not in self.sample_types)
-        if unknown:
-            raise ValueError(f"{', '.join(unknown)} not in the sampler's types "
-                             f"{sorted(t.name.lower() for t in self.sample_types)}")
+        self.add_types(weights)
         self.mix = {t: weights[t] for t in self.sample_types if t in weights}
+
+    def add_types(self, types) -> None:
+        """Give the sampler transforms for ``types`` (names or :class:`SampleType`) it lacks, at weight 0.
+
+        :meth:`set_mix` does this itself; a trainer calls it up front for a later phase's types, so
+        that a checkpoint taken in that phase restores into a sampler that has them.
+        """
+        for t in map(_as_type, types):
+            if t.name not in self.sample_transforms:
+                self._add_transform(t)
 
     @property
     def sample_types(self) -> list[SampleType]:
-        """The types this sampler can draw (those of its mix at construction)."""
+        """The types this sampler can draw (its construction's mix, and those added since)."""
         return [SampleType[name] for name in self.sample_transforms]
 
     def transform(self, sample_type: SampleType) -> SampleTransform:

@@ -74,6 +74,7 @@ class SampleType(IntEnum):
     GRASP_ONLY = 6  # a grasp without a place: trains the Grasp NN only
     GRASP_JIGGLE = 7  # ours, not the paper's: hindsight with the grasp window moved; trains the Merge NN only
     OTHER_GRASP = 8  # hindsight with an independent action's grasp window; trains the Merge NN only
+    TURN_JIGGLE = 9  # ours: augmented hindsight turned only (no move); trains the Merge NN only
 
     @property
     def label(self) -> float:

@@ -159,7 +159,8 @@ class PickPlaceLoss(LossModule):
         for t in grasp_types:
             self._grasp_types[int(t)] = True
         # xi_p sees no grasp: these types are about the grasp/place match, so Merge NN only
-        ptw = ({SampleType.OTHER_HINDSIGHT: 0.0, SampleType.GRASP_JIGGLE: 0.0, SampleType.OTHER_GRASP: 0.0}
+        ptw = ({SampleType.OTHER_HINDSIGHT: 0.0, SampleType.GRASP_JIGGLE: 0.0, SampleType.OTHER_GRASP: 0.0,
+                SampleType.TURN_JIGGLE: 0.0}
                if place_type_weights is None
                else dict(place_type_weights))
         self.register_buffer("_place_type_w", torch.ones(n))

@@ -69,6 +69,7 @@ __all__ = [
     "PartneredSample",
     "GraspOnlySample",
     "GraspJiggleSample",
+    "TurnJiggleSample",
     "TransitionIndex",
     "sample_jiggle",
     "make_synthetic_transitions",
@@ -314,9 +315,20 @@ class SampleTransform(Transform):
     and may override :meth:`eligible`. Keys are configurable with :meth:`set_keys`, like
     TorchRL losses (:class:`_AcceptedKeys` lists them with their defaults).
 
+    Every type can also show a share of its samples *turned by a half turn* (``half_turn``,
+    ours, not the paper's): the grasp window and both place windows turned by 180 deg, which
+    is cutting them at ``theta + pi``. A parallel gripper is symmetric, so that is the same
+    grasp, the same place and the same result, and every label stays as it was. The action
+    set covers only a half turn (paper: about -90...90 deg), so without it the Place and Merge
+    NN never see a place at ``theta + pi`` relative to its grasp, and an object without a
+    symmetry can reach only half of its goal orientations with the grasp that holds it
+    (``policy.place_rotations`` gives inference the full turn; measured in ``docs/NOTES.md``).
+
     Args:
         log_p: ``log p(i)`` written to every sample (eq. 1's correction; 0 means none).
         window: window side in pixels.
+        half_turn: share of samples turned by a half turn at both ends (0: none, and no
+            random draw, so the stream of a run without it is unchanged).
         seed: seed of this transform's own random generator (``None``: torch's global one).
     """
 
@@ -344,12 +356,16 @@ class SampleTransform(Transform):
         primitive: NestedKey = K.PRIMITIVE
         place_valid: NestedKey = PLACE_VALID
 
-    def __init__(self, *, log_p: float = 0.0, window: int = geometry.WINDOW, seed: int | None = None):
+    def __init__(self, *, log_p: float = 0.0, window: int = geometry.WINDOW, half_turn: float = 0.0,
+                 seed: int | None = None):
         super().__init__(in_keys=[], out_keys=[])
         self.tensor_keys = self._AcceptedKeys()
         self._sync_keys()
         self.log_p = float(log_p)
         self.window = int(window)
+        if isinstance(half_turn, bool) or not isinstance(half_turn, (int, float)) or not 0.0 <= half_turn <= 1.0:
+            raise ValueError(f"half_turn must be a share in [0, 1], got {half_turn!r}")
+        self.half_turn = float(half_turn)
         self.generator = _generator(seed)
 
     def set_keys(self, **kwargs) -> "SampleTransform":
@@ -386,6 +402,25 @@ class SampleTransform(Transform):
     # -- Transform API ---------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Turn a batch of transitions into samples of this type (written into ``tensordict``)."""
+        td = self._write_samples(tensordict)
+        if self.half_turn > 0:
+            self._turn_half(td)
+        return td
+
+    def _turn_half(self, td: TensorDictBase) -> None:
+        """Turn a ``half_turn`` share of the samples by 180 deg: every window at ``theta + pi``.
+
+        :func:`~torchrl_pp.geometry.crop_windows`' pixel offsets are symmetric about the pose,
+        so the window cut at ``theta + pi`` is the one at ``theta`` flipped along both axes.
+        """
+        tk = self.tensor_keys
+        turned = torch.rand(td.shape[0], generator=self.generator) < self.half_turn
+        for key in (tk.grasp_window, tk.place_window, tk.target_window):
+            w = td.get(key)
+            td.set(key, torch.where(turned.view(-1, 1, 1, 1), w.flip(-2, -1), w))
+
+    def _write_samples(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The samples at the executed poses; the types that change the grasp side extend it."""
         tk = self.tensor_keys
         td = tensordict
         B = td.shape[0]
@@ -415,7 +450,8 @@ class SampleTransform(Transform):
                 _crop(_req(td, tk.result_image), poses, self.window))
 
     def extra_repr(self) -> str:
-        return f"type={self.sample_type.name}, log_p={self.log_p:.3f}"
+        turn = f", half_turn={self.half_turn}" if self.half_turn else ""
+        return f"type={self.sample_type.name}, log_p={self.log_p:.3f}{turn}"
 
 
 class HindsightSample(SampleTransform):
@@ -650,6 +686,39 @@ class AugmentedHindsightSample(SampleTransform):
         return before, after, torch.ones(B, dtype=torch.bool)
 
 
+class TurnJiggleSample(AugmentedHindsightSample):
+    """Turn jiggle (negative, C = 0): our addition, for the Merge NN only.
+
+    The real hindsight pair cut at the executed place pose turned by ``dtheta`` (the rotation
+    part of :func:`sample_jiggle`: at least 0.06 rad = 3.4 deg), not moved, with the executed
+    grasp window: held as the grasp window shows, the object would have come down turned.
+
+    Why the Merge NN only: the Place NN's ``xi_p`` does not see the grasp, and an object held
+    turned by ``dtheta`` in the hand gives this very pair at the turned pose, so for ``xi_p`` it is
+    no negative. :class:`AugmentedHindsightSample` with ``turn_only`` trains both nets on such
+    pairs; measured (``docs/NOTES.md``, session 12), it sharpened the Merge NN's ranking of turns
+    and made placement worse, most of all for the objects held in many ways (L-block,
+    semicircle). Here :class:`~torchrl_pp.loss.PickPlaceLoss` gives the Place NN weight 0 and
+    the Grasp NN does not train on it.
+
+    Args:
+        as :class:`AugmentedHindsightSample` (its ``turn_only`` is 1).
+
+    Examples:
+        >>> from torchrl_pp.samples import TurnJiggleSample, make_synthetic_transitions
+        >>> s = TurnJiggleSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
+        >>> s["jiggle"][:, :2].abs().max().item(), s["contrastive_label"].unique().tolist()
+        (0.0, [0.0])
+    """
+
+    sample_type = SampleType.TURN_JIGGLE
+
+    def __init__(self, *, turn_only: float = 1.0, **kwargs):
+        if turn_only != 1.0:
+            raise ValueError(f"a turn jiggle only turns (turn_only 1), got turn_only={turn_only!r}")
+        super().__init__(turn_only=1.0, **kwargs)
+
+
 class GoalSample(SampleTransform):
     """Goal (negative, C = 0), with confident learning.
 
@@ -832,8 +901,8 @@ class OtherGraspSample(PartneredSample):
     def eligible(self, index):
         return _has_independent_partner(index)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td = super().forward(tensordict)
+    def _write_samples(self, tensordict: TensorDictBase) -> TensorDictBase:
+        td = super()._write_samples(tensordict)
         tk = self.tensor_keys
         index = self._ready_index()
         j = index.draw_independent(_flat(_req(td, tk.bin_episode)).long(), generator=self.generator)
@@ -893,8 +962,8 @@ class GraspJiggleSample(SampleTransform):
         self.minimum, self.mode, self.maximum, self.flip = float(minimum), float(mode), float(maximum), float(flip)
         self.jiggle_key = jiggle_key
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td = super().forward(tensordict)
+    def _write_samples(self, tensordict: TensorDictBase) -> TensorDictBase:
+        td = super()._write_samples(tensordict)
         tk = self.tensor_keys
         B = td.shape[0]
         shift = sample_jiggle(B, minimum=(0.0, self.minimum, 0.0), mode=(0.0, self.mode, 0.0),
@@ -951,6 +1020,7 @@ SAMPLE_TRANSFORMS = {
     SampleType.GRASP_ONLY: GraspOnlySample,
     SampleType.GRASP_JIGGLE: GraspJiggleSample,
     SampleType.OTHER_GRASP: OtherGraspSample,
+    SampleType.TURN_JIGGLE: TurnJiggleSample,
 }
 
 

@@ -508,19 +508,36 @@ def make_training_sampler(cfg: RecipeConfig, source):
     try:
         sampler = TrainingSampler(make_synthetic_transitions(2) if source is None else source,
                                   mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed,
-                                  transform_options={"augmented_hindsight": {"mode": tuple(cfg.train.jiggle_mode),
-                                                                             "maximum": tuple(cfg.train.jiggle_max),
-                                                                             "turn_only": cfg.train.jiggle_turn_only}})
-    except ValueError as e:  # the mix or the jiggle ranges
+                                  transform_options=sample_options(cfg))
+    except ValueError as e:  # the mix, the jiggle ranges or a share
         raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
-                        "fix train.sample_mix, train.jiggle_mode, train.jiggle_max or train.jiggle_turn_only") from None
-    if source is None and cfg.train.offline_sample_mix:
+                        "fix train.sample_mix, train.jiggle_mode, train.jiggle_max, train.jiggle_turn_only, "
+                        "train.half_turn or train.grasp_jiggle_flip") from None
+    if cfg.train.offline_sample_mix:
         try:
-            sampler.set_mix(cfg.train.offline_sample_mix)
+            if source is None:
+                sampler.set_mix(cfg.train.offline_sample_mix)
+            else:  # the offline phase's own types exist from the start (seeded after the others), so a
+                sampler.add_types(cfg.train.offline_sample_mix)  # checkpoint of that phase restores into them
         except ValueError as e:
             raise UserError(f"bad train.offline_sample_mix: {str(e).splitlines()[0]}.",
-                            "give weights >= 0 to types that train.sample_mix has, or {} for the same mix") from None
+                            "give sample types with weights >= 0, or {} for the collection's mix") from None
     return sampler
+
+
+def sample_options(cfg: RecipeConfig) -> dict:
+    """The sample transforms' options from the recipe's ``train`` section, per type."""
+    from torchrl_pp.keys import SampleType
+
+    flip = cfg.train.grasp_jiggle_flip
+    if isinstance(flip, bool) or not isinstance(flip, (int, float)) or not 0.0 <= flip <= 1.0:
+        raise ValueError(f"grasp_jiggle_flip must be a share in [0, 1], got {flip!r}")  # also when the mix has no grasp jiggle
+    options = {t.name.lower(): {"half_turn": cfg.train.half_turn} for t in SampleType}
+    options["augmented_hindsight"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max),
+                                          turn_only=cfg.train.jiggle_turn_only)
+    options["turn_jiggle"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max))
+    options["grasp_jiggle"].update(flip=cfg.train.grasp_jiggle_flip)
+    return options
 
 
 def check_run_config(cfg: RecipeConfig) -> None:
