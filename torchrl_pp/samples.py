@@ -109,6 +109,13 @@ def _flat(t: torch.Tensor) -> torch.Tensor:
     return t.reshape(t.shape[0], -1)[:, 0]
 
 
+def check_share(name: str, value) -> float:
+    """``value`` as a float if it is a share in [0, 1], else a ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be a share in [0, 1], got {value!r}")
+    return float(value)
+
+
 def _generator(seed: int | None) -> torch.Generator | None:
     if seed is None:
         return None
@@ -363,9 +370,7 @@ class SampleTransform(Transform):
         self._sync_keys()
         self.log_p = float(log_p)
         self.window = int(window)
-        if isinstance(half_turn, bool) or not isinstance(half_turn, (int, float)) or not 0.0 <= half_turn <= 1.0:
-            raise ValueError(f"half_turn must be a share in [0, 1], got {half_turn!r}")
-        self.half_turn = float(half_turn)
+        self.half_turn = check_share("half_turn", half_turn)
         self.generator = _generator(seed)
 
     def set_keys(self, **kwargs) -> "SampleTransform":
@@ -666,8 +671,7 @@ class AugmentedHindsightSample(SampleTransform):
         if not (self.minimum[0] >= 0.001 or self.minimum[1] >= 0.001 or self.minimum[2] >= math.radians(3)):
             # the paper's definition; a smaller minimum would allow near-real pairs as negatives
             raise ValueError("minimum must keep jiggles at least 1 mm or 3 deg")
-        if isinstance(turn_only, bool) or not isinstance(turn_only, (int, float)) or not 0.0 <= turn_only <= 1.0:
-            raise ValueError(f"turn_only must be a share in [0, 1], got {turn_only!r}")
+        check_share("turn_only", turn_only)
         if turn_only > 0 and self.minimum[2] < math.radians(3):
             raise ValueError(f"turn-only jiggles need a rotation minimum of at least 3 deg, got {self.minimum[2]} rad")
         self.turn_only = float(turn_only)
@@ -699,7 +703,8 @@ class TurnJiggleSample(AugmentedHindsightSample):
     pairs; measured (``docs/NOTES.md``, session 12), it sharpened the Merge NN's ranking of turns
     and made placement worse, most of all for the objects held in many ways (L-block,
     semicircle). Here :class:`~torchrl_pp.loss.PickPlaceLoss` gives the Place NN weight 0 and
-    the Grasp NN does not train on it.
+    the Grasp NN does not train on it. Measured too (session 13): placement got worse as much
+    (the Merge NN then ranks moves worse), so it is off in every recipe, kept for experiments.
 
     Args:
         as :class:`AugmentedHindsightSample` (its ``turn_only`` is 1).
@@ -957,8 +962,7 @@ class GraspJiggleSample(SampleTransform):
         super().__init__(**kwargs)
         if not 0.001 <= minimum <= mode <= maximum:
             raise ValueError(f"need 1 mm <= minimum <= mode <= maximum, got {minimum}, {mode}, {maximum}")
-        if not 0.0 <= flip <= 1.0:
-            raise ValueError(f"flip must be a share in [0, 1], got {flip}")
+        check_share("flip", flip)
         self.minimum, self.mode, self.maximum, self.flip = float(minimum), float(mode), float(maximum), float(flip)
         self.jiggle_key = jiggle_key
 

@@ -528,10 +528,9 @@ def make_training_sampler(cfg: RecipeConfig, source):
 def sample_options(cfg: RecipeConfig) -> dict:
     """The sample transforms' options from the recipe's ``train`` section, per type."""
     from torchrl_pp.keys import SampleType
+    from torchrl_pp.samples import check_share
 
-    flip = cfg.train.grasp_jiggle_flip
-    if isinstance(flip, bool) or not isinstance(flip, (int, float)) or not 0.0 <= flip <= 1.0:
-        raise ValueError(f"grasp_jiggle_flip must be a share in [0, 1], got {flip!r}")  # also when the mix has no grasp jiggle
+    check_share("grasp_jiggle_flip", cfg.train.grasp_jiggle_flip)  # also when the mix has no grasp jiggle
     options = {t.name.lower(): {"half_turn": cfg.train.half_turn} for t in SampleType}
     options["augmented_hindsight"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max),
                                           turn_only=cfg.train.jiggle_turn_only)
