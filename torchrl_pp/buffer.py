@@ -299,8 +299,9 @@ class TrainingSampler(torch.nn.Module):
         self._seed = seed
         self._options = {_as_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
         self.sample_transforms = torch.nn.ModuleDict()
+        given = dict(transforms or {})
         for t in self.mix:
-            self._add_transform(t, dict(transforms or {}).get(t))
+            self._add_transform(t, given.get(t))
         self.last_counts: dict[SampleType, int] = {}
 
     def _add_transform(self, t: SampleType, tr: SampleTransform | None = None) -> None:
