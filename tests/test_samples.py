@@ -446,6 +446,24 @@ def test_apply_confident_learning_with_a_model(data):
     assert (b[K.SAMPLE_TYPE] == SampleType.HINDSIGHT).all()
 
 
+def test_sampler_state_restores_every_stream_and_reseed_restarts_them(data):
+    """A sampler restored from its state_dict draws what the saved one would have drawn, index
+    draws and every type's transform (a killed offline phase resumes on the same samples);
+    ``reseed`` restarts all of them as a sampler built with that seed."""
+    mix = {"hindsight": 1.0, "augmented_hindsight": 1.0, "grasp_jiggle": 1.0}
+    a = TrainingSampler(data, mix=mix, seed=0)
+    a.sample(12)  # the streams move on
+    b = TrainingSampler(data, mix=mix, seed=9)
+    b.load_state_dict(a.state_dict())
+    x, y = a.sample(12), b.sample(12)
+    for key in (K.TARGET_WINDOW, K.GRASP_WINDOW, K.SAMPLE_TYPE):
+        torch.testing.assert_close(x[key], y[key])
+    b.reseed(0)
+    fresh, again = TrainingSampler(data, mix=mix, seed=0).sample(12), b.sample(12)
+    torch.testing.assert_close(fresh[K.TARGET_WINDOW], again[K.TARGET_WINDOW])
+    assert not torch.equal(again[K.TARGET_WINDOW], a.sample(12)[K.TARGET_WINDOW])
+
+
 def test_sampler_set_mix_reweights_and_adds_types(data):
     s = TrainingSampler(data, mix={"hindsight": 1.0, "goal": 1.0, "other_grasp": 1.0}, seed=0)
     s.set_mix({"other_grasp": 3.0, "hindsight": 1.0})  # goal left out: 0

@@ -195,3 +195,34 @@ def test_a_run_starts_from_init_model(tmp_path):
     torch.manual_seed(0)  # the run's seed: without init_model it would hold these weights
     other = PickPlaceNets(NetConfig(width=0.25)).state_dict()
     assert not all(torch.equal(other[k], want[k]) for k in want)
+
+
+def test_offline_phase_resumed_midway_is_bitwise_the_same_and_offline_seed_draws_it_again(tmp_path):
+    """The offline phase is deterministic given the collection: stopped after 2 steps and resumed to
+    4, it ends with the weights of 4 steps in one go (every random stream is checkpointed).
+    ``train.offline_seed`` restarts its draws: the same seed gives the same weights bitwise,
+    another other weights, from copies of one collection."""
+    import shutil
+
+    from torchrl_pp.config import load_recipe
+    from torchrl_pp.trainer import resume, train
+
+    args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
+    collected = tmp_path / "collected"  # a small buffer: copytree writes the memory map's holes out
+    train(load_recipe("quickstart", args + ["collect.total_actions=12", "exploration.bootstrap_actions=12",
+                                            "collect.buffer_size=16"]),
+          run_dir=collected, evaluate=False)
+    weights = {}
+    for name, seed, steps in [("own", None, [4]), ("midway", None, [2, 4]), ("seed7", 7, [4]), ("seed7_again", 7, [4])]:
+        shutil.copytree(collected, tmp_path / name)
+        for n in steps:
+            extra = [] if seed is None else [f"train.offline_seed={seed}"]
+            resume(tmp_path / name, overrides=[f"train.offline_updates={n}", *extra], evaluate=False)
+        weights[name] = load_model(tmp_path / name).nets.state_dict()
+
+    def same(a, b):
+        return all(torch.equal(weights[a][k], weights[b][k]) for k in weights[a])
+
+    assert same("own", "midway")
+    assert same("seed7", "seed7_again")
+    assert not same("own", "seed7")

@@ -315,6 +315,24 @@ class TrainingSampler(torch.nn.Module):
             tr.auto_refresh = False  # refreshed once per batch here
         self.sample_transforms[t.name] = tr
 
+    def reseed(self, seed: int) -> None:
+        """Restart every random stream from ``seed``: the index draws, and the ``k``-th type's
+        transform at ``seed + 1 + k`` as at construction (e.g. a second draw of an offline phase).
+
+        Examples:
+            >>> from torchrl_pp.samples import make_synthetic_transitions
+            >>> data = make_synthetic_transitions(8, steps_per_episode=2, seed=0)
+            >>> a = TrainingSampler(data, mix={"hindsight": 1, "augmented_hindsight": 1}, seed=0)
+            >>> b = TrainingSampler(data, mix={"hindsight": 1, "augmented_hindsight": 1}, seed=5)
+            >>> b.reseed(0)
+            >>> bool((a.sample(4)["target_window"] == b.sample(4)["target_window"]).all())
+            True
+        """
+        self._seed = int(seed)
+        self.generator = _generator(self._seed)
+        for k, tr in enumerate(self.sample_transforms.values()):
+            tr.generator = _generator(self._seed + 1 + k)
+
     def set_mix(self, mix: Mapping[SampleType, float]) -> None:
         """Reweight the types drawn from now on (e.g. for an offline phase).
 
@@ -429,13 +447,19 @@ class TrainingSampler(torch.nn.Module):
                                      probability=xi[valid], epoch=epoch)
 
     def get_extra_state(self):
-        return {"generator": None if self.generator is None else self.generator.get_state()}
+        # the transforms' streams too, so that a phase killed and resumed draws what it would have drawn
+        return {"generator": None if self.generator is None else self.generator.get_state(),
+                "transforms": {name: tr.generator.get_state() for name, tr in self.sample_transforms.items()
+                               if getattr(tr, "generator", None) is not None}}
 
     def set_extra_state(self, state):
         if state.get("generator") is not None:
             if self.generator is None:
                 self.generator = torch.Generator()
             self.generator.set_state(state["generator"])
+        for name, g in state.get("transforms", {}).items():  # checkpoints before session 14 have none
+            if name in self.sample_transforms and self.sample_transforms[name].generator is not None:
+                self.sample_transforms[name].generator.set_state(g)
 
     def probabilities(self) -> dict[SampleType, float]:
         """``p(i)`` per type with the current store (types without eligible sources get 0)."""

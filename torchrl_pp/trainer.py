@@ -455,6 +455,10 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             print(f"offline phase: from {run_dir / BEST_MODEL_FILE}, the selected model")
         if cfg.train.offline_sample_mix:
             sampler.set_mix(cfg.train.offline_sample_mix)
+        if state.offline_updates == 0 and cfg.train.offline_seed >= 0:  # a resumed phase keeps its restored streams
+            sampler.reseed(cfg.train.offline_seed)
+            torch.manual_seed(cfg.train.offline_seed)
+            print(f"offline phase: draws reseeded with train.offline_seed={cfg.train.offline_seed}")
         offline_selector = None
         if cfg.checkpoint.offline_select_every > 0:
             from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE, BestModelSelector
