@@ -207,6 +207,28 @@ def test_cli_overrides_may_follow_options(monkeypatch, argv):
     assert seen == {"run_dir": "RUN", "overrides": ["train.lr=1e-4", "collect.total_actions=50"], "evaluate": False}
 
 
+def test_a_full_disk_is_a_one_line_error_and_other_failures_stay_tracebacks(monkeypatch, capsys):
+    import errno
+
+    import torchrl_pp.trainer as trainer
+    from torchrl_pp.cli import main
+
+    def full(run_dir, overrides, evaluate):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(trainer, "resume", full)
+    assert main(["resume", "RUN"]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "disk is full" in err and "torchrl-pp resume" in err
+
+    def broken(run_dir, overrides, evaluate):
+        raise OSError(errno.EIO, "I/O error")
+
+    monkeypatch.setattr(trainer, "resume", broken)
+    with pytest.raises(OSError):
+        main(["resume", "RUN"])
+
+
 def test_cli_stray_option_is_still_an_error():
     from torchrl_pp.cli import main
 

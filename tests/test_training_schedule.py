@@ -86,3 +86,24 @@ def test_final_evaluation_takes_the_selected_model(tmp_path):
     (tmp_path / "best_model.pt").write_bytes(b"")
     assert final_model_path(on, tmp_path) == tmp_path / "best_model.pt"
     assert final_model_path(off, tmp_path) == tmp_path / "model.pt"  # a stale file of an earlier setting
+
+
+def test_a_short_disk_is_said_in_one_line_before_it_stops_the_run(tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from torchrl_pp.buffer import TransitionStore
+    from torchrl_pp.samples import make_synthetic_transitions
+    from torchrl_pp.trainer import warn_if_disk_short
+
+    store = TransitionStore(tmp_path / "buffer", capacity=100)
+    store.extend(make_synthetic_transitions(4, seed=0))
+    need = store.bytes_to_hold(100)
+    assert need > 0 and store.bytes_to_hold(4) == 0
+    said = []
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10 * need, 9 * need, need // 2))
+    assert warn_if_disk_short(store, total_actions=100, say=said.append)
+    assert len(said) == 1 and "collect.total_actions=100" in said[0] and "Fix:" in said[0]
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10 * need, 8 * need, 2 * need))
+    assert not warn_if_disk_short(store, total_actions=100, say=said.append) and len(said) == 1

@@ -206,6 +206,29 @@ class TransitionStore:
         if len(self.buffer):
             save_transition_buffer(self.buffer, self.path)
 
+    def bytes_to_hold(self, transitions: int) -> int:
+        """Disk bytes the memory maps still need to hold ``transitions`` in all.
+
+        The maps are made at full capacity but sparse: their blocks are written as transitions
+        arrive, so a run's disk use grows with its actions. 0 before the first :meth:`extend`
+        (the transition's size is not known yet).
+
+        Examples:
+            >>> import tempfile
+            >>> from torchrl_pp.samples import make_synthetic_transitions
+            >>> store = TransitionStore(tempfile.mkdtemp(), capacity=50)
+            >>> store.bytes_to_hold(10)
+            0
+            >>> store.extend(make_synthetic_transitions(5, seed=0))
+            >>> store.bytes_to_hold(10) == 5 * store.bytes_to_hold(6)
+            True
+        """
+        maps = list((self.path / "storage").rglob("*.memmap"))
+        if not len(self.buffer) or not maps:
+            return 0
+        per_transition = sum(f.stat().st_size for f in maps) / self.capacity
+        return int(per_transition * max(0, min(transitions, self.capacity) - len(self.buffer)))
+
     def __len__(self) -> int:
         return len(self.buffer)
 

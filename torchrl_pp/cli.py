@@ -84,6 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _disk_full(err: BaseException) -> bool:
+    """Whether ``err`` comes from a full disk: ENOSPC, or torch.save's stream error while the disk is full."""
+    import errno
+    import shutil
+
+    if isinstance(err, OSError):
+        return err.errno == errno.ENOSPC
+    return "iostream error" in str(err) and shutil.disk_usage(os.getcwd()).free < 64 * 2**20
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     # argparse stops filling a positional list at the first option (`resume --no-eval DIR k=v`
@@ -132,6 +142,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"torchrl-pp: error: {err}", file=sys.stderr)
         return 2
+    except (OSError, RuntimeError) as err:
+        if os.environ.get("TORCHRL_PP_DEBUG") or not _disk_full(err):
+            raise
+        print("torchrl-pp: error: the disk is full (a file could not be written); what was stored and "
+              "checkpointed before is kept. Fix: free disk space, then `torchrl-pp resume RUN_DIR`.", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("torchrl-pp: interrupted; `torchrl-pp resume RUN_DIR` continues from the last checkpoint", file=sys.stderr)
         return 130

@@ -361,6 +361,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         t_wall = t0  # state.wall_time holds the time up to here; every checkpoint carries it on
         bar = tqdm(total=cfg.collect.total_actions, initial=state.actions, unit="act", dynamic_ncols=True,
                    desc=f"train {cfg.run.name}")
+        disk_checked = False
         try:
             with StopOnSignal() as stop:
                 for batch in collector:
@@ -369,6 +370,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                     batch = batch.reshape(-1)
                     n = batch.numel()
                     store.extend(batch)
+                    if not disk_checked:  # the first extend tells a transition's size
+                        disk_checked = True
+                        warn_if_disk_short(store, total_actions=cfg.collect.total_actions, say=tqdm.write)
                     policy.step(n)
                     state.actions += n
                     success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
@@ -702,6 +706,24 @@ def _stage_index(cfg: RecipeConfig, actions: int) -> int:
     from torchrl_pp.curriculum import stage_at
 
     return stage_at(curriculum_stages(cfg), actions)
+
+
+def warn_if_disk_short(store, *, total_actions: int, say=print) -> bool:
+    """Say so in one line when the transitions still to collect need more disk than is free.
+
+    A memory map that cannot get a block on a full disk kills the process (SIGBUS): what was
+    stored before survives and the run resumes once there is space, but it is better to know
+    at the start. Returns whether the disk is short.
+    """
+    import shutil
+
+    need, free = store.bytes_to_hold(total_actions), shutil.disk_usage(store.path).free
+    if need <= free:
+        return False
+    say(f"warning: the buffer needs {need / 2**30:.1f} GiB more for collect.total_actions={total_actions} and "
+        f"'{store.path}' has {free / 2**30:.1f} GiB free; the run will stop when the disk is full. "
+        "Fix: free disk space (the run resumes where it stopped) or lower collect.total_actions.")
+    return True
 
 
 def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState) -> None:
