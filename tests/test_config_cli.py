@@ -88,6 +88,7 @@ def _cli(*args):
     (["train", "quickstart", "train.jiggle_turn_only=2", "--run-dir", "/nonexistent/x"], "turn_only must be a share"),
     (["train", "quickstart", "train.half_turn=1.5", "--run-dir", "/nonexistent/x"], "half_turn must be a share"),
     (["train", "quickstart", "train.grasp_jiggle_flip=-1", "--run-dir", "/nonexistent/x"], "flip must be a share"),
+    (["train", "quickstart", "train.offline_half_turn=2", "--run-dir", "/nonexistent/x"], "offline_half_turn must be a share"),
     (["train", "quickstart", "policy.place_rotations=-3"], "policy.place_rotations must be >= 0"),
     (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
     (["train", "quickstart", "checkpoint.offline_select_every=100", "--run-dir", "/nonexistent/x"],

@@ -464,6 +464,24 @@ def test_sampler_state_restores_every_stream_and_reseed_restarts_them(data):
     assert not torch.equal(again[K.TARGET_WINDOW], a.sample(12)[K.TARGET_WINDOW])
 
 
+def test_sampler_half_turn_set_later_draws_what_a_sampler_built_with_it_draws(data):
+    """``set_half_turn`` (train.offline_half_turn) is the same as building the transforms with
+    ``half_turn``: the same draws, seed for seed, for the types there and those added later."""
+    mix = {"hindsight": 1.0, "augmented_hindsight": 1.0}
+    built = TrainingSampler(data, mix=mix, seed=0, transform_options={t: {"half_turn": 0.5} for t in SampleType})
+    later = TrainingSampler(data, mix=mix, seed=0)
+    later.set_half_turn(0.5)
+    for s in (built, later):
+        s.set_mix({**mix, "other_grasp": 1.0})
+    a, b = built.sample(24), later.sample(24)
+    for key in (K.GRASP_WINDOW, K.PLACE_WINDOW, K.TARGET_WINDOW):
+        torch.testing.assert_close(a[key], b[key])
+    unturned = TrainingSampler(data, mix={**mix, "other_grasp": 1.0}, seed=0).sample(24)
+    assert not torch.equal(unturned[K.GRASP_WINDOW], b[K.GRASP_WINDOW])
+    with pytest.raises(ValueError, match="half_turn must be a share"):
+        later.set_half_turn(1.5)
+
+
 def test_sampler_set_mix_reweights_and_adds_types(data):
     s = TrainingSampler(data, mix={"hindsight": 1.0, "goal": 1.0, "other_grasp": 1.0}, seed=0)
     s.set_mix({"other_grasp": 3.0, "hindsight": 1.0})  # goal left out: 0

@@ -58,6 +58,7 @@ from torchrl_pp.samples import (
     SampleTransform,
     TransitionIndex,
     _generator,
+    check_share,
 )
 
 __all__ = ["DEFAULT_MIX", "TransitionStore", "make_transition_buffer", "save_transition_buffer", "TrainingSampler",
@@ -337,6 +338,15 @@ class TrainingSampler(torch.nn.Module):
             tr.set_source(self.index)
             tr.auto_refresh = False  # refreshed once per batch here
         self.sample_transforms[t.name] = tr
+
+    def set_half_turn(self, share: float) -> None:
+        """Turn a ``share`` of every type's samples by a half turn from now on (``SampleTransform(half_turn=)``),
+        types added later included; e.g. for an offline phase alone."""
+        share = check_share("half_turn", share)
+        for t in SampleType:
+            self._options.setdefault(t, {})["half_turn"] = share
+        for tr in self.sample_transforms.values():
+            tr.half_turn = share
 
     def reseed(self, seed: int) -> None:
         """Restart every random stream from ``seed``: the index draws, and the ``k``-th type's

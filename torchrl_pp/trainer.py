@@ -459,6 +459,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             print(f"offline phase: from {run_dir / BEST_MODEL_FILE}, the selected model")
         if cfg.train.offline_sample_mix:
             sampler.set_mix(cfg.train.offline_sample_mix)
+        if cfg.train.offline_half_turn != -1:  # also on a resume: the transforms are built with train.half_turn
+            sampler.set_half_turn(cfg.train.offline_half_turn)
         if state.offline_updates == 0 and cfg.train.offline_seed >= 0:  # a resumed phase keeps its restored streams
             sampler.reseed(cfg.train.offline_seed)
             torch.manual_seed(cfg.train.offline_seed)
@@ -520,7 +522,7 @@ def make_training_sampler(cfg: RecipeConfig, source):
     except ValueError as e:  # the mix, the jiggle ranges or a share
         raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
                         "fix train.sample_mix, train.jiggle_mode, train.jiggle_max, train.jiggle_turn_only, "
-                        "train.half_turn or train.grasp_jiggle_flip") from None
+                        "train.half_turn, train.offline_half_turn or train.grasp_jiggle_flip") from None
     if cfg.train.offline_sample_mix:
         try:
             if source is None:
@@ -539,6 +541,8 @@ def sample_options(cfg: RecipeConfig) -> dict:
     from torchrl_pp.samples import check_share
 
     check_share("grasp_jiggle_flip", cfg.train.grasp_jiggle_flip)  # also when the mix has no grasp jiggle
+    if cfg.train.offline_half_turn != -1:
+        check_share("offline_half_turn", cfg.train.offline_half_turn)
     options = {t.name.lower(): {"half_turn": cfg.train.half_turn} for t in SampleType}
     options["augmented_hindsight"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max),
                                           turn_only=cfg.train.jiggle_turn_only)
