@@ -124,7 +124,7 @@ class TrainConfig:
     jiggle_max: list = _f([0.05, 0.05, 1.5], "Augmented hindsight: largest jiggle per component (m, m, rad; the minimum stays 1 mm, 1 mm, 0.06 rad).")
     jiggle_turn_only: float = _f(0.0, "Augmented hindsight: share of jiggles that only turn (no move), so the nets must read rotation to rank them (ours, not the paper's; 0: off).")
     half_turn: float = _f(0.0, "Share of training samples of every type seen with the gripper turned by a half turn (all windows at theta + pi: the same action for a parallel gripper, so labels stay), so the Place and Merge NN learn the full turn that policy.place_rotations reaches (ours; 0: off).")
-    offline_half_turn: float = _f(-1.0, "Offline phase: train.half_turn for that phase alone (paper_fullbin: 0.5 offline, 0 while collecting; -1: train.half_turn).")
+    offline_half_turn: float = _f(-1.0, "Offline phase: train.half_turn for that phase alone (docs/experiments/paper_fullbin_halfturn.yaml: 0.5 offline, 0 while collecting; -1: train.half_turn).")
     grasp_jiggle_flip: float = _f(0.3, "Grasp jiggle: share of its negatives that turn the grasp window by a half turn (the object the other way round in the hand) instead of moving it along the jaws.")
     init_model: str = _f("", "Start the nets from this model file's weights, e.g. models/paper.pt, to train on (fine-tune) rather than from scratch; policy.width, primitives, embedding and env.rgb must match it ('' : from scratch).")
     offline_updates: int = _f(0, "Gradient steps on the whole buffer after collection ends (the authors trained offline for many epochs); with checkpoint selection on they train the selected model with a fresh Adam state, and their result is the run's model.")
