@@ -30,6 +30,18 @@ def test_documented_experiment_recipes_load_and_match_their_models():
         initial_weights(cfg)  # a UserError if its init_model is gone or has other nets (run from the repo root)
 
 
+def test_a_paper_model_trains_on_with_a_wider_merge_input_but_not_another_embedding():
+    from pathlib import Path
+
+    from torchrl_pp.trainer import initial_weights
+
+    model = str(Path(__file__).parent.parent / "models" / "quickstart.pt")
+    weights = initial_weights(load_recipe("quickstart", [f"train.init_model={model}", "policy.merge_input=concat"]))
+    assert weights["merge.mlp.0.weight"].shape[1] == 48  # MergeNet widens it as it loads
+    with pytest.raises(UserError, match="embedding_size 48 .recipe: 32."):
+        initial_weights(load_recipe("quickstart", [f"train.init_model={model}", "policy.embedding=32"]))
+
+
 def test_overrides_are_typed_and_nested():
     cfg = load_recipe("quickstart", ["train.lr=1e-3", "collect.total_actions=7", "env.noise=false", "run.name=x"])
     assert cfg.train.lr == pytest.approx(1e-3) and isinstance(cfg.train.lr, float)
@@ -90,6 +102,7 @@ def _cli(*args):
     (["train", "quickstart", "train.grasp_jiggle_flip=-1", "--run-dir", "/nonexistent/x"], "flip must be a share"),
     (["train", "quickstart", "train.offline_half_turn=2", "--run-dir", "/nonexistent/x"], "offline_half_turn must be a share"),
     (["train", "quickstart", "policy.place_rotations=-3"], "policy.place_rotations must be >= 0"),
+    (["train", "quickstart", "policy.merge_input=sum"], "policy.merge_input 'sum' is not one of"),
     (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
     (["train", "quickstart", "checkpoint.offline_select_every=100", "--run-dir", "/nonexistent/x"],
      "checkpoint.offline_select_every needs placements to score"),

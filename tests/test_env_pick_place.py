@@ -163,7 +163,11 @@ def test_isolation_placement_cycles_through_the_object_types():
         assert len(same["per_type_mm"]) == 1
         r = placement_experiment(env, OraclePolicy(), episodes=4, max_steps=16, types=[0, 1, 2, 3], seed=10_000)
         names = [env.catalogue[i].name for i in range(4)]
-        assert sorted(r["per_type_mm"]) == sorted(names) == sorted(r["per_type_deg"])
+        assert sorted(r["per_type_mm"]) == sorted(names) == sorted(r["per_type_deg"]) == sorted(r["per_type_chance_deg"])
+        # a blind orientation's mean error: 90 deg over the symmetry order, 0 for a continuous symmetry
+        for i in range(4):
+            o = env.catalogue[i]
+            assert r["per_type_chance_deg"][o.name] == pytest.approx(90.0 / o.symmetry if o.symmetry else 0.0)
         assert r["translation_mm"]["median"] < 1.0
         # one raw record per scored placement, in order, matching the summary statistics
         assert [p["type"] for p in r["placements"]] == names

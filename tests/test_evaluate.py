@@ -45,6 +45,8 @@ def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys)
     md = (out / "report.md").read_text()
     for paper in ("2.7 mm / 2.6°", "86 %", "74 ± 6 %", "72 %"):  # the paper's figures beside ours
         assert paper in md, paper
+    oracle = res["placement"]["primitives"]["oracle/isolation"]  # medians beside the means
+    assert f"| {oracle['translation_mm']['median']:.1f} mm / {oracle['rotation_deg']['median']:.1f}° |" in md
     assert "report.md" in capsys.readouterr().out
 
     class Logger:

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl_pp import geometry as geo
 from torchrl_pp.keys import (GRASP_EMBEDDING, GRASP_REWARD, GRASP_WINDOW, MERGE_REWARD, PLACE_EMBEDDING,
                              PLACE_REWARD, PLACE_WINDOW, TARGET_WINDOW)
-from torchrl_pp.nets import (GraspNet, MergeNet, NetConfig, PickPlaceNets, PlaceNet, fold_batchnorm,
+from torchrl_pp.nets import (MERGE_INPUTS, GraspNet, MergeNet, NetConfig, PickPlaceNets, PlaceNet, fold_batchnorm,
                              make_grasp_module, make_merge_module, make_place_module, make_training_graph)
 
 SMALL = NetConfig(width=0.25)
@@ -110,6 +110,28 @@ def test_checkpoint_round_trip(tmp_path):
     w = torch.rand(2, 1, 32, 32)
     assert again.config == nets.config
     torch.testing.assert_close(again.grasp(w)[0], nets.grasp(w)[0])
+
+
+@pytest.mark.parametrize("kind", [k for k in MERGE_INPUTS if k != "difference"])
+def test_wider_merge_inputs_broadcast_fold_and_load_the_papers_weights_unchanged(kind):
+    """A Merge NN with a wider input (merge_features) takes the proposals' broadcast pairs and folds
+    like the paper's; the paper's weights load into it and give the same logits, so a trained model
+    can be trained on with it; other weights give other logits (the new inputs count)."""
+    torch.manual_seed(0)
+    paper = randomize_bn(MergeNet(SMALL)).eval()
+    wider = MergeNet(NetConfig(width=0.25, merge_input=kind)).eval()
+    assert wider.mlp[0].in_features == 2 * 48
+    wider.load_state_dict(paper.state_dict())
+    zg, zp = torch.randn(5, 1, 48), torch.randn(1, 3, 48)  # n_g x n_p pairs, as in inference
+    out = wider(zg, zp)
+    assert out.shape == (5, 3, 1)
+    torch.testing.assert_close(out, paper(zg, zp), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(fold_batchnorm(wider)(zg, zp), out, atol=1e-4, rtol=1e-4)
+    with torch.no_grad():
+        wider.mlp[0].weight[:, 48:].normal_()
+    assert not torch.allclose(wider(zg, zp), out, atol=1e-3)
+    with pytest.raises(ValueError, match="merge_input 'sum' is none of"):
+        NetConfig(merge_input="sum")
 
 
 def test_fold_batchnorm_exact():

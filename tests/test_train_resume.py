@@ -226,3 +226,14 @@ def test_offline_phase_resumed_midway_is_bitwise_the_same_and_offline_seed_draws
     assert same("own", "midway")
     assert same("seed7", "seed7_again")
     assert not same("own", "seed7")
+
+    # a collected run's offline phase can train a wider Merge NN input: the paper's weights load
+    # into it (the product half of its first layer starts at zero) and the phase trains that half
+    shutil.copytree(collected, tmp_path / "product")
+    resume(tmp_path / "product", overrides=["train.offline_updates=2", "policy.merge_input=difference_product"],
+           evaluate=False)
+    nets = load_model(tmp_path / "product").nets
+    first = nets.merge.mlp[0].weight
+    e = nets.config.embedding_size
+    assert nets.config.merge_input == "difference_product" and first.shape[1] == 2 * e
+    assert first[:, e:].abs().max() > 0

@@ -77,6 +77,7 @@ class PolicyConfig:
     width: float = _f(1.0, "Channel-width multiplier of the nets (1.0 = the paper's sizes).")
     primitives: int = _f(4, "Number of grasp primitives (pre-shaped openings).")
     embedding: int = _f(48, "Size of the grasp and place embeddings z_g, z_p.")
+    merge_input: str = _f("difference", "What the Merge NN sees of z_g and z_p: difference (z_g - z_p, the paper), difference_product ([z_g - z_p, z_g * z_p]) or concat ([z_g, z_p]). A model trained with difference loads into the others unchanged, to train on.")
 
 
 @dataclass
@@ -300,6 +301,10 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.place_rotations < 0:
         raise UserError(f"policy.place_rotations must be >= 0, got {cfg.policy.place_rotations}.",
                         "write 0 (the grasp's half turn, the paper) or a count over the full turn, e.g. 81")
+    merge_inputs = ("difference", "difference_product", "concat")  # torchrl_pp.nets.MERGE_INPUTS (no torch here)
+    if cfg.policy.merge_input not in merge_inputs:
+        raise UserError(f"policy.merge_input '{cfg.policy.merge_input}' is not one of {', '.join(merge_inputs)}.",
+                        "write policy.merge_input=difference (the paper) or difference_product")
     return cfg
 
 

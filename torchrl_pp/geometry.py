@@ -279,3 +279,18 @@ def rotation_error(theta: float, goal_theta: float, *, symmetry: int = 1) -> flo
     period = 2 * math.pi / max(1, int(symmetry))
     d = (theta - goal_theta) % period
     return min(d, period - d)
+
+
+def chance_rotation_error(symmetry: int = 1) -> float:
+    """Mean :func:`rotation_error` (radians) of a uniformly random orientation: what a blind choice scores.
+
+    The error is uniform on ``[0, pi / symmetry]``, so its mean is ``pi / (2 symmetry)``
+    (90° without symmetry, 22.5° for a cube, 0 for a cylinder).
+
+    Examples:
+        >>> round(math.degrees(chance_rotation_error(4)), 1), chance_rotation_error(0)
+        (22.5, 0.0)
+    """
+    if symmetry == 0:
+        return 0.0
+    return math.pi / (2 * max(1, int(symmetry)))

@@ -50,6 +50,8 @@ __all__ = [
     "GraspNet",
     "PlaceNet",
     "MergeNet",
+    "MERGE_INPUTS",
+    "merge_features",
     "PickPlaceNets",
     "make_grasp_module",
     "make_place_module",
@@ -57,6 +59,33 @@ __all__ = [
     "make_training_graph",
     "fold_batchnorm",
 ]
+
+
+# What the Merge NN sees of z_g and z_p, and how wide that is in units of the embedding size.
+MERGE_INPUTS = {"difference": 1, "difference_product": 2, "concat": 2}
+
+
+def merge_features(grasp_embedding: torch.Tensor, place_embedding: torch.Tensor, kind: str) -> torch.Tensor:
+    """The Merge NN's input from ``z_g`` and ``z_p`` (broadcast against each other).
+
+    ``"difference"`` is the paper's ``z_g - z_p``. It can only compare the two embeddings
+    coordinate by coordinate through their difference; ``"difference_product"`` adds
+    ``z_g * z_p`` (bilinear terms, e.g. a dot product), ``"concat"`` hands the MLP both.
+
+    Examples:
+        >>> import torch
+        >>> merge_features(torch.ones(2, 3), torch.zeros(1, 3), "difference_product").shape
+        torch.Size([2, 6])
+    """
+    d = grasp_embedding - place_embedding
+    if kind == "difference":
+        return d
+    zg, zp = torch.broadcast_tensors(grasp_embedding, place_embedding)
+    if kind == "difference_product":
+        return torch.cat([d, zg * zp], -1)
+    if kind == "concat":
+        return torch.cat([zg, zp], -1)
+    raise ValueError(f"merge_input {kind!r} is none of {', '.join(MERGE_INPUTS)}")
 
 
 @dataclass
@@ -76,6 +105,9 @@ class NetConfig:
         negative_slope: LeakyReLU slope. 0.3 is the Keras default, which the authors'
             Keras code used; PyTorch's default would be 0.01.
         merge_hidden: hidden sizes of the Merge NN (128, 128, 64).
+        merge_input: what the Merge NN sees of the two embeddings (:data:`MERGE_INPUTS`):
+            ``"difference"`` ``z_g - z_p`` (the paper), ``"difference_product"``
+            ``[z_g - z_p, z_g * z_p]`` or ``"concat"`` ``[z_g, z_p]``.
 
     Examples:
         >>> NetConfig(width=0.5).to_dict()["width"]
@@ -91,6 +123,11 @@ class NetConfig:
     merge_dropout: float = 0.2
     negative_slope: float = 0.3
     merge_hidden: tuple = (128, 128, 64)
+    merge_input: str = "difference"
+
+    def __post_init__(self):
+        if self.merge_input not in MERGE_INPUTS:
+            raise ValueError(f"merge_input {self.merge_input!r} is none of {', '.join(MERGE_INPUTS)}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -261,6 +298,11 @@ class PlaceNet(FCNN):
 class MergeNet(nn.Module):
     """Merge NN: ``z_g - z_p`` -> dense 128, 128, 64 (LeakyReLU, BatchNorm, Dropout 0.2) -> 1 logit (xi).
 
+    With ``config.merge_input`` other than ``"difference"`` it sees more of the two embeddings
+    (:func:`merge_features`). Weights of a ``"difference"`` net load into such a net and give
+    the same logits (its first layer is widened so that the new inputs start without effect),
+    so a trained model can be trained on with the wider input.
+
     Args:
         config: a :class:`NetConfig`.
 
@@ -268,13 +310,20 @@ class MergeNet(nn.Module):
         >>> import torch
         >>> MergeNet().eval()(torch.rand(5, 48), torch.rand(5, 48)).shape
         torch.Size([5, 1])
+        >>> paper = MergeNet().eval()
+        >>> wider = MergeNet(NetConfig(merge_input="difference_product")).eval()
+        >>> _ = wider.load_state_dict(paper.state_dict())
+        >>> zg, zp = torch.rand(5, 48), torch.rand(5, 48)
+        >>> bool(torch.allclose(paper(zg, zp), wider(zg, zp), atol=1e-5))
+        True
     """
 
     def __init__(self, config: NetConfig | None = None):
         super().__init__()
         cfg = config or NetConfig()
         self.config = cfg
-        layers, cin = [], cfg.embedding_size
+        self.merge_input = cfg.merge_input
+        layers, cin = [], cfg.embedding_size * MERGE_INPUTS[cfg.merge_input]
         for h in cfg.merge_hidden:
             h = _w(h, cfg.width)
             layers += [nn.Linear(cin, h), nn.LeakyReLU(cfg.negative_slope), nn.BatchNorm1d(h),
@@ -285,9 +334,20 @@ class MergeNet(nn.Module):
 
     def forward(self, grasp_embedding: torch.Tensor, place_embedding: torch.Tensor) -> torch.Tensor:
         """``(..., E)`` twice (broadcast) -> ``(..., 1)`` logits."""
-        x = grasp_embedding - place_embedding
+        x = merge_features(grasp_embedding, place_embedding, self.merge_input)
         lead = x.shape[:-1]
         return self.mlp(x.reshape(-1, x.shape[-1])).reshape(*lead, 1)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # A "difference" net's first layer W maps z_g - z_p. Widened function-preservingly:
+        # [W, 0] for [z_g - z_p, z_g * z_p], [W, -W] for [z_g, z_p].
+        key = prefix + "mlp.0.weight"
+        w = state_dict.get(key)
+        want = self.mlp[0].in_features
+        if w is not None and w.ndim == 2 and w.shape[1] * 2 == want and self.merge_input != "difference":
+            extra = torch.zeros_like(w) if self.merge_input == "difference_product" else -w
+            state_dict[key] = torch.cat([w, extra], 1)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
 class PickPlaceNets(nn.Module):
@@ -501,6 +561,7 @@ class _FoldedFCNN(nn.Module):
 class _FoldedMerge(nn.Module):
     def __init__(self, net: MergeNet):
         super().__init__()
+        self.merge_input = net.merge_input
         layers, _ = _fold_sequence(net.mlp)
         self.mlp = nn.Sequential(*layers)
 

@@ -59,7 +59,8 @@ def make_run_dir(cfg: RecipeConfig, run_dir=None) -> Path:
 
 def net_config(cfg: RecipeConfig) -> NetConfig:
     return NetConfig(in_channels=4 if cfg.env.rgb else 1, primitives=cfg.policy.primitives,
-                     embedding_size=cfg.policy.embedding, width=cfg.policy.width)
+                     embedding_size=cfg.policy.embedding, width=cfg.policy.width,
+                     merge_input=cfg.policy.merge_input)
 
 
 def initial_weights(cfg: RecipeConfig) -> dict | None:
@@ -75,6 +76,8 @@ def initial_weights(cfg: RecipeConfig) -> dict | None:
     loaded = load_model(cfg.train.init_model)
     theirs, ours = loaded.nets.config.to_dict(), net_config(cfg).to_dict()
     differ = {k: (theirs.get(k), v) for k, v in ours.items() if theirs.get(k) != v}
+    if differ.get("merge_input", ("",))[0] == "difference":
+        del differ["merge_input"]  # the paper's Merge NN loads into a wider one unchanged (MergeNet)
     if differ:
         said = ", ".join(f"{k} {a} (recipe: {b})" for k, (a, b) in differ.items())
         raise UserError(f"train.init_model '{cfg.train.init_model}' has other nets: {said}.",
@@ -323,6 +326,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                              resume_path=ckpt_dir if restores else None)
     if _resume and runner.resume_path is not None:
         runner.restore()
+        drop_mismatched_optimizer_state(optim)
     # Transitions written after the last checkpoint are on disk too: count them as collected.
     if len(store) > state.actions:
         policy.step(len(store) - state.actions)
@@ -591,6 +595,18 @@ def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim
         ema.module.load_state_dict(weights)
     optim.state.clear()
     return True
+
+
+def drop_mismatched_optimizer_state(optim) -> None:
+    """Forget Adam's moments of parameters whose shape changed since they were saved.
+
+    A run resumed with a wider Merge NN input (``policy.merge_input``) restores the paper's
+    weights into the wider layer (MergeNet widens them), but the moments saved for the old
+    layer cannot be: that parameter starts with fresh moments, the others keep theirs.
+    """
+    for p in list(optim.state):
+        if any(torch.is_tensor(v) and v.ndim and v.shape != p.shape for v in optim.state[p].values()):
+            del optim.state[p]
 
 
 def gradient_step(loss_fn, optim, sampler, state: RunState, *, ema=None):

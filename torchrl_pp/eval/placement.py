@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from torchrl_pp import keys as K
+from torchrl_pp.geometry import chance_rotation_error
 
 from .common import act, scene_env, stats
 
@@ -80,7 +81,8 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
         ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
         ``grasp_rate``, ``toppled`` count, ``steps``, ``per_type_mm`` / ``per_type_deg`` (translation /
-        rotation stats per object type), ``placements`` (one record per scored placement: type,
+        rotation stats per object type), ``per_type_chance_deg`` (the mean rotation error of a random
+        orientation, given each type's symmetry), ``placements`` (one record per scored placement: type,
         truth and image errors, toppled; to pool runs or look at the spread), and the error's two
         parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen grasp and place
         put the object if it were released rigidly from its measured in-hand pose, and
@@ -95,6 +97,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     td = env.reset()
     episode, tried, scored = 0, 0, 0
     kinds = []  # object type of each scored placement
+    chance_deg = {}  # per type: the mean rotation error of a blind choice, given its symmetry
     spawn_before = tuple(getattr(env, "spawn_ids", ()))
     while len(gt_mm) < episodes and steps < max_steps:
         if types is not None and (tried == 0 or tried >= tries):  # the next episode: a fresh object
@@ -113,7 +116,9 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             gt_mm.append(mm)
             gt_deg.append(deg)
             toppled.append(bool(nxt[K.TOPPLED].item()))
-            kinds.append(env.catalogue[int(nxt[K.OBJECT_ID].item())].name)
+            obj = env.catalogue[int(nxt[K.OBJECT_ID].item())]
+            kinds.append(obj.name)
+            chance_deg[obj.name] = math.degrees(chance_rotation_error(obj.symmetry))
             d = getattr(env, "last_diag", None) or {}
             plan_mm.append(d.get("plan_mm", math.nan))
             plan_deg.append(d.get("plan_deg", math.nan))
@@ -141,7 +146,8 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
         "grasp_rate": stats([float(g) for g in grasps]),
         "toppled": int(sum(toppled)), "steps": steps,
-        "per_type_mm": per_type(gt_mm), "per_type_deg": per_type(gt_deg), "placements": placements,
+        "per_type_mm": per_type(gt_mm), "per_type_deg": per_type(gt_deg),
+        "per_type_chance_deg": dict(sorted(chance_deg.items())), "placements": placements,
         "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),
     }
 

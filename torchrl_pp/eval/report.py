@@ -39,18 +39,26 @@ def _paper_pm(p):
     return f"{p[0]} mm / {p[1]}°" if p else "–"
 
 
+def _median(r: dict) -> str:
+    t, a = r["translation_mm"], r["rotation_deg"]
+    if not t.get("n") or "median" not in t:
+        return "–"
+    return f"{t['median']:.1f} mm / {a['median']:.1f}°"
+
+
 def _placement_md(res: dict, noise: bool) -> list:
     lines = ["## Placement error (§IV-B, Fig. 5)", "",
              f"One action towards a demonstrated goal (one object at a random pose); noise {'on' if noise else 'off'}. "
              "Truth: the simulator's poses (symmetry-aware). Image: the 2D transform aligning goal and result "
-             "(OpenCV ECC), as the paper measured by hand. Mean ± standard error (n placements).", "",
-             "| objects | system | setting | translation (truth) | rotation (truth) | translation (image) "
-             "| rotation (image) | grasp rate | paper (real robot) |", "|---|---|---|---|---|---|---|---|---|"]
+             "(OpenCV ECC), as the paper measured by hand. Mean ± standard error (n placements); beside it the "
+             "median (truth), since a few gross misses pull the mean.", "",
+             "| objects | system | setting | translation (truth) | rotation (truth) | median (truth) | translation (image) "
+             "| rotation (image) | grasp rate | paper (real robot) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for obj, rows in res.items():
         for key, r in rows.items():
             system, setting = key.split("/")
             lines.append(f"| {obj} | {system} | {setting} | {fmt(r['translation_mm'], ' mm')} | {fmt(r['rotation_deg'], '°')} | "
-                         f"{fmt(r['image_translation_mm'], ' mm')} | {fmt(r['image_rotation_deg'], '°')} | "
+                         f"{_median(r)} | {fmt(r['image_translation_mm'], ' mm')} | {fmt(r['image_rotation_deg'], '°')} | "
                          f"{fmt_rate(r['grasp_rate'])} | {_paper_pm(PAPER_PLACEMENT.get((system, setting, obj)))} |")
     lines += ["", "**Image vs. truth** (placements both measured): median |image − truth|, Pearson r.", "",
               "| objects | system | setting | n | translation: median abs diff | r | rotation: median abs diff | r |",
@@ -71,13 +79,16 @@ def _placement_md(res: dict, noise: bool) -> list:
                 lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | {fmt(r['translation_mm'], ' mm')} | "
                              f"{fmt(r['plan_translation_mm'], ' mm')} | {fmt(r['plan_rotation_deg'], '°')} | "
                              f"{fmt(r['release_mm'], ' mm')} |")
-    per = [(obj, key, r["per_type_mm"], r.get("per_type_deg", {})) for obj, rows in res.items() for key, r in rows.items()
+    per = [(obj, key, r["per_type_mm"], r.get("per_type_deg", {}), r.get("per_type_chance_deg", {}))
+           for obj, rows in res.items() for key, r in rows.items()
            if key.endswith("/isolation") and len(r.get("per_type_mm", {})) > 1]
     if per:
-        lines += ["", "**Placement error per object type** (truth, isolation; translation, rotation):", ""]
-        for obj, key, pt, pd in per:
+        lines += ["", "**Placement error per object type** (truth, isolation; translation, rotation, and in brackets "
+                  "the rotation error of a random orientation given the type's symmetry):", ""]
+        for obj, key, pt, pd, pc in per:
             lines.append(f"- {obj}, {key.split('/')[0]}: " + "; ".join(
-                f"{k} {fmt(v, ' mm')}" + (f", {pd[k]['mean']:.0f}°" if pd.get(k, {}).get("n") else "") for k, v in pt.items()))
+                f"{k} {fmt(v, ' mm')}" + (f", {pd[k]['mean']:.0f}°" if pd.get(k, {}).get("n") else "")
+                + (f" ({pc[k]:.0f}°)" if k in pc else "") for k, v in pt.items()))
     return lines
 
 
