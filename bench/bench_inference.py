@@ -13,6 +13,7 @@ Examples:
     python bench/bench_inference.py                       # paper size: 37 x 110 x 110, N=200
     python bench/bench_inference.py --rotations 9 --proposals 50 --repeats 1 --trials 2
     python bench/bench_inference.py --place-rotations 81     # also the fast path with full-turn place angles
+    python bench/bench_inference.py --rerank-top 200         # also the fast path re-ranking with a Window Match NN
 """
 from __future__ import annotations
 
@@ -65,6 +66,8 @@ def calibrate_batchnorm(nets, imgs, seed=0):
             _, zg = nets.grasp(w)
             _, zp = nets.place(w, w.roll(1, 0))
             nets.merge(zg, zp.roll(1, 0))
+            if nets.match is not None:
+                nets.match(w, w.roll(1, 0), w.roll(2, 0))
     return nets.eval()
 
 
@@ -87,6 +90,8 @@ def main(argv=None):
     ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 fast path")
     ap.add_argument("--place-rotations", type=int, default=0,
                     help="also time the fast path with this many place angles over the full turn (0: no)")
+    ap.add_argument("--rerank-top", type=int, default=0,
+                    help="also time the fast path re-ranking this many pairs with a Window Match NN (0: no)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", default=None, help="also save the fast plan's picture (heatmaps, proposals, action)")
@@ -94,7 +99,8 @@ def main(argv=None):
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    nets = PickPlaceNets(NetConfig(in_channels=args.channels, primitives=args.primitives, width=args.width))
+    nets = PickPlaceNets(NetConfig(in_channels=args.channels, primitives=args.primitives, width=args.width,
+                                   window_match=args.rerank_top > 0))
     openings = (0.025, 0.05, 0.07, 0.086)[: args.primitives] if args.primitives <= 4 else \
         tuple(0.02 + 0.07 * i / (args.primitives - 1) for i in range(args.primitives))
     kw = dict(rotations=args.rotations, num_proposals=args.proposals, openings=openings)
@@ -103,6 +109,8 @@ def main(argv=None):
         variants["fast bf16"] = dict(fast=True, precision="bfloat16")
     if args.place_rotations:  # timed beside the others; it plans other places, so no same-action check
         variants[f"fast fp32, {args.place_rotations} place angles"] = dict(fast=True, place_rotations=args.place_rotations)
+    if args.rerank_top:  # the same proposals, another choice among them: no same-action check either
+        variants[f"fast fp32, re-rank {args.rerank_top}"] = dict(fast=True, rerank_top=args.rerank_top)
     policies = {k: PickPlacePolicy(nets, **kw, **v) for k, v in variants.items()}
     imgs = observation(args.size, args.channels, args.seed)
     calibrate_batchnorm(nets, imgs)
@@ -128,7 +136,7 @@ def main(argv=None):
               f"speed-up x{base_t / t:5.1f} (CPU x{base_c / c:4.1f})  {f / t / 1e9:5.1f} GFLOP/s")
 
     # Same action as dense, same RNG seed, on --trials observations and selection functions.
-    same = {k: 0 for k in policies if k != "dense fp32" and "place angles" not in k}
+    same = {k: 0 for k in policies if k != "dense fp32" and "place angles" not in k and "re-rank" not in k}
     err = {k: [] for k in same}
     n = 0
     for trial in range(args.trials):

@@ -392,3 +392,44 @@ def test_fast_path_follows_weights_written_through_data():
                 p.data.copy_(p.data * 1.5 + 0.01)
 
     _fast_follows(data_copy, min_change=1e-3)
+
+
+def test_rerank_scores_the_best_pairs_on_the_windows_of_their_poses():
+    """The Window Match NN sees, for a re-ranked pair, exactly the training windows of its poses
+    (crop_windows at the grasp and place pose), and with one pair re-ranked nothing changes."""
+    torch.manual_seed(0)
+    nets = calibrated(PickPlaceNets(NetConfig(width=0.25, window_match=True)))
+    o = obs(64, seed=3, scale=1.0)
+    plain = small_policy(nets, generator=torch.Generator().manual_seed(7))
+    td0 = plain(o.clone())
+    one = small_policy(nets, rerank_top=1, generator=torch.Generator().manual_seed(7))
+    td1 = one(o.clone())
+    for k in (GRASP_POSE, GRASP_PRIMITIVE, PLACE_POSE):
+        assert torch.equal(td0[k], td1[k])
+
+    # A Window Match NN that prefers one pair among the 64: re-ranking all of them takes it.
+    many = small_policy(nets, rerank_top=64, generator=torch.Generator().manual_seed(7))
+    td = many(o.clone())
+    last = many.last[0]
+    pose_g, pose_p = td[GRASP_POSE][[0, 1, 3]], td[PLACE_POSE][[0, 1, 3]]
+    windows = [geo.crop_windows(o[k][None], p[None])[0] for k, p in
+               ((GRASP_IMAGE, pose_g), (PLACE_IMAGE, pose_p), (GOAL_IMAGE, pose_p))]
+    nets.eval()
+    with torch.no_grad():
+        xi_w = torch.sigmoid(nets.match(*[w[None] for w in windows]))[0]
+        torch.testing.assert_close(last["xi_w"], xi_w, atol=1e-4, rtol=1e-4)
+        # every re-ranked pair: none scores higher under log psi + log xi_w
+        gp = many.cell_poses(last["grasp_proposals"], grasp=True, size=64)
+        pp = many.cell_poses(last["place_proposals"], grasp=False, size=64)
+        psi = torch.nn.functional.logsigmoid(last["grasp_logits"][tuple(last["grasp_proposals"].T)])
+        best = -math.inf
+        for i in range(gp.shape[0]):
+            gw = geo.crop_windows(o[GRASP_IMAGE][None], gp[i:i + 1])
+            for j in range(pp.shape[0]):
+                pw = geo.crop_windows(o[PLACE_IMAGE][None], pp[j:j + 1])
+                tw = geo.crop_windows(o[GOAL_IMAGE][None], pp[j:j + 1])
+                best = max(best, float(psi[i] + torch.nn.functional.logsigmoid(nets.match(gw, pw, tw))[0, 0]))
+    chosen = float(torch.log(td[PSI])[0] + torch.log(last["xi_w"])[0])
+    assert chosen == pytest.approx(best, abs=1e-3)
+    with pytest.raises(ValueError, match="Window Match NN"):
+        small_policy(PickPlaceNets(NetConfig(width=0.25)), rerank_top=4)

@@ -156,3 +156,30 @@ def test_real_graph_gradients_reach_all_three_nets():
         g = sum(float(p.grad.abs().sum()) for p in net.parameters() if p.grad is not None)
         assert g > 0, f"no gradient in the {name} net"
     assert set(loss.parameters()) == set(nets.parameters())
+
+
+def test_window_match_term_is_the_merge_term_on_its_own_logit_and_trains_only_its_net():
+    """``loss_match`` is written only when the graph writes a match logit: the merge term's NCE
+    (same labels, weights, valid samples) on that logit, times ``match_weight``; ``total`` sums
+    every term, and the Window Match NN's gradient reaches no other net."""
+    from torchrl_pp.nets import NetConfig, PickPlaceNets, make_training_graph
+
+    td = batch(6, types=[0, 1, 2, 3, 5, 5], valid=torch.tensor([[True], [True], [False], [True], [True], [True]]))
+    graph = TensorDictModule(lambda g, p, m: (g, p, m, m.detach().clone().requires_grad_()),
+                             in_keys=["zg", "zp", "zm"],
+                             out_keys=[K.GRASP_REWARD, K.PLACE_REWARD, K.MERGE_REWARD, K.MATCH_REWARD])
+    out = PickPlaceLoss(graph, merge_weight=2.0, match_weight=3.0)(td.clone())
+    torch.testing.assert_close(out["loss_match"], 1.5 * out["loss_merge"].detach())
+    assert "bce_match_hindsight" in out.keys()
+    torch.testing.assert_close(PickPlaceLoss.total(out), out["loss_grasp"] + out["loss_place"] + out["loss_merge"]
+                               + out["loss_match"])
+    assert "loss_match" not in PickPlaceLoss(stub_graph())(td.clone()).keys()
+
+    torch.manual_seed(0)
+    nets = PickPlaceNets(NetConfig(width=0.25, window_match=True))
+    loss = PickPlaceLoss(make_training_graph(nets))
+    b = TrainingSampler(make_synthetic_transitions(12, steps_per_episode=3, seed=0), seed=0).sample(24)
+    loss(b)["loss_match"].backward()
+    assert sum(float(p.grad.abs().sum()) for p in nets.match.parameters()) > 0
+    others = (nets.grasp, nets.place, nets.merge)
+    assert all(p.grad is None for net in others for p in net.parameters())

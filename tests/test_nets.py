@@ -30,6 +30,8 @@ def calibrated(nets, seed=0, scale=1.0):
             _, zg = nets.grasp(w)
             _, zp = nets.place(w, w.roll(5, -1))
             nets.merge(zg, zp.roll(1, 0))
+            if getattr(nets, "match", None) is not None:
+                nets.match(w, w.roll(3, -2), w.roll(5, -1))
     return nets.eval()
 
 
@@ -173,3 +175,34 @@ def test_dense_cell_equals_window_of_the_pose():
             xp, zp = nets.place(win, win)
             torch.testing.assert_close(xp[0], pmap[0, :, 2 * r, c], atol=1e-4, rtol=1e-4)
             torch.testing.assert_close(zp[0], pemb[0, :, 2 * r, c], atol=1e-4, rtol=1e-4)
+
+
+def test_window_match_net_loads_a_paper_model_keeps_its_own_weights_and_draws_no_random_numbers():
+    from torchrl_pp.nets import WindowMatchNet
+
+    torch.manual_seed(0)
+    paper = randomize_bn(PickPlaceNets(SMALL))
+    nets = PickPlaceNets(NetConfig(width=0.25, window_match=True))
+    own = {k: v.clone() for k, v in nets.match.state_dict().items()}
+    wrapped = torch.nn.ModuleDict({"nets": nets})  # inside a larger module too (a policy in a checkpoint)
+    wrapped.load_state_dict(torch.nn.ModuleDict({"nets": paper}).state_dict())
+    got = nets.state_dict()
+    assert all(torch.equal(got[k], v) for k, v in paper.state_dict().items())
+    assert all(torch.equal(nets.match.state_dict()[k], v) for k, v in own.items())
+    # a model that has one loads it
+    again = PickPlaceNets(NetConfig(width=0.25, window_match=True))
+    again.load_state_dict(nets.state_dict())
+    assert all(torch.equal(again.match.state_dict()[k], v) for k, v in own.items())
+
+    # training it draws no random numbers: adding it leaves the other nets' dropout as it was
+    net = WindowMatchNet(SMALL).train()
+    w = torch.rand(4, 3, 1, 32, 32)
+    state = torch.get_rng_state()
+    net(w[:, 0], w[:, 1], w[:, 2]).sum().backward()
+    assert torch.equal(torch.get_rng_state(), state)
+    assert not any(isinstance(m, torch.nn.Dropout) for m in net.modules())
+    # it compares the windows: the place pair moved by a pixel gives another logit
+    net.eval()
+    a = net(w[:, 0], w[:, 1], w[:, 2])
+    b = net(w[:, 0], w[:, 1].roll(1, -1), w[:, 2].roll(1, -1))
+    assert a.shape == (4, 1) and not torch.allclose(a, b)

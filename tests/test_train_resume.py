@@ -237,3 +237,19 @@ def test_offline_phase_resumed_midway_is_bitwise_the_same_and_offline_seed_draws
     e = nets.config.embedding_size
     assert nets.config.merge_input == "difference_product" and first.shape[1] == 2 * e
     assert first[:, e:].abs().max() > 0
+
+    # ... and a Window Match NN, added on resume: it trains (fresh, in its own optimiser group,
+    # restored midway) and leaves every other weight bitwise as the phase without it gives
+    shutil.copytree(collected, tmp_path / "match")
+    for n in (2, 4):
+        resume(tmp_path / "match", overrides=[f"train.offline_updates={n}", "policy.window_match=true"], evaluate=False)
+    match = load_model(tmp_path / "match").nets
+    assert match.match is not None
+    got = match.state_dict()
+    assert all(torch.equal(got[k], weights["own"][k]) for k in weights["own"])
+    from torchrl_pp.nets import PickPlaceNets
+
+    torch.manual_seed(load_recipe("quickstart").run.seed)  # the weights the run started it with
+    fresh = PickPlaceNets(match.config).match.state_dict()
+    trained = match.match.state_dict()
+    assert all(not torch.equal(trained[k], fresh[k]) for k in fresh if k.endswith(".weight"))

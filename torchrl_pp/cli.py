@@ -54,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="At most N objects in a clutter grasp bin (default: the paper's 25 trained, 80 screws, 10 unknown).")
     e.add_argument("--place-rotations", type=int, default=None, metavar="N",
                    help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's policy.place_rotations.")
+    e.add_argument("--rerank-top", type=int, default=None, metavar="K",
+                   help="Re-rank the K best pairs with the model's Window Match NN (0: off); default: the recipe's policy.rerank_top.")
+    e.add_argument("--rerank-merge-weight", type=float, default=None, metavar="W",
+                   help="Re-ranked pairs score log psi + W log xi + log xi_w; default: the recipe's policy.rerank_merge_weight.")
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
     e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
@@ -69,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--proposals", type=int, default=None, help="N proposals (1 = separated); default: the recipe's.")
     i.add_argument("--place-rotations", type=int, default=None, metavar="N",
                    help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's.")
+    i.add_argument("--rerank-top", type=int, default=None, metavar="K",
+                   help="Greedy: re-rank the K best pairs with the model's Window Match NN (0: off); default: the recipe's.")
 
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
     d.add_argument("--out", default="demo", help="Folder for the pictures.")

@@ -78,6 +78,9 @@ class PolicyConfig:
     primitives: int = _f(4, "Number of grasp primitives (pre-shaped openings).")
     embedding: int = _f(48, "Size of the grasp and place embeddings z_g, z_p.")
     merge_input: str = _f("difference", "What the Merge NN sees of z_g and z_p: difference (z_g - z_p, the paper), difference_product ([z_g - z_p, z_g * z_p]) or concat ([z_g, z_p]). A model trained with difference loads into the others unchanged, to train on.")
+    window_match: bool = _f(False, "Add a Window Match NN (ours): it compares the grasp window with the place pair pixel by pixel, trained with the Merge NN's term; a model without one trains it on from fresh weights (e.g. in an offline phase).")
+    rerank_top: int = _f(0, "Greedy inference re-ranks this many best pairs (by psi * xi) with the Window Match NN (0: off; needs policy.window_match).")
+    rerank_merge_weight: float = _f(0.0, "Re-ranked pairs score log psi + w * log xi + log xi_w (0: the Window Match NN replaces the Merge NN there; 1: both).")
 
 
 @dataclass
@@ -113,6 +116,7 @@ class TrainConfig:
     grasp_weight: float = _f(1.0, "Loss weight of the grasp reward.")
     place_weight: float = _f(1.0, "Loss weight of the Place NN's xi_p.")
     merge_weight: float = _f(2.0, "Loss weight of the final place reward xi (paper doubles it).")
+    match_weight: float = _f(1.0, "Loss weight of the Window Match NN's term (policy.window_match).")
     sample_mix: dict = _f(
         {"hindsight": 0.25, "further_hindsight": 0.1, "negative_foresight": 0.1,
          "augmented_hindsight": 0.25, "goal": 0.1, "other_hindsight": 0.1, "other_grasp": 0.1, "grasp_only": 0.1},
@@ -305,6 +309,9 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.merge_input not in merge_inputs:
         raise UserError(f"policy.merge_input '{cfg.policy.merge_input}' is not one of {', '.join(merge_inputs)}.",
                         "write policy.merge_input=difference (the paper) or difference_product")
+    if cfg.policy.rerank_top < 0 or (cfg.policy.rerank_top and not cfg.policy.window_match):
+        raise UserError(f"policy.rerank_top={cfg.policy.rerank_top} needs a count >= 0 and, above 0, policy.window_match=true.",
+                        "write policy.rerank_top=0 (off), or add policy.window_match=true")
     return cfg
 
 

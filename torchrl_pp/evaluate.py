@@ -77,7 +77,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    quick: bool = False, objects: str | None = None, seed: int = 10_000, noise: bool = True,
                    clutter: bool | None = None, clutter_cap: int | None = None, experiments=None,
                    counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
-                   place_rotations: int | None = None, log=print) -> dict:
+                   place_rotations: int | None = None, rerank_top: int | None = None,
+                   rerank_merge_weight: float | None = None, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -99,6 +100,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         pictures: example pictures saved per experiment and system.
         place_rotations: place angles over the full turn (0: the grasp's half turn; default:
             the recipe's ``policy.place_rotations``).
+        rerank_top: pairs re-ranked by the model's Window Match NN (0: off; default: the
+            recipe's ``policy.rerank_top``).
+        rerank_merge_weight: the Merge NN's weight in the re-ranked score (default: the recipe's).
         threads: torch CPU threads during the evaluation (restored after). 1 by default: the
             nets are small, and on a busy 2-core machine (a training beside it) more threads
             oversubscribe the cores: measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
@@ -122,13 +126,14 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
     try:
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
-                         experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations, log=log)
+                         experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
+                         rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
-              experiments, counts, pictures, place_rotations, log) -> dict:
+              experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -150,6 +155,14 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         place_rotations = int(policy_cfg.get("place_rotations", 0))
     if place_rotations < 0:
         raise UserError(f"--place-rotations {place_rotations} is negative.", "give 0 (the half turn) or a count, e.g. 81")
+    rerank_top = int(policy_cfg.get("rerank_top", 0)) if rerank_top is None else int(rerank_top)
+    if rerank_merge_weight is None:
+        rerank_merge_weight = float(policy_cfg.get("rerank_merge_weight", 0.0))
+    if rerank_top < 0:
+        raise UserError(f"--rerank-top {rerank_top} is negative.", "give 0 (off) or a count of pairs, e.g. 200")
+    if rerank_top and loaded.nets.match is None:
+        raise UserError(f"--rerank-top {rerank_top}: the model '{model_path}' has no Window Match NN.",
+                        "train one (policy.window_match=true) or drop --rerank-top")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -162,7 +175,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     out_dir = Path(out_dir) if out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
     out_dir.mkdir(parents=True, exist_ok=True)
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
-                           place_rotations=place_rotations)
+                           place_rotations=place_rotations, rerank_top=rerank_top,
+                           rerank_merge_weight=rerank_merge_weight)
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -170,7 +184,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     settings = ("isolation", "clutter") if (clutter is None or clutter) else ("isolation",)
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
-               "rotations": rotations, "place_rotations": place_rotations, "proposals": proposals, "counts": n, "episodes": n["placement"],
+               "rotations": rotations, "place_rotations": place_rotations,
+               "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
@@ -251,6 +266,8 @@ def evaluate_cli(args) -> None:
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
                             clutter=not getattr(args, "no_clutter", False), clutter_cap=getattr(args, "clutter_cap", None),
-                            threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None))
+                            threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None),
+                            rerank_top=getattr(args, "rerank_top", None),
+                            rerank_merge_weight=getattr(args, "rerank_merge_weight", None))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

@@ -5,6 +5,7 @@ import json
 
 import torch
 
+from torchrl_pp.errors import UserError
 from torchrl_pp.images import load_heightmap
 from torchrl_pp.model_io import load_model
 
@@ -15,13 +16,18 @@ def infer_cli(args) -> None:
 
     model = load_model(args.checkpoint)
     channels = model.nets.config.in_channels
-    imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
     pol_cfg = model.recipe.get("policy", {})
+    rerank = args.rerank_top if getattr(args, "rerank_top", None) is not None else int(pol_cfg.get("rerank_top", 0))
+    if rerank < 0 or (rerank and model.nets.match is None):
+        raise UserError(f"--rerank-top {rerank}: needs a count >= 0 and, above 0, a model with a Window Match NN.",
+                        "drop --rerank-top, or use a model trained with policy.window_match=true")
+    imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
     policy = PickPlacePolicy(model.nets, rotations=int(pol_cfg.get("rotations", 37)),
                              place_rotations=args.place_rotations if args.place_rotations is not None
                              else int(pol_cfg.get("place_rotations", 0)),
                              num_proposals=args.proposals or int(pol_cfg.get("proposals", 200)),
                              alpha=float(pol_cfg.get("alpha", 6.0)), selection=args.selection, keep_maps=True,
+                             rerank_top=rerank, rerank_merge_weight=float(pol_cfg.get("rerank_merge_weight", 0.0)),
                              generator=torch.Generator().manual_seed(0))
     plan = policy.plan(*imgs)
     save_png(args.out, inference_picture(plan, *imgs, policy=policy))

@@ -199,6 +199,11 @@ class PickPlacePolicy(TensorDictModuleBase):
             :mod:`torchrl_pp.pictures`).
         buckets: fast path: rotations are batched in this many groups of similar
             safe-cell box shape (a speed knob only; the result does not depend on it).
+        rerank_top: greedy selection only: the ``K`` best pairs by ``psi * xi`` are scored
+            again by the nets' Window Match NN (``nets.match``, ours), on the three windows
+            cut from the rotated canvases, and the best by ``log psi + w log xi + log xi_w``
+            is taken (0: off, the paper).
+        rerank_merge_weight: ``w`` above (0: xi_w replaces xi for those pairs; 1: both count).
         *_key: tensordict keys read and written.
 
     Examples:
@@ -238,6 +243,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         generator: torch.Generator | None = None,
         keep_maps: bool = False,
         buckets: int = 4,
+        rerank_top: int = 0,
+        rerank_merge_weight: float = 0.0,
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
@@ -277,6 +284,12 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.generator = generator
         self.keep_maps = keep_maps
         self.buckets = int(buckets)
+        self.rerank_top = int(rerank_top)
+        self.rerank_merge_weight = float(rerank_merge_weight)
+        if self.rerank_top < 0:
+            raise ValueError(f"rerank_top must be >= 0, got {rerank_top}")
+        if self.rerank_top and getattr(nets, "match", None) is None:
+            raise ValueError("rerank_top needs nets with a Window Match NN (NetConfig(window_match=True))")
         self.last: list[dict] | None = None
         self._mask_cache: dict = {}
         self.image_keys = (grasp_image_key, place_image_key, goal_image_key)
@@ -391,7 +404,8 @@ class PickPlacePolicy(TensorDictModuleBase):
     @contextlib.contextmanager
     def _eval(self):
         """Eval mode and inference mode for one call; the nets' training flags are restored."""
-        nets = (self.nets.grasp, self.nets.place, self.nets.merge)
+        nets = tuple(m for m in (self.nets.grasp, self.nets.place, self.nets.merge, getattr(self.nets, "match", None))
+                     if m is not None)
         flags = [m.training for m in nets]
         try:
             for m in nets:
@@ -485,7 +499,10 @@ class PickPlacePolicy(TensorDictModuleBase):
             # log(psi * xi) in float64: float32 psi * xi rounds to exactly 1.0 for confident
             # pairs, and ties would then be broken by float noise.
             log_score = F.logsigmoid(glog.flatten()[gi].double())[:, None] + F.logsigmoid(merge.double())
-            k = int(torch.argmax(log_score.flatten()))
+            if self.rerank_top:
+                k = self._rerank(log_score, merge, glog.flatten()[gi], gcanvas, pcanvas, gcells, pcells, out)
+            else:
+                k = int(torch.argmax(log_score.flatten()))
         elif self.selection == "sample":
             k = int(torch.multinomial(flat.double().clamp_min(0) + 1e-300, 1, generator=gen))
         else:
@@ -497,6 +514,27 @@ class PickPlacePolicy(TensorDictModuleBase):
         return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
                             psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
                             torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
+
+    def _rerank(self, log_score, merge, grasp_logits, gcanvas, pcanvas, gcells, pcells, out) -> int:
+        """The flat index of the pair chosen among the ``rerank_top`` best by the Window Match NN.
+
+        The windows are the canvases' crops at the cells, which are the training windows of
+        those poses (``tests/test_nets.py::test_dense_cell_equals_window_of_the_pose``).
+        """
+        n_p = log_score.shape[1]
+        top = torch.topk(log_score.flatten(), min(self.rerank_top, log_score.numel())).indices
+        i, j = top // n_p, top % n_p
+        s, win, c = self.nets.grasp.stride, self.nets.grasp.window, gcanvas.shape[1]
+        gw = torch.stack([gcanvas[a, :, s * r:s * r + win, s * q:s * q + win]
+                          for a, r, q in gcells[i][:, [0, 2, 3]].tolist()])
+        pw = torch.stack([pcanvas[a, :, r:r + win, q:q + win] for a, r, q in pcells[j].tolist()])
+        with self._autocast():
+            match = self.nets.match(gw, pw[:, :c], pw[:, c:])[:, 0].float()
+        rescored = (F.logsigmoid(grasp_logits[i].double()) + self.rerank_merge_weight * F.logsigmoid(merge[i, j].double())
+                    + F.logsigmoid(match.double()))
+        best = int(torch.argmax(rescored))
+        out["xi_w"] = torch.sigmoid(match[best]).view(1)
+        return int(top[best])
 
     def cell_poses(self, cells: torch.Tensor, *, grasp: bool, size: int) -> torch.Tensor:
         """``(n, 4)`` grasp cells (a, p, r, c) or ``(n, 3)`` place cells (a, r, c) -> ``(n, 3)`` x, y, theta."""

@@ -60,6 +60,7 @@ GRASP_EMBEDDING = "grasp_embedding"  # (48,) z_g
 PLACE_REWARD = "place_reward"        # (1,) logit of xi_p
 PLACE_EMBEDDING = "place_embedding"  # (48,) z_p
 MERGE_REWARD = "merge_reward"        # (1,) logit of xi
+MATCH_REWARD = "match_reward"        # (1,) logit of xi_w (the Window Match NN; ours, optional)
 
 
 class SampleType(IntEnum):
@@ -119,6 +120,7 @@ KEY_TABLE = [
     (PLACE_REWARD, "(1,)", "float32", "logit", "Place NN", "loss, policy"),
     (PLACE_EMBEDDING, "(48,)", "float32", "", "Place NN", "Merge NN"),
     (MERGE_REWARD, "(1,)", "float32", "logit", "Merge NN", "loss, policy"),
+    (MATCH_REWARD, "(1,)", "float32", "logit", "Window Match NN (optional)", "loss, policy"),
 ]
 
 

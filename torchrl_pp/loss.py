@@ -79,6 +79,9 @@ class PickPlaceLoss(LossModule):
             logit ``(B, 1)`` and the merge logit ``(B, 1)``.
         grasp_weight, place_weight, merge_weight: term weights. Defaults: 1, 1, 2 (the paper
             doubles the final place reward); the authors' code used 1, 1, 4.
+        match_weight: weight of ``loss_match``, the Window Match NN's term (ours), written when
+            the graph writes the ``match_reward`` logit: the merge term's NCE on the same
+            samples, labels and type weights.
         positive_weight: per-sample weight ``1 + positive_weight * C`` on the place and merge
             terms (authors' code: 3; 0 disables).
         nce_correction: subtract ``log p(i)`` from the place and merge logits (eq. 1).
@@ -94,7 +97,8 @@ class PickPlaceLoss(LossModule):
     Keys are set with :meth:`set_keys` (see :class:`_AcceptedKeys`).
 
     Returns (``forward``): a TensorDict with the differentiable ``loss_grasp``,
-    ``loss_place`` and ``loss_merge`` (their sum is the objective) and detached diagnostics.
+    ``loss_place``, ``loss_merge`` and, with a Window Match NN, ``loss_match`` (their sum is
+    the objective: :meth:`total`) and detached diagnostics.
 
     Examples:
         >>> import math, torch
@@ -122,6 +126,7 @@ class PickPlaceLoss(LossModule):
         grasp_reward: NestedKey = K.GRASP_REWARD
         place_reward: NestedKey = K.PLACE_REWARD
         merge_reward: NestedKey = K.MERGE_REWARD
+        match_reward: NestedKey = K.MATCH_REWARD
         grasp_label: NestedKey = K.GRASP_LABEL
         contrastive_label: NestedKey = K.CONTRASTIVE_LABEL
         sample_type: NestedKey = K.SAMPLE_TYPE
@@ -139,6 +144,7 @@ class PickPlaceLoss(LossModule):
         grasp_weight: float = 1.0,
         place_weight: float = 1.0,
         merge_weight: float = 2.0,
+        match_weight: float = 1.0,
         positive_weight: float = 3.0,
         nce_correction: bool = True,
         grasp_types: Iterable[SampleType] = (SampleType.HINDSIGHT, SampleType.GRASP_ONLY),
@@ -151,6 +157,7 @@ class PickPlaceLoss(LossModule):
         self.grasp_weight = float(grasp_weight)
         self.place_weight = float(place_weight)
         self.merge_weight = float(merge_weight)
+        self.match_weight = float(match_weight)
         self.positive_weight = float(positive_weight)
         self.nce_correction = bool(nce_correction)
         self.log_types = log_types
@@ -169,6 +176,11 @@ class PickPlaceLoss(LossModule):
             self._place_type_w[int(t)] = float(w)
         for t, w in dict(merge_type_weights or {}).items():
             self._merge_type_w[int(t)] = float(w)
+
+    @staticmethod
+    def total(loss_td: TensorDictBase) -> torch.Tensor:
+        """The objective: the sum of the ``loss_*`` terms of :meth:`forward`'s output."""
+        return sum(v for k, v in loss_td.items() if isinstance(k, str) and k.startswith("loss_"))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator
@@ -219,6 +231,11 @@ class PickPlaceLoss(LossModule):
         my = self.corrected_logits(mz, td)
         loss_place, pbce = self._nce_term(py, label, sample_w * self._place_type_w[stype], valid)
         loss_merge, mbce = self._nce_term(my, label, sample_w * self._merge_type_w[stype], valid)
+        match = td.get(tk.match_reward, None)
+        if match is not None:  # the Window Match NN: the merge term on its own logit
+            wz = _col(match)
+            loss_match, wbce = self._nce_term(self.corrected_logits(wz, td), label,
+                                              sample_w * self._merge_type_w[stype], valid)
 
         out = TensorDict(
             {
@@ -228,6 +245,8 @@ class PickPlaceLoss(LossModule):
             },
             batch_size=[],
         )
+        if match is not None:
+            out.set("loss_match", self.match_weight * loss_match)
         with torch.no_grad():
             out.set("grasp_accuracy", (((gz > 0).float() == _col(_req(td, tk.grasp_label)).float()).float() * gmask).sum()
                     / gmask.sum().clamp_min(1.0))
@@ -243,4 +262,6 @@ class PickPlaceLoss(LossModule):
                     out.set(f"bce_place_{name}", pbce[m].mean())
                     out.set(f"bce_merge_{name}", mbce[m].mean())
                     out.set(f"xi_{name}", torch.sigmoid(mz[m]).mean())
+                    if match is not None:
+                        out.set(f"bce_match_{name}", wbce[m].mean())
         return out

@@ -81,6 +81,7 @@ class BestModelSelector:
         policy = PickPlacePolicy(copy.deepcopy(nets).eval(), rotations=cfg.policy.rotations,
                                  place_rotations=cfg.policy.place_rotations,
                                  num_proposals=cfg.policy.proposals, alpha=cfg.policy.alpha, selection="greedy",
+                                 rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
                                  generator=torch.Generator().manual_seed(self.seed))
         types = list(range(len(self.env.catalogue)))
         return placement_experiment(self.env, policy, episodes=self.placements, max_steps=3 * self.placements,

@@ -36,6 +36,7 @@ from torchrl_pp.keys import (
     GRASP_EMBEDDING,
     GRASP_REWARD,
     GRASP_WINDOW,
+    MATCH_REWARD,
     MERGE_REWARD,
     PLACE_EMBEDDING,
     PLACE_REWARD,
@@ -50,12 +51,14 @@ __all__ = [
     "GraspNet",
     "PlaceNet",
     "MergeNet",
+    "WindowMatchNet",
     "MERGE_INPUTS",
     "merge_features",
     "PickPlaceNets",
     "make_grasp_module",
     "make_place_module",
     "make_merge_module",
+    "make_match_module",
     "make_training_graph",
     "fold_batchnorm",
 ]
@@ -108,6 +111,9 @@ class NetConfig:
         merge_input: what the Merge NN sees of the two embeddings (:data:`MERGE_INPUTS`):
             ``"difference"`` ``z_g - z_p`` (the paper), ``"difference_product"``
             ``[z_g - z_p, z_g * z_p]`` or ``"concat"`` ``[z_g, z_p]``.
+        window_match: add a :class:`WindowMatchNet` (ours, not the paper's): it compares
+            the grasp window with the place pair pixel by pixel, and the inference can
+            re-rank the best pairs with it (``PickPlacePolicy(rerank_top=K)``).
 
     Examples:
         >>> NetConfig(width=0.5).to_dict()["width"]
@@ -124,6 +130,7 @@ class NetConfig:
     negative_slope: float = 0.3
     merge_hidden: tuple = (128, 128, 64)
     merge_input: str = "difference"
+    window_match: bool = False
 
     def __post_init__(self):
         if self.merge_input not in MERGE_INPUTS:
@@ -350,6 +357,52 @@ class MergeNet(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
+class WindowMatchNet(nn.Module):
+    """Window Match NN (ours): grasp window, place-before and target windows stacked -> one logit (xi_w).
+
+    The paper's Merge NN compares the grasp and the place only through two 48-number
+    embeddings, and it ranks turns below about 45 deg no better than chance (``docs/NOTES.md``,
+    sessions 11 and 13). This net sees the three ``32 x 32`` windows themselves, so it can
+    compare the object's footprint in the gripper with the one the goal shows at the place,
+    pixel by pixel. It is trained with the Merge NN's term and samples
+    (:class:`~torchrl_pp.loss.PickPlaceLoss`, ``loss_match``) and is too costly for the
+    inference's ``N x N`` pairs, so the policy scores only the best pairs with it.
+
+    Blocks as the FCNNs' (valid conv, LeakyReLU, BatchNorm) without Dropout: its training
+    draws no random numbers, so adding it leaves the other nets' training as it was.
+    Conv 32, 32, 64/s2, 64, 64/s2, 64 -> dense 128 -> 1.
+
+    Args:
+        config: a :class:`NetConfig` (``in_channels`` per image, ``width``, ``negative_slope``).
+
+    Examples:
+        >>> import torch
+        >>> net = WindowMatchNet().eval()
+        >>> w = torch.rand(5, 1, 32, 32)
+        >>> net(w, w, w).shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(self, config: NetConfig | None = None):
+        super().__init__()
+        cfg = config or NetConfig()
+        self.config = cfg
+        self.features, c = _stack(3 * cfg.in_channels, [32, 32, (64, 3, 2), 64, (64, 3, 2), 64],
+                                  slope=cfg.negative_slope, dropout=0.0, width=cfg.width)
+        for block in self.features:  # no Dropout module at all: not even p = 0 draws
+            del block[3]
+        h = _w(128, cfg.width)
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(c * 3 * 3, h), nn.LeakyReLU(cfg.negative_slope),
+                                  nn.BatchNorm1d(h), nn.Linear(h, 1))
+
+    def forward(self, grasp_window: torch.Tensor, place_window: torch.Tensor,
+                target_window: torch.Tensor) -> torch.Tensor:
+        """``(..., C, 32, 32)`` three times -> ``(..., 1)`` logits."""
+        x = torch.cat([grasp_window, place_window, target_window], -3)
+        lead = x.shape[:-3]
+        return self.head(self.features(x.reshape(-1, *x.shape[-3:]))).reshape(*lead, 1)
+
+
 class PickPlaceNets(nn.Module):
     """The three nets in one module, rebuildable from its :class:`NetConfig`.
 
@@ -372,6 +425,15 @@ class PickPlaceNets(nn.Module):
         self.grasp = GraspNet(self.config)
         self.place = PlaceNet(self.config)
         self.merge = MergeNet(self.config)
+        self.match = WindowMatchNet(self.config) if self.config.window_match else None
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # A model without a Window Match NN loads into nets with one (also inside a larger
+        # module, e.g. a policy): the net keeps its fresh weights, to be trained before the
+        # policy re-ranks with it.
+        if self.match is not None and not any(k.startswith(prefix + "match.") for k in state_dict):
+            state_dict.update({f"{prefix}match.{k}": v for k, v in self.match.state_dict().items()})
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def checkpoint(self) -> dict:
         """``{"config": dict, "state_dict": ...}``: what :meth:`from_checkpoint` needs."""
@@ -451,13 +513,31 @@ def make_merge_module(net: MergeNet | None = None, *, config: NetConfig | None =
     return TensorDictModule(net, in_keys=list(in_keys), out_keys=[out_key])
 
 
+def make_match_module(net: WindowMatchNet | None = None, *, config: NetConfig | None = None,
+                      in_keys=(GRASP_WINDOW, PLACE_WINDOW, TARGET_WINDOW), out_key=MATCH_REWARD) -> TensorDictModule:
+    """The Window Match NN (three windows -> xi_w logit) as a TensorDictModule.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> m = make_match_module(config=NetConfig(width=0.25))
+        >>> w = torch.rand(3, 1, 32, 32)
+        >>> m(TensorDict({"grasp_window": w, "place_window": w, "target_window": w}, [3]))["match_reward"].shape
+        torch.Size([3, 1])
+    """
+    net = net if net is not None else WindowMatchNet(config)
+    return TensorDictModule(net, in_keys=list(in_keys), out_keys=[out_key])
+
+
 def make_training_graph(nets: PickPlaceNets | None = None, *, config: NetConfig | None = None,
                         grasp_window_key=GRASP_WINDOW, place_window_key=PLACE_WINDOW,
                         target_window_key=TARGET_WINDOW, grasp_reward_key=GRASP_REWARD,
                         grasp_embedding_key=GRASP_EMBEDDING, place_reward_key=PLACE_REWARD,
                         place_embedding_key=PLACE_EMBEDDING, merge_reward_key=MERGE_REWARD,
-                        ) -> TensorDictSequential:
+                        match_reward_key=MATCH_REWARD) -> TensorDictSequential:
     """Grasp, Place and Merge NN on windows, chained: all heads for the loss.
+
+    With a Window Match NN (``NetConfig(window_match=True)``) it runs last and writes ``match_reward_key``.
 
     Args:
         nets: a :class:`PickPlaceNets` whose parameters the graph shares (new when omitted).
@@ -474,12 +554,16 @@ def make_training_graph(nets: PickPlaceNets | None = None, *, config: NetConfig 
         (torch.Size([4, 4]), torch.Size([4, 1]), torch.Size([4, 1]))
     """
     nets = nets if nets is not None else PickPlaceNets(config)
-    return TensorDictSequential(
+    modules = [
         make_grasp_module(nets.grasp, in_key=grasp_window_key, out_keys=(grasp_reward_key, grasp_embedding_key)),
         make_place_module(nets.place, in_keys=(place_window_key, target_window_key),
                           out_keys=(place_reward_key, place_embedding_key)),
         make_merge_module(nets.merge, in_keys=(grasp_embedding_key, place_embedding_key), out_key=merge_reward_key),
-    )
+    ]
+    if getattr(nets, "match", None) is not None:
+        modules.append(make_match_module(nets.match, in_keys=(grasp_window_key, place_window_key, target_window_key),
+                                         out_key=match_reward_key))
+    return TensorDictSequential(*modules)
 
 
 # --- eval-time BatchNorm folding --------------------------------------------------------------

@@ -60,7 +60,7 @@ def make_run_dir(cfg: RecipeConfig, run_dir=None) -> Path:
 def net_config(cfg: RecipeConfig) -> NetConfig:
     return NetConfig(in_channels=4 if cfg.env.rgb else 1, primitives=cfg.policy.primitives,
                      embedding_size=cfg.policy.embedding, width=cfg.policy.width,
-                     merge_input=cfg.policy.merge_input)
+                     merge_input=cfg.policy.merge_input, window_match=cfg.policy.window_match)
 
 
 def initial_weights(cfg: RecipeConfig) -> dict | None:
@@ -78,6 +78,8 @@ def initial_weights(cfg: RecipeConfig) -> dict | None:
     differ = {k: (theirs.get(k), v) for k, v in ours.items() if theirs.get(k) != v}
     if differ.get("merge_input", ("",))[0] == "difference":
         del differ["merge_input"]  # the paper's Merge NN loads into a wider one unchanged (MergeNet)
+    if differ.get("window_match", (True,))[0] is False:
+        del differ["window_match"]  # a Window Match NN is added with fresh weights (PickPlaceNets.load_state_dict)
     if differ:
         said = ", ".join(f"{k} {a} (recipe: {b})" for k, (a, b) in differ.items())
         raise UserError(f"train.init_model '{cfg.train.init_model}' has other nets: {said}.",
@@ -291,9 +293,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     if initial is not None:
         nets.load_state_dict(initial)
     graph = make_training_graph(nets)
-    loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight,
-                            place_weight=cfg.train.place_weight, merge_weight=cfg.train.merge_weight)
-    optim = torch.optim.Adam(nets.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight, place_weight=cfg.train.place_weight,
+                            merge_weight=cfg.train.merge_weight, match_weight=cfg.train.match_weight)
+    optim = make_optimizer(cfg, nets)
     # With train.ema_decay, the weights written, selected and evaluated are an average (weight_average).
     ema = make_weight_average(nets, decay=cfg.train.ema_decay)
     # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
@@ -302,6 +304,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations,
                                    place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
                                    alpha=cfg.policy.alpha, selection="sample",
+                                   rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
                                    generator=torch.Generator().manual_seed(cfg.run.seed))
     grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
     if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
@@ -318,7 +321,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     store = TransitionStore(run_dir / "buffer", capacity=cfg.collect.buffer_size)
     sampler = make_training_sampler(cfg, store.buffer)
 
-    checkpoint = Checkpoint(nets=nets, optimizer=optim, exploration=policy, run_state=state, sampler=sampler,
+    checkpoint = Checkpoint(nets=nets, optimizer=OptimizerState(optim), exploration=policy, run_state=state, sampler=sampler,
                             rng=GlobalRNGState(), **({"ema": ema} if ema is not None else {}))
     ckpt_dir = run_dir / "checkpoints"
     runner = RunCheckpointer(checkpoint, directory=ckpt_dir, interval=max(1, cfg.checkpoint.every_actions),
@@ -597,6 +600,47 @@ def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim
     return True
 
 
+def make_optimizer(cfg: RecipeConfig, nets: PickPlaceNets) -> torch.optim.Adam:
+    """Adam over the nets; a Window Match NN's parameters come in a second group, so that a
+    checkpoint saved without that net restores into it (:class:`OptimizerState`)."""
+    match = list(nets.match.parameters()) if nets.match is not None else []
+    core = [p for p in nets.parameters() if all(p is not q for q in match)]
+    groups = [{"params": core}] + ([{"params": match}] if match else [])
+    return torch.optim.Adam(groups, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+
+
+class OptimizerState:
+    """The optimiser as a checkpoint component: a saved state with fewer parameter groups
+    restores the groups it has, and the later ones (a Window Match NN added on resume) start fresh.
+
+    Examples:
+        >>> import torch
+        >>> a, b = torch.nn.Linear(2, 1), torch.nn.Linear(2, 1)
+        >>> saved = torch.optim.Adam(a.parameters()).state_dict()
+        >>> grown = torch.optim.Adam([{"params": a.parameters()}, {"params": b.parameters()}])
+        >>> OptimizerState(grown).load_state_dict(saved)
+        >>> len(grown.param_groups)
+        2
+    """
+
+    def __init__(self, optim: torch.optim.Optimizer):
+        self.optim = optim
+
+    def state_dict(self) -> dict:
+        return self.optim.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        saved, groups = list(state["param_groups"]), self.optim.param_groups
+        if len(saved) < len(groups):
+            next_id = 1 + max((i for g in saved for i in g["params"]), default=-1)
+            for g in groups[len(saved):]:
+                ids = list(range(next_id, next_id + len(g["params"])))
+                next_id += len(ids)
+                saved.append({**{k: v for k, v in g.items() if k != "params"}, "params": ids})
+            state = {**state, "param_groups": saved}
+        self.optim.load_state_dict(state)
+
+
 def drop_mismatched_optimizer_state(optim) -> None:
     """Forget Adam's moments of parameters whose shape changed since they were saved.
 
@@ -612,7 +656,7 @@ def drop_mismatched_optimizer_state(optim) -> None:
 def gradient_step(loss_fn, optim, sampler, state: RunState, *, ema=None):
     """One Adam step on a fresh batch of the paper's sample types; returns the loss terms and their sum."""
     loss_td = loss_fn(sampler.sample())
-    total = loss_td["loss_grasp"] + loss_td["loss_place"] + loss_td["loss_merge"]
+    total = loss_fn.total(loss_td)
     optim.zero_grad(set_to_none=True)
     total.backward()
     optim.step()

@@ -55,13 +55,16 @@ class System:
 
 
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
-                 names=("default", "separated", "random", "oracle"), place_rotations: int = 0) -> list:
+                 names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
+                 rerank_top: int = 0, rerank_merge_weight: float = 0.0) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
         nets: the trained :class:`~torchrl_pp.nets.PickPlaceNets`.
         rotations: rotations of the inference (the recipe's).
         place_rotations: the place's angles over the full turn (0: the grasp's; the recipe's).
+        rerank_top, rerank_merge_weight: the Window Match NN's re-ranking
+            (:class:`~torchrl_pp.inference.PickPlacePolicy`; 0: off).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
@@ -78,7 +81,8 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
 
     def model(n):
         return PickPlacePolicy(nets, rotations=rotations, place_rotations=place_rotations, num_proposals=n,
-                               selection="greedy", keep_maps=True,
+                               selection="greedy", keep_maps=True, rerank_top=rerank_top,
+                               rerank_merge_weight=rerank_merge_weight,
                                generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
