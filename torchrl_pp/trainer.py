@@ -603,8 +603,8 @@ def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim
 def make_optimizer(cfg: RecipeConfig, nets: PickPlaceNets) -> torch.optim.Adam:
     """Adam over the nets; a Window Match NN's parameters come in a second group, so that a
     checkpoint saved without that net restores into it (:class:`OptimizerState`)."""
-    match = list(nets.match.parameters()) if nets.match is not None else []
-    core = [p for p in nets.parameters() if all(p is not q for q in match)]
+    core = [p for name, p in nets.named_parameters() if not name.startswith("match.")]
+    match = [p for name, p in nets.named_parameters() if name.startswith("match.")]
     groups = [{"params": core}] + ([{"params": match}] if match else [])
     return torch.optim.Adam(groups, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
 
