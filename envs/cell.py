@@ -261,8 +261,9 @@ class Cell:
             self.settle(max_time=1.5 if drop_z > 0 else 0.3)
         return new
 
-    def put_back(self, obj: SimObject, bin_index: int, rng: np.random.Generator):
-        """Put an object that left the bins (or is unstable) back, resting flat at a free spot."""
+    def put_back(self, obj: SimObject, bin_index: int, rng: np.random.Generator, *, count: bool = True):
+        """Put an object that left the bins (or is unstable) back, resting flat at a free spot
+        (dropped onto the pile where none is free); ``count`` adds it to ``put_back_count``."""
         spec = obj.spec
         x, y, free = self._free_spot(bin_index, spec, rng, self._placed_circles(bin_index))
         c = BIN_CENTERS[bin_index]
@@ -271,7 +272,7 @@ class Cell:
         obj.body.set_linear_velocity([0, 0, 0])
         obj.body.set_angular_velocity([0, 0, 0])
         obj.entity.set_pose(sapien.Pose([c[0] + x, c[1] + y, c[2] + z], _quat_yaw(yaw)))
-        self.put_back_count += 1
+        self.put_back_count += int(count)
 
     def stray_objects(self, max_tilt: float | None = None) -> list:
         """Objects to put back: outside both bins, still moving after settling, or (with

@@ -61,7 +61,10 @@ class PickPlaceEnv(EnvBase):
     toppled = the placed object's z axis tilts more than 25 deg.
 
     **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin is empty or
-    after ``max_failed_grasps`` failed grasps in a row; ``bin_episode`` then increments.
+    after ``max_failed_grasps`` failed grasps in a row; ``bin_episode`` then increments. With
+    ``clear_place_bin`` (evaluation) the bins never swap: after every action the objects in the
+    place bin go back into the grasp bin, so each goal is shown in an empty place bin and the
+    grasp bin keeps its clutter, as in the paper's clutter experiments.
     Objects that leave the bins (or keep moving) are put back into the grasp bin and counted
     (``objects_put_back``). The env never terminates; ``max_steps`` truncates. Without
     ``respawn_every``, the objects drawn at the reset stay for the whole episode; with it, every
@@ -96,6 +99,8 @@ class PickPlaceEnv(EnvBase):
         max_steps: truncate after this many steps (``None``: never).
         respawn_every: at every this many bin swaps, replace all objects with a fresh draw of
             ``num_objects`` into the new grasp bin (0: never; the objects of the reset stay).
+        clear_place_bin: after every action, put the place bin's objects back into the grasp bin
+            (dropped at free spots, onto the pile where none is free) and never swap the bins.
         seed: seed; the same seed gives bitwise-identical images and poses.
         device: torch device of the outputs.
 
@@ -112,7 +117,8 @@ class PickPlaceEnv(EnvBase):
 
     def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
-                 seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0):
+                 seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
+                 clear_place_bin: bool = False):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.rgb = bool(rgb)
         self.channels = 4 if self.rgb else 1
@@ -122,7 +128,8 @@ class PickPlaceEnv(EnvBase):
         self.respawn_every = int(respawn_every)
         self.max_steps = max_steps
         self._config = {}
-        self.configure(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts, noise=noise)
+        self.configure(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts, noise=noise,
+                       clear_place_bin=clear_place_bin)
         self._apply_config()
         self.goal_db = GoalDatabase(capacity=goal_capacity)
         self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise)
@@ -135,7 +142,7 @@ class PickPlaceEnv(EnvBase):
 
     # ------------------------------------------------------------------ configuration
     def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,
-                  spawn_ids=None) -> None:
+                  spawn_ids=None, clear_place_bin=None) -> None:
         """Set options for the next reset (callable through ``SerialEnv``/``ParallelEnv`` workers).
 
         Args:
@@ -146,6 +153,7 @@ class PickPlaceEnv(EnvBase):
             noise: bool or :class:`DepthNoise`.
             spawn_ids: exactly these object types (catalogue indices or names) at every reset,
                 instead of ``num_objects`` uniform draws (evaluation scenes); ``()`` restores them.
+            clear_place_bin: empty the place bin into the grasp bin after every action (see the class).
         """
         if goal_mode is not None and goal_mode not in GOAL_MODES:
             raise ValueError(f"goal_mode must be one of {GOAL_MODES}, got {goal_mode!r}")
@@ -154,7 +162,7 @@ class PickPlaceEnv(EnvBase):
             if not (0 <= lo <= hi <= 100):
                 raise ValueError(f"num_objects must be within 0..100, got {num_objects!r}")
         for k, v in dict(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts,
-                         noise=noise, spawn_ids=spawn_ids).items():
+                         noise=noise, spawn_ids=spawn_ids, clear_place_bin=clear_place_bin).items():
             if v is not None:
                 self._config[k] = v
 
@@ -195,6 +203,8 @@ class PickPlaceEnv(EnvBase):
             self.spawn_ids = tuple(ids)
         if not hasattr(self, "spawn_ids"):
             self.spawn_ids = ()
+        if "clear_place_bin" in cfg:
+            self.clear_place_bin = bool(cfg.pop("clear_place_bin"))
         if self.goal_mode == "layout" and not self.layouts:
             raise ValueError("goal_mode='layout' needs layouts=[...]")
 
@@ -291,6 +301,16 @@ class PickPlaceEnv(EnvBase):
         """
         self.cell.remove_objects()
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
+        self._images = self.cell.render_both(rng=self.rng)
+
+    def _clear_place_bin(self) -> None:
+        """Put every object of the place bin back into the grasp bin, let them settle, take new images."""
+        placed = self.cell.objects_in(self.place_bin)
+        if not placed:
+            return
+        for o in placed:
+            self.cell.put_back(o, self.grasp_bin, self.rng, count=False)
+            self.cell.settle(max_time=0.6)  # one by one: each lands on the pile as it is when it drops
         self._images = self.cell.render_both(rng=self.rng)
 
     # ------------------------------------------------------------------ goals / oracle
@@ -405,7 +425,9 @@ class PickPlaceEnv(EnvBase):
         self.failed_in_row = 0 if diag["grasp"] else self.failed_in_row + 1
         if diag["safe"]:
             self.goal_db.add(result, self._bin_objects(self.place_bin))
-        if not self.cell.objects_in(self.grasp_bin) or self.failed_in_row >= self.max_failed_grasps:
+        if self.clear_place_bin:
+            self._clear_place_bin()
+        elif not self.cell.objects_in(self.grasp_bin) or self.failed_in_row >= self.max_failed_grasps:
             self.grasp_bin, self.place_bin = self.place_bin, self.grasp_bin
             self.bin_episode += 1
             self.bin_step = 0

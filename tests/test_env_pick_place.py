@@ -11,6 +11,7 @@ from torchrl.envs.utils import check_env_specs
 from torchrl_pp import keys as K
 from torchrl_pp.envs import OraclePolicy, PickPlaceEnv
 from torchrl_pp.envs.goals import GoalObject
+from torchrl_pp.envs.pick_place_env import OBJECTS_PUT_BACK
 
 
 def make_env(**kw):
@@ -150,6 +151,33 @@ def test_oracle_in_clutter_places_only_seated_objects_on_the_goal():
     assert r["translation_mm"]["n"] >= 6
     assert r["translation_mm"]["median"] < 5.0
     assert r["toppled"] <= 2
+
+
+def test_clear_place_bin_keeps_the_clutter_in_the_grasp_bin_and_each_place_in_an_empty_bin():
+    """The paper's clutter is the grasp bin's. Without clearing, the objects placed earlier pile up
+    in the place bin round the next goal's slot, and the oracle's exact plans (0.3 mm) landed
+    10.7 mm off on release in the 25-object evaluation."""
+    env = PickPlaceEnv(num_objects=25, goal_mode="random", seed=10_000, noise=False, clear_place_bin=True)
+    try:
+        td, pol, release = env.reset(), OraclePolicy(), []
+        empty = td[K.PLACE_IMAGE].clone()
+        for _ in range(30):
+            td = env.step(pol(td))
+            if np.isfinite(float(td["next", K.PLACE_ERROR_MM])):
+                release.append(env.last_diag["release_mm"])
+            td = env.step_mdp(td)
+            assert not env.cell.objects_in(env.place_bin)
+            assert len(env.cell.objects_in(env.grasp_bin)) == 25
+            assert int(td[K.BIN_EPISODE]) == 0  # the bins never swap
+            assert float((td[K.PLACE_IMAGE] - empty).abs().max()) < 0.002  # the next place image shows it empty
+        assert release and max(release) < 1.0
+        assert int(td[OBJECTS_PUT_BACK]) < 30  # the cleared objects are not counted as strays
+        env.configure(clear_place_bin=False)
+        env.reset()
+        td = env.step(pol(env.reset()))
+        assert env.cell.objects_in(env.place_bin) or not bool(td["next", K.GRASP_SUCCESS])
+    finally:
+        env.close()
 
 
 def test_isolation_placement_cycles_through_the_object_types():

@@ -174,8 +174,9 @@ def scene_env(env=None, *, noise=True, rgb: bool = False, seed: int = 0, fixture
 
     The suite shares one env (a new one costs seconds: the renderer compiles its pipelines
     on a new scene's first pictures); ``env=None`` makes a private one, closed afterwards.
-    ``cfg`` are ``configure`` options (``object_set``, ``num_objects``, ``goal_mode``, ``layouts``);
-    ``fixtures`` go to ``env.cell.fixtures``; both are undone on exit.
+    ``cfg`` are ``configure`` options (``object_set``, ``num_objects``, ``goal_mode``, ``layouts``,
+    ``clear_place_bin``); ``fixtures`` go to ``env.cell.fixtures``; the fixtures, ``spawn_ids`` and
+    ``clear_place_bin`` are undone on exit.
 
     Examples:
         >>> with scene_env(None, object_set="screws", num_objects=5, goal_mode="random") as env:  # doctest: +SKIP
@@ -196,6 +197,6 @@ def scene_env(env=None, *, noise=True, rgb: bool = False, seed: int = 0, fixture
         yield env
     finally:
         env.cell.fixtures = []
-        env.configure(spawn_ids=())
+        env.configure(spawn_ids=(), clear_place_bin=False)
         if own:
             env.close()

@@ -6,7 +6,9 @@ the error is measured two ways: from the simulator's ground-truth poses (symmetr
 :mod:`torchrl_pp.envs.metrics`) and from the images as the paper did
 (:func:`torchrl_pp.placement_error.image_placement_error`). Isolation: one object in the
 grasp bin; clutter: :data:`CLUTTER_OBJECTS` of the set, and only places of the goal's object
-type count (the env scores nothing else). The grasp rate of every action is kept too (the
+type count (the env scores nothing else). In clutter the place bin is emptied into the grasp bin
+after every action (``PickPlaceEnv(clear_place_bin=True)``), so every goal is shown, and every
+object placed, in an empty place bin beside a full grasp bin, as in the paper. The grasp rate of every action is kept too (the
 clutter runs give the paper's "grasp rate in clutter").
 
 Examples:
@@ -178,8 +180,10 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
             n_obj = 1 if setting == "isolation" else CLUTTER_OBJECTS.get(str(obj), 25)
             if clutter_cap and setting == "clutter":
                 n_obj = min(n_obj, clutter_cap)
+            # clutter is the grasp bin's (the paper's); the place bin is emptied before every action,
+            # or the objects placed earlier would crowd the goal's slot and move the object on release
             with scene_env(env, object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb,
-                           seed=seed) as e:
+                           seed=seed, clear_place_bin=setting == "clutter") as e:
                 _run_systems(e, systems, out[str(obj)], obj=obj, setting=setting, episodes=episodes, seed=seed,
                              budget=budget, record=record, log=log, objects=n_obj)
     return out

@@ -49,7 +49,8 @@ def _median(r: dict) -> str:
 def _placement_md(res: dict, noise: bool) -> list:
     lines = ["## Placement error (§IV-B, Fig. 5)", "",
              f"One action towards a demonstrated goal (one object at a random pose); noise {'on' if noise else 'off'}. "
-             "Truth: the simulator's poses (symmetry-aware). Image: the 2D transform aligning goal and result "
+             "Clutter is the grasp bin's: the place bin is emptied into it before every action, so each object "
+             "is placed in an empty bin. Truth: the simulator's poses (symmetry-aware). Image: the 2D transform aligning goal and result "
              "(OpenCV ECC), as the paper measured by hand. Mean ± standard error (n placements); beside it the "
              "median (truth), since a few gross misses pull the mean.", "",
              "| objects | system | setting | translation (truth) | rotation (truth) | median (truth) | translation (image) "
