@@ -451,6 +451,7 @@ class PickPlaceEnv(EnvBase):
         cell, g = self.cell, self.cell.gripper
         opening = OPENINGS[prim]
         gc, pc = BIN_CENTERS[self.grasp_bin], BIN_CENTERS[self.place_bin]
+        tilts = {id(o): cell.bin_pose(o, self.grasp_bin)[4] for o in cell.objects_in(self.grasp_bin)}  # before the grasp
         res = g.grasp(gc[0] + gp[0], gc[1] + gp[1], gc[2] + gp[2], gp[3], opening, obstacles=set(cell.walls))
         if res["collided"]:
             g.go_park()
@@ -471,7 +472,8 @@ class PickPlaceEnv(EnvBase):
         cell.settle(max_time=0.4, min_time=0.02)
         diag = dict(safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
                     toppled=False, obj=-1 if held is None else held.catalogue_id,
-                    plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan)
+                    plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan,
+                    grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
         if held is not None:
             in_place = cell.which_bin(held) == self.place_bin
             x, y, z, th, tilt = cell.bin_pose(held, self.place_bin)

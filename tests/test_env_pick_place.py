@@ -180,6 +180,27 @@ def test_clear_place_bin_keeps_the_clutter_in_the_grasp_bin_and_each_place_in_an
         env.close()
 
 
+def test_the_tilt_of_the_grasped_object_before_its_grasp_is_recorded():
+    """In 25-object clutter every toppled placement measured came from an object that lay on a side
+    in the pile before its grasp; the evaluation reports that count from this record."""
+    import sapien
+
+    env = make_env(num_objects=1, goal_mode="random", seed=3)
+    try:
+        env.configure(spawn_ids=("cuboid",))
+        td = env.reset()
+        td = env.step_mdp(env.step(OraclePolicy()(td)))
+        assert env.last_diag["grasp"] and abs(env.last_diag["grasp_tilt_deg"]) < 2.0  # lying flat
+        obj = env.cell.objects[0]  # now in the new grasp bin: roll it onto a side about its long axis
+        obj.entity.set_pose(obj.entity.pose * sapien.Pose(q=[math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]))
+        env.cell.settle()
+        td.update(env.set_goal([("cuboid", 0.0, 0.0, 0.0)]))
+        env.step(OraclePolicy()(td))
+        assert env.last_diag["grasp"] and abs(env.last_diag["grasp_tilt_deg"] - 90.0) < 5.0
+    finally:
+        env.close()
+
+
 def test_isolation_placement_cycles_through_the_object_types():
     """With one object, one scene carries the same object back and forth; ``types`` gives each
     episode a fresh object of the next type (the first evaluations measured one type only)."""
@@ -257,5 +278,7 @@ def test_placement_error_splits_into_plan_and_release():
         assert abs(r["plan_translation_mm"]["mean"] - 5.0) < 0.5
         assert abs(r["translation_mm"]["mean"] - 5.0) < 1.0
         assert r["release_mm"]["mean"] < 1.0
+        assert r["grasped_on_side"] == 0 and all(abs(p["grasp_tilt_deg"]) < 5.0 for p in r["placements"])
+        assert r["upright_translation_mm"]["n"] == 3 - r["toppled"]
     finally:
         env.close()

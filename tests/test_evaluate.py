@@ -47,6 +47,8 @@ def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys)
         assert paper in md, paper
     oracle = res["placement"]["primitives"]["oracle/isolation"]  # medians beside the means
     assert f"| {oracle['translation_mm']['median']:.1f} mm / {oracle['rotation_deg']['median']:.1f}° |" in md
+    # toppled placements, and how many of those objects lay on a side before the grasp, beside the plan / release split
+    assert f"| {oracle['toppled']} ({oracle['grasped_on_side']}) of {oracle['translation_mm']['n']} |" in md
     assert "report.md" in capsys.readouterr().out
 
     class Logger:

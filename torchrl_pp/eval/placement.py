@@ -82,18 +82,23 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     Returns:
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
         ``image_rotation_deg``, the truth/image ``agreement_mm`` / ``agreement_deg``,
-        ``grasp_rate``, ``toppled`` count, ``steps``, ``per_type_mm`` / ``per_type_deg`` (translation /
-        rotation stats per object type), ``per_type_chance_deg`` (the mean rotation error of a random
+        ``grasp_rate``, ``toppled`` count (placed objects whose z axis tilts beyond 25 deg),
+        ``grasped_on_side`` (placed objects that tilted beyond 25 deg before their grasp: lying on a
+        side in the pile, they cannot land on the goal's pose), ``upright_translation_mm`` /
+        ``upright_rotation_deg`` (the placements that did not topple), ``steps``, ``per_type_mm`` /
+        ``per_type_deg`` (translation / rotation stats per object type), ``per_type_chance_deg`` (the mean rotation error of a random
         orientation, given each type's symmetry), ``placements`` (one record per scored placement: type,
-        truth and image errors, toppled; to pool runs or look at the spread), and the error's two
-        parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen grasp and place
+        truth and image errors, toppled, tilt before the grasp; to pool runs or look at the spread),
+        and the error's two parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen grasp and place
         put the object if it were released rigidly from its measured in-hand pose, and
         ``release_mm``, how far it then moved on release (ground truth of the simulator).
     """
+    from torchrl_pp.envs.metrics import TOPPLE_TILT
     from torchrl_pp.placement_error import image_placement_error
 
     gt_mm, gt_deg, im_mm, im_deg, grasps, toppled = [], [], [], [], [], []
     plan_mm, plan_deg, release_mm = [], [], []  # the plan's own error, and the release's drift
+    grasp_tilt = []  # the placed object's tilt before its grasp (deg): > 25 it lay on its side in the pile
     steps = 0
     max_steps = max_steps or episodes * 4
     td = env.reset()
@@ -125,6 +130,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             plan_mm.append(d.get("plan_mm", math.nan))
             plan_deg.append(d.get("plan_deg", math.nan))
             release_mm.append(d.get("release_mm", math.nan))
+            grasp_tilt.append(d.get("grasp_tilt_deg", math.nan))
             a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
                                          symmetry=symmetry)
             im_mm.append(a)
@@ -141,13 +147,18 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         return {k: stats([v for v, n in zip(values, kinds) if n == k]) for k in sorted(set(kinds))}
 
     placements = [{"type": n, "translation_mm": m, "rotation_deg": d, "image_translation_mm": a, "image_rotation_deg": b,
-                   "toppled": t} for n, m, d, a, b, t in zip(kinds, gt_mm, gt_deg, im_mm, im_deg, toppled)]
+                   "toppled": t, "grasp_tilt_deg": g}
+                  for n, m, d, a, b, t, g in zip(kinds, gt_mm, gt_deg, im_mm, im_deg, toppled, grasp_tilt)]
+    upright = [not t for t in toppled]
     return {
         "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
         "image_translation_mm": stats(im_mm), "image_rotation_deg": stats(im_deg),
         "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
         "grasp_rate": stats([float(g) for g in grasps]),
         "toppled": int(sum(toppled)), "steps": steps,
+        "grasped_on_side": int(sum(g > math.degrees(TOPPLE_TILT) for g in grasp_tilt)),
+        "upright_translation_mm": stats([m for m, u in zip(gt_mm, upright) if u]),
+        "upright_rotation_deg": stats([d for d, u in zip(gt_deg, upright) if u]),
         "per_type_mm": per_type(gt_mm), "per_type_deg": per_type(gt_deg),
         "per_type_chance_deg": dict(sorted(chance_deg.items())), "placements": placements,
         "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),

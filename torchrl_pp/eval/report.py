@@ -72,14 +72,21 @@ def _placement_md(res: dict, noise: bool) -> list:
                              f"{a['corr']:.2f} | {b['median_abs']:.1f}° | {b['corr']:.2f} |")
     lines += ["", "**Where the error comes from** (ground truth). *Plan*: where the chosen grasp and place put the "
               "object if it were released rigidly from its in-hand pose, measured after the lift (the grasp's own "
-              "shift of the object included). *Release*: how far it moved from there on release.", "",
-              "| objects | system | setting | total | plan | plan rotation | release |", "|---|---|---|---|---|---|---|"]
+              "shift of the object included). *Release*: how far it moved from there on release. *Toppled*: "
+              "placed objects whose axis tilts beyond 25° after the place; in brackets, placed objects that already "
+              "lay on a side (beyond 25°) before their grasp, which cannot land on the goal's pose; *upright*: the "
+              "placements that did not topple.", "",
+              "| objects | system | setting | total | plan | plan rotation | release | toppled | upright |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for obj, rows in res.items():
         for key, r in rows.items():
             if r.get("plan_translation_mm", {}).get("n"):
+                side = f" ({r['grasped_on_side']})" if "grasped_on_side" in r else ""
+                upright = fmt(r["upright_translation_mm"], " mm") if "upright_translation_mm" in r else "–"
                 lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | {fmt(r['translation_mm'], ' mm')} | "
                              f"{fmt(r['plan_translation_mm'], ' mm')} | {fmt(r['plan_rotation_deg'], '°')} | "
-                             f"{fmt(r['release_mm'], ' mm')} |")
+                             f"{fmt(r['release_mm'], ' mm')} | {r.get('toppled', 0)}{side} of {r['translation_mm']['n']} | "
+                             f"{upright} |")
     per = [(obj, key, r["per_type_mm"], r.get("per_type_deg", {}), r.get("per_type_chance_deg", {}))
            for obj, rows in res.items() for key, r in rows.items()
            if key.endswith("/isolation") and len(r.get("per_type_mm", {})) > 1]
