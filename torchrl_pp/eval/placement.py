@@ -8,8 +8,8 @@ the error is measured two ways: from the simulator's ground-truth poses (symmetr
 grasp bin; clutter: :data:`CLUTTER_OBJECTS` of the set, and only places of the goal's object
 type count (the env scores nothing else). In clutter the place bin is emptied into the grasp bin
 after every action (``PickPlaceEnv(clear_place_bin=True)``), so every goal is shown, and every
-object placed, in an empty place bin beside a full grasp bin, as in the paper. The grasp rate of every action is kept too (the
-clutter runs give the paper's "grasp rate in clutter").
+object placed, in an empty place bin beside a full grasp bin, as in the paper. The grasp rate of
+every action is kept too (the clutter runs give the paper's "grasp rate in clutter").
 
 Examples:
     >>> env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)  # doctest: +SKIP
@@ -86,11 +86,12 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         ``grasped_on_side`` (placed objects that tilted beyond 25 deg before their grasp: lying on a
         side in the pile, they cannot land on the goal's pose), ``upright_translation_mm`` /
         ``upright_rotation_deg`` (the placements that did not topple), ``steps``, ``per_type_mm`` /
-        ``per_type_deg`` (translation / rotation stats per object type), ``per_type_chance_deg`` (the mean rotation error of a random
-        orientation, given each type's symmetry), ``placements`` (one record per scored placement: type,
-        truth and image errors, toppled, tilt before the grasp; to pool runs or look at the spread),
-        and the error's two parts: ``plan_translation_mm`` / ``plan_rotation_deg``, where the chosen grasp and place
-        put the object if it were released rigidly from its measured in-hand pose, and
+        ``per_type_deg`` (translation / rotation stats per object type), ``per_type_chance_deg`` (the
+        mean rotation error of a random orientation, given each type's symmetry), ``placements`` (one
+        record per scored placement: type, truth and image errors, toppled, tilt before the grasp; to
+        pool runs or look at the spread), and the error's two parts: ``plan_translation_mm`` /
+        ``plan_rotation_deg``, where the chosen grasp and place put the object if it were released
+        rigidly from its measured in-hand pose, and
         ``release_mm``, how far it then moved on release (ground truth of the simulator).
     """
     from torchrl_pp.envs.metrics import TOPPLE_TILT

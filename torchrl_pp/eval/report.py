@@ -50,7 +50,8 @@ def _placement_md(res: dict, noise: bool) -> list:
     lines = ["## Placement error (§IV-B, Fig. 5)", "",
              f"One action towards a demonstrated goal (one object at a random pose); noise {'on' if noise else 'off'}. "
              "Clutter is the grasp bin's: the place bin is emptied into it before every action, so each object "
-             "is placed in an empty bin. Truth: the simulator's poses (symmetry-aware). Image: the 2D transform aligning goal and result "
+             "is placed in an empty bin. Truth: the simulator's poses (symmetry-aware). "
+             "Image: the 2D transform aligning goal and result "
              "(OpenCV ECC), as the paper measured by hand. Mean ± standard error (n placements); beside it the "
              "median (truth), since a few gross misses pull the mean.", "",
              "| objects | system | setting | translation (truth) | rotation (truth) | median (truth) | translation (image) "
@@ -81,12 +82,10 @@ def _placement_md(res: dict, noise: bool) -> list:
     for obj, rows in res.items():
         for key, r in rows.items():
             if r.get("plan_translation_mm", {}).get("n"):
-                side = f" ({r['grasped_on_side']})" if "grasped_on_side" in r else ""
-                upright = fmt(r["upright_translation_mm"], " mm") if "upright_translation_mm" in r else "–"
                 lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | {fmt(r['translation_mm'], ' mm')} | "
                              f"{fmt(r['plan_translation_mm'], ' mm')} | {fmt(r['plan_rotation_deg'], '°')} | "
-                             f"{fmt(r['release_mm'], ' mm')} | {r.get('toppled', 0)}{side} of {r['translation_mm']['n']} | "
-                             f"{upright} |")
+                             f"{fmt(r['release_mm'], ' mm')} | {r['toppled']} ({r['grasped_on_side']}) of "
+                             f"{r['translation_mm']['n']} | {fmt(r['upright_translation_mm'], ' mm')} |")
     per = [(obj, key, r["per_type_mm"], r.get("per_type_deg", {}), r.get("per_type_chance_deg", {}))
            for obj, rows in res.items() for key, r in rows.items()
            if key.endswith("/isolation") and len(r.get("per_type_mm", {})) > 1]
