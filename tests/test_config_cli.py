@@ -116,6 +116,12 @@ def _cli(*args):
      "bad train.offline_sample_mix: unknown sample type 'turn_jigle'"),
     (["train", "quickstart", "train.init_model=models/paper.pt", "--run-dir", "/nonexistent/x"], "has other nets: width 1.0 (recipe: 0.5)"),
     (["train", "quickstart", "train.init_model=/nonexistent/m.pt", "--run-dir", "/nonexistent/x"], "'/nonexistent/m.pt' does not exist"),
+    (["train", "quickstart", "train.offline_nets=[match, hand]", "--run-dir", "/nonexistent/x"],
+     "train.offline_nets names unknown nets ['hand']"),
+    (["train", "quickstart", "train.offline_nets=[match]", "--run-dir", "/nonexistent/x"],
+     "train.offline_nets has match, but the recipe's nets have no Window Match NN"),
+    (["train", "quickstart", "train.offline_from=models/paper.pt", "--run-dir", "/nonexistent/x"],
+     "train.offline_from 'models/paper.pt' has other nets: width 1.0 (recipe: 0.5)"),
 ])
 def test_cli_errors_are_one_line_without_traceback(args, needle):
     r = _cli(*args)

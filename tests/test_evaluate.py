@@ -88,6 +88,46 @@ def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path)
         evaluate_model(tiny_model, quick=True, experiments=["placement"], place_rotations=-1, out_dir=tmp_path / "e2")
 
 
+def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):
+    """The untrained model's actions depend on its proposal draws: with one stream through the run,
+    selection after another experiment sees other draws than alone; reseeded per scene (the default),
+    the same actions on the same scenes."""
+    from torchrl_pp import keys as K
+    from torchrl_pp.envs import PickPlaceEnv
+    from torchrl_pp.eval.common import make_systems
+    from torchrl_pp.eval.selection import selection_experiment
+    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.model_io import load_model
+
+    nets = load_model(tiny_model).nets
+    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=0)
+
+    def actions(scene_seeded, before: bool):
+        systems = make_systems(nets, rotations=3, proposals=8, seed=0, baselines=False, scene_seeded=scene_seeded)
+        got = []
+        if before:  # another experiment first, which draws from the same policy
+            selection_experiment(systems, object_set="primitives", trials=2, seed=500, env=env, log=lambda *a: None)
+        selection_experiment(systems, object_set="primitives", trials=3, seed=100, env=env, log=lambda *a: None,
+                             record=lambda tag, policy, td: got.append(td[K.GRASP_POSE].tolist() + td[K.PLACE_POSE].tolist()))
+        return got
+
+    try:
+        alone = actions(True, False)
+        assert len(alone) == 3 and alone == actions(True, True)
+        run_alone = actions(False, False)
+        assert len(run_alone) == 3 and actions(False, True) != run_alone
+    finally:
+        env.close()
+    # the report says which; --only noise_off renders without the placement rows
+    for mode, note in (("scene", "proposal draws seeded per scene"), ("run", "one stream of proposal draws")):
+        report = evaluate_model(tiny_model, quick=True, experiments=["noise_off"], objects="primitives", baselines=False,
+                                pictures=0, proposal_seed=mode, out_dir=tmp_path / mode, log=None)
+        assert report["results"]["proposal_seed"] == mode and note in report["markdown"]
+        assert "## Depth noise off" in report["markdown"]
+    with pytest.raises(UserError, match="proposal_seed 'x' is not a choice"):
+        evaluate_model(tiny_model, quick=True, experiments=["noise_off"], proposal_seed="x", out_dir=tmp_path / "e")
+
+
 def test_missing_objects_folder_is_one_line_user_error(tiny_model, capsys):
     from torchrl_pp.cli import main
     from torchrl_pp.evaluate import evaluate_model

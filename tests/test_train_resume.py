@@ -253,3 +253,15 @@ def test_offline_phase_resumed_midway_is_bitwise_the_same_and_offline_seed_draws
     fresh = PickPlaceNets(match.config).match.state_dict()
     trained = match.match.state_dict()
     assert all(not torch.equal(trained[k], fresh[k]) for k in fresh if k.endswith(".weight"))
+
+    # ... and that Window Match NN alone, trained on from the model file of another run (train.offline_from,
+    # train.offline_nets=[match]): the other nets leave bitwise as that file's, BatchNorm statistics included
+    shutil.copytree(collected, tmp_path / "match_only")
+    resume(tmp_path / "match_only", overrides=["train.offline_updates=3", "policy.window_match=true",
+                                               "train.offline_nets=[match]",
+                                               f"train.offline_from={tmp_path / 'match' / 'model.pt'}"], evaluate=False)
+    only = load_model(tmp_path / "match_only").nets.state_dict()
+    assert only.keys() == got.keys()
+    assert all(torch.equal(only[k], got[k]) for k in got if not k.startswith("match."))
+    assert any(k.startswith("grasp.") and "running_mean" in k for k in got)  # frozen BatchNorm was checked too
+    assert all(not torch.equal(only[k], got[k]) for k in got if k.startswith("match.") and k.endswith(".weight"))

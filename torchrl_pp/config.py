@@ -135,6 +135,8 @@ class TrainConfig:
     offline_updates: int = _f(0, "Gradient steps on the whole buffer after collection ends (the authors trained offline for many epochs); with checkpoint selection on they train the selected model with a fresh Adam state, and their result is the run's model.")
     offline_sample_mix: dict = _f({}, "Offline phase: share of each sample type in a batch ({}: train.sample_mix); it may add types the collection's mix lacks (e.g. turn_jiggle). paper_fullbin's other_grasp 0.5 beside the default weights (a third of each batch) taught the Merge NN which object is in the hand (docs/NOTES.md, Session 10).")
     offline_seed: int = _f(-1, "Offline phase: reseed its draws (sample indices, every sample transform, dropout) with this seed at its first step, so the same phase can be drawn again from the same collection (-1: the run's own streams, which a resume restores).")
+    offline_nets: list = _f([], "Offline phase: train only these nets (grasp, place, merge, match); the others keep their weights bitwise, frozen in eval mode, e.g. [match] to train a Window Match NN on beside a model's nets ([]: all).")
+    offline_from: str = _f("", "Offline phase: start from this model file's weights, e.g. models/paper_fullbin_match.pt, instead of the run's selected model best_model.pt ('': the selected model); its nets must be the recipe's.")
     offline_checkpoint_every: int = _f(100, "Offline phase: checkpoint and write the model every this many gradient steps.")
     confident_threshold: float = _f(0.7, "Goals whose predicted contrastive loss is above this leave the noise set.")
     confident_after_updates: int = _f(0, "Apply confident learning after this many gradient steps (0: never).")

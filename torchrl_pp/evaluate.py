@@ -78,7 +78,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    clutter: bool | None = None, clutter_cap: int | None = None, experiments=None,
                    counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
                    place_rotations: int | None = None, rerank_top: int | None = None,
-                   rerank_merge_weight: float | None = None, log=print) -> dict:
+                   rerank_merge_weight: float | None = None, proposal_seed: str = "scene", log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -103,6 +103,12 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         rerank_top: pairs re-ranked by the model's Window Match NN (0: off; default: the
             recipe's ``policy.rerank_top``).
         rerank_merge_weight: the Merge NN's weight in the re-ranked score (default: the recipe's).
+        proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
+            baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
+            run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
+            and settings are compared on the same draws; ``"run"``: one stream per policy runs on
+            through the whole evaluation, so each experiment's draws depend on the ones before it
+            (the reports made before this option).
         threads: torch CPU threads during the evaluation (restored after). 1 by default: the
             nets are small, and on a busy 2-core machine (a training beside it) more threads
             oversubscribe the cores: measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
@@ -127,13 +133,15 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
-                         rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, log=log)
+                         rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight,
+                         proposal_seed=proposal_seed, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
-              experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, log) -> dict:
+              experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, proposal_seed,
+              log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -143,6 +151,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     bad = [e for e in experiments if e not in EXPERIMENTS]
     if bad:
         raise UserError(f"unknown experiment(s) {bad}.", f"choose from {', '.join(EXPERIMENTS)}")
+    if proposal_seed not in ("scene", "run"):
+        raise UserError(f"proposal_seed {proposal_seed!r} is not a choice.", "give 'scene' or 'run'")
     objects = _resolve_objects(objects)
     loaded = load_model(model_path)
     recipe = loaded.recipe or {}
@@ -176,7 +186,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     out_dir.mkdir(parents=True, exist_ok=True)
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
                            place_rotations=place_rotations, rerank_top=rerank_top,
-                           rerank_merge_weight=rerank_merge_weight)
+                           rerank_merge_weight=rerank_merge_weight, scene_seeded=proposal_seed == "scene")
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -185,7 +195,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
                "rotations": rotations, "place_rotations": place_rotations,
-               "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "proposals": proposals, "counts": n, "episodes": n["placement"],
+               "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "proposal_seed": proposal_seed,
+               "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
@@ -268,6 +279,7 @@ def evaluate_cli(args) -> None:
                             clutter=not getattr(args, "no_clutter", False), clutter_cap=getattr(args, "clutter_cap", None),
                             threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None),
                             rerank_top=getattr(args, "rerank_top", None),
-                            rerank_merge_weight=getattr(args, "rerank_merge_weight", None))
+                            rerank_merge_weight=getattr(args, "rerank_merge_weight", None),
+                            proposal_seed=getattr(args, "proposal_seed", "scene"))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

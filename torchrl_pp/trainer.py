@@ -71,9 +71,18 @@ def initial_weights(cfg: RecipeConfig) -> dict | None:
     """
     if not cfg.train.init_model:
         return None
+    return recipe_weights(cfg, cfg.train.init_model, field="train.init_model")
+
+
+def recipe_weights(cfg: RecipeConfig, path, *, field: str) -> dict:
+    """The state dict of the model file ``path`` (named by the recipe's ``field``) for the recipe's nets.
+
+    Raises:
+        UserError: the file does not load, or its nets differ in shape from the recipe's.
+    """
     from torchrl_pp.model_io import load_model
 
-    loaded = load_model(cfg.train.init_model)
+    loaded = load_model(path)
     theirs, ours = loaded.nets.config.to_dict(), net_config(cfg).to_dict()
     differ = {k: (theirs.get(k), v) for k, v in ours.items() if theirs.get(k) != v}
     if differ.get("merge_input", ("",))[0] == "difference":
@@ -82,8 +91,8 @@ def initial_weights(cfg: RecipeConfig) -> dict | None:
         del differ["window_match"]  # a Window Match NN is added with fresh weights (PickPlaceNets.load_state_dict)
     if differ:
         said = ", ".join(f"{k} {a} (recipe: {b})" for k, (a, b) in differ.items())
-        raise UserError(f"train.init_model '{cfg.train.init_model}' has other nets: {said}.",
-                        "set policy.width / primitives / embedding and env.rgb to the model's, or drop train.init_model")
+        raise UserError(f"{field} '{path}' has other nets: {said}.",
+                        f"set policy.width / primitives / embedding and env.rgb to the model's, or drop {field}")
     return loaded.nets.state_dict()
 
 
@@ -462,8 +471,11 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
         if len(store) < cfg.train.min_transitions:
             raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
                             "collect more (raise collect.total_actions) before an offline phase")
-        if state.offline_updates == 0 and start_offline_from_selected(cfg, run_dir, nets=nets, optim=optim, ema=ema):
-            print(f"offline phase: from {run_dir / BEST_MODEL_FILE}, the selected model")
+        start = start_offline_from_selected(cfg, run_dir, nets=nets, optim=optim, ema=ema) if state.offline_updates == 0 else None
+        if start is not None:
+            print(f"offline phase: from {start}" + ("" if cfg.train.offline_from else ", the selected model"))
+        if cfg.train.offline_nets:
+            print(f"offline phase: training {', '.join(cfg.train.offline_nets)} only; the other nets stay as they are")
         if cfg.train.offline_sample_mix:
             sampler.set_mix(cfg.train.offline_sample_mix)
         if cfg.train.offline_half_turn != -1:  # also on a resume: the transforms are built with train.half_turn
@@ -563,6 +575,7 @@ def check_run_config(cfg: RecipeConfig) -> None:
     decay or offline selection (before a run folder exists or a resume rewrites its config)."""
     make_training_sampler(cfg, None)
     check_offline_selection(cfg)
+    check_offline_nets(cfg)
     make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
 
 
@@ -580,24 +593,68 @@ def check_offline_selection(cfg: RecipeConfig) -> None:
                         "score at checkpoints: make it a multiple")
 
 
-def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim, ema=None) -> bool:
+def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim, ema=None) -> Path | None:
     """Before the first offline step: train the selected model (``best_model.pt``), not the last weights.
 
     With checkpoint selection on, the collection's last weights are seldom its best ones
     (model_selection), so the offline phase starts from the model the run would otherwise ship,
-    with a fresh Adam state (its moments belong to the weights it left). Returns whether it did.
+    with a fresh Adam state (its moments belong to the weights it left). ``train.offline_from``
+    names another model file to start from instead. Returns the file it started from (``None``:
+    the last weights).
     """
     from torchrl_pp.model_io import load_model
 
-    best = Path(run_dir) / BEST_MODEL_FILE
-    if cfg.checkpoint.select_placements <= 0 or not best.is_file():
-        return False
-    weights = load_model(best).nets.state_dict()
+    if cfg.train.offline_from:
+        best = Path(cfg.train.offline_from)
+        weights = recipe_weights(cfg, best, field="train.offline_from")
+    else:
+        best = Path(run_dir) / BEST_MODEL_FILE
+        if cfg.checkpoint.select_placements <= 0 or not best.is_file():
+            return None
+        weights = load_model(best).nets.state_dict()
     nets.load_state_dict(weights)
     if ema is not None:
         ema.module.load_state_dict(weights)
     optim.state.clear()
-    return True
+    return best
+
+
+OFFLINE_NETS = ("grasp", "place", "merge", "match")
+
+
+def offline_train_mode(nets, trainable=()) -> None:
+    """``nets.train()`` for an offline step; with ``trainable`` (``train.offline_nets``) the other
+    nets stay in eval mode (BatchNorm statistics and Dropout as they serve) and without gradients,
+    so their weights leave the phase bitwise as they came (Adam skips parameters without a gradient).
+
+    Examples:
+        >>> from torchrl_pp.nets import NetConfig, PickPlaceNets
+        >>> nets = PickPlaceNets(NetConfig(width=0.25, window_match=True))
+        >>> offline_train_mode(nets, ["match"])
+        >>> nets.match.training, nets.merge.training, any(p.requires_grad for p in nets.grasp.parameters())
+        (True, False, False)
+    """
+    nets.train()
+    if not trainable:
+        return
+    for name in OFFLINE_NETS:
+        net = getattr(nets, name, None)
+        if net is not None and name not in trainable:
+            net.eval()
+            net.requires_grad_(False)
+
+
+def check_offline_nets(cfg: RecipeConfig) -> None:
+    """One-line errors for ``train.offline_nets`` and ``train.offline_from`` (before a run folder exists)."""
+    names = list(cfg.train.offline_nets or [])
+    bad = [n for n in names if n not in OFFLINE_NETS]
+    if bad:
+        raise UserError(f"train.offline_nets names unknown nets {bad}.", f"choose from {', '.join(OFFLINE_NETS)}, or [] for all")
+    if "match" in names and not cfg.policy.window_match:
+        raise UserError("train.offline_nets has match, but the recipe's nets have no Window Match NN.",
+                        "add policy.window_match=true, or leave match out")
+    if cfg.train.offline_from:  # a missing file or other nets fail now, not after the collection
+        recipe_weights(cfg, cfg.train.offline_from, field="train.offline_from")
 
 
 def make_optimizer(cfg: RecipeConfig, nets: PickPlaceNets) -> torch.optim.Adam:
@@ -721,7 +778,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
         scoring = time.time()
         select()  # a phase killed while scoring its step scores it on resume
         paused = time.time() - scoring  # seconds spent scoring since the last report, left out of the throughput
-        nets.train()
+        offline_train_mode(nets, cfg.train.offline_nets)
         with StopOnSignal() as stop:
             while state.offline_updates < cfg.train.offline_updates:
                 loss_td, _ = gradient_step(loss_fn, optim, sampler, state, ema=ema)
@@ -753,7 +810,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
                     scoring = time.time()
                     select()  # after the checkpoint: a kill while scoring loses no steps
                     paused = time.time() - scoring
-                    nets.train()
+                    offline_train_mode(nets, cfg.train.offline_nets)
                 if stop.requested:
                     print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
                     break

@@ -18,7 +18,7 @@ import torch
 
 from torchrl_pp import keys as K
 
-__all__ = ["stats", "fmt", "fmt_rate", "System", "make_systems", "act", "PictureRecorder", "log_results", "scene_env"]
+__all__ = ["stats", "fmt", "fmt_rate", "System", "reseed_policy", "seed_scene", "make_systems", "act", "PictureRecorder", "log_results", "scene_env"]
 
 
 def stats(values) -> dict:
@@ -48,15 +48,51 @@ def fmt_rate(s: dict) -> str:
 
 @dataclass
 class System:
-    """A compared system: its name and TorchRL policy (``keep_maps`` on for the model's pictures)."""
+    """A compared system: its name and TorchRL policy (``keep_maps`` on for the model's pictures).
+
+    ``scene_seeded``: the experiments reseed the policy's own random stream (its proposal draws)
+    from each scene's seed, as they seed the env (:func:`seed_scene`); ``False``: one stream
+    runs on through the whole evaluation.
+    """
 
     name: str
     policy: object
+    scene_seeded: bool = True
+
+
+def reseed_policy(policy, seed: int) -> bool:
+    """Reseed ``policy.generator`` (a ``torch.Generator``: the model's and the random policy's draws).
+
+    Returns whether the policy had one (the oracle draws from the env's stream, seeded with it).
+
+    Examples:
+        >>> from torchrl_pp.exploration import RandomPickPlacePolicy
+        >>> p = RandomPickPlacePolicy(seed=0); _ = torch.rand(3, generator=p.generator)
+        >>> reseed_policy(p, 7), torch.equal(torch.rand(3, generator=p.generator), torch.rand(3, generator=torch.Generator().manual_seed(7)))
+        (True, True)
+    """
+    gen = getattr(policy, "generator", None)
+    if not isinstance(gen, torch.Generator):
+        return False
+    gen.manual_seed(int(seed))
+    return True
+
+
+def seed_scene(env, system: System, seed: int) -> None:
+    """Seed one scene: the env, and the system's policy from the same seed when ``system.scene_seeded``.
+
+    With the policy reseeded, a scene's actions depend on its seed alone, not on what the
+    experiments before it drew: an experiment, or one cell, run alone reproduces the suite's,
+    and two settings compared on the same scenes are compared on the same draws.
+    """
+    env.set_seed(seed)
+    if system.scene_seeded:
+        reseed_policy(system.policy, seed)
 
 
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
                  names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
-                 rerank_top: int = 0, rerank_merge_weight: float = 0.0) -> list:
+                 rerank_top: int = 0, rerank_merge_weight: float = 0.0, scene_seeded: bool = True) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
@@ -69,6 +105,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
         names: which systems, in order.
+        scene_seeded: the experiments reseed each policy's draws per scene (:class:`System`).
 
     Examples:
         >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
@@ -88,7 +125,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
             "random": lambda: RandomPickPlacePolicy(seed=seed), "oracle": OraclePolicy}
     names = [n for n in names if baselines or n == "default"]
-    return [System(n, make[n]()) for n in names]
+    return [System(n, make[n](), scene_seeded) for n in names]
 
 
 def act(env, policy, td):

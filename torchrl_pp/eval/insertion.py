@@ -19,7 +19,7 @@ import numpy as np
 
 from torchrl_pp import keys as K
 
-from .common import act, scene_env, stats
+from .common import act, scene_env, seed_scene, stats
 from .placement import CLUTTER_OBJECTS
 
 __all__ = ["insertion_experiment"]
@@ -69,7 +69,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                     ids += rng.integers(0, len(cat), n_clutter - 1).tolist()
                 env.configure(spawn_ids=ids, layouts=[board.goal_layout(hole.shape)])
                 for s in systems:
-                    env.set_seed(t_seed)
+                    seed_scene(env, s, t_seed)
                     td = env.reset()
                     td = act(env, s.policy, td)
                     poses = [p for p in env.object_poses(board.bin_index) if p[0] == hole.object_name]

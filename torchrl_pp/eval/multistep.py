@@ -27,7 +27,7 @@ import numpy as np
 from torchrl_pp import keys as K
 from torchrl_pp.geometry import BIN_HALF_SIZE
 
-from .common import act, scene_env, stats
+from .common import act, scene_env, seed_scene, stats
 
 __all__ = ["multistep_experiment", "sequence_experiment", "random_layout", "final_errors", "STRUCTURE", "DONE_MM"]
 
@@ -121,7 +121,7 @@ def _multistep(env, systems, scenes, *, seed, max_steps, record, log) -> dict:
         errors, steps, step_err = [], [], []
         for e, (ids, layout) in enumerate(scenes):
             env.configure(spawn_ids=ids, layouts=[layout])
-            env.set_seed(seed + e)
+            seed_scene(env, s, seed + e)
             td = env.reset()
             n = 0
             while n < max_steps and env.cell.objects_in(env.grasp_bin) and env.place_bin == 1:
@@ -174,7 +174,7 @@ def _sequence(env, systems, structure, *, episodes, seed, attempts, record, log)
     for s in systems:
         errors, steps, step_err = [], [], []
         for e in range(episodes):
-            env.set_seed(seed + e)
+            seed_scene(env, s, seed + e)
             td = env.reset()
             n = 0
             for k in range(1, len(structure) + 1):  # goal k: the first k objects

@@ -25,7 +25,7 @@ import numpy as np
 from torchrl_pp import keys as K
 from torchrl_pp.geometry import chance_rotation_error
 
-from .common import act, scene_env, stats
+from .common import act, reseed_policy, scene_env, stats
 
 __all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement", "goal_symmetry"]
 
@@ -62,7 +62,8 @@ def goal_symmetry(env) -> int | None:
 
 
 def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = None, record=None,
-                         tag: str = "placement", types=None, seed: int = 0, tries: int = 4) -> dict:
+                         tag: str = "placement", types=None, seed: int = 0, tries: int = 4,
+                         scene_seeded: bool = False) -> dict:
     """Run ``policy`` until ``episodes`` placements against a goal were scored (or ``max_steps``).
 
     Args:
@@ -78,6 +79,10 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             that is one object carried back and forth, so every placement is of the same type.
         seed: first seed of the ``types`` episodes.
         tries: actions per ``types`` episode.
+        scene_seeded: reseed ``policy.generator`` (its proposal draws) from each episode's seed (``seed``
+            for the one scene without ``types``), as the env is, so that the result depends on the seeds
+            alone (:func:`~torchrl_pp.eval.common.seed_scene`). Off by default: the checkpoint selection
+            of training keeps the one stream its shipped runs used.
 
     Returns:
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
@@ -107,10 +112,14 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     kinds = []  # object type of each scored placement
     chance_deg = {}  # per type: the mean rotation error of a blind choice, given its symmetry
     spawn_before = tuple(getattr(env, "spawn_ids", ()))
+    if scene_seeded and types is None:
+        reseed_policy(policy, seed)
     while len(gt_mm) < episodes and steps < max_steps:
         if types is not None and (tried == 0 or tried >= tries):  # the next episode: a fresh object
             env.configure(spawn_ids=(int(types[episode % len(types)]),))
             env.set_seed(seed + episode)
+            if scene_seeded:
+                reseed_policy(policy, seed + episode)
             td = env.reset()
             episode, tried, scored = episode + 1, 0, len(gt_mm)
         symmetry = goal_symmetry(env)  # of the goal shown now: stepping demonstrates the next one
@@ -209,7 +218,7 @@ def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, rec
         types = (np.random.default_rng(seed).permutation(len(env.catalogue)) if setting == "isolation" else None)
         r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
                                  tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "",
-                                 types=types, seed=seed)
+                                 types=types, seed=seed, scene_seeded=s.scene_seeded)
         out[f"{s.name}/{setting}"] = {**r, "objects": objects}  # objects in the grasp bin
         log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
             f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")

@@ -167,12 +167,18 @@ def _cap_note(results: dict) -> str:
     return f", clutter capped at {cap} objects" if cap else ""
 
 
+def _draws_note(results: dict) -> str:
+    if results.get("proposal_seed", "run") == "scene":
+        return ", proposal draws seeded per scene"
+    return ", one stream of proposal draws through the run"
+
+
 def report_markdown(results: dict) -> str:
     """The whole report (``results`` as :func:`torchrl_pp.evaluate.evaluate_model` returns them)."""
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
-             f"{_cap_note(results)}; "
+             f"{_cap_note(results)}{_draws_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
@@ -182,7 +188,7 @@ def report_markdown(results: dict) -> str:
                   "|---|---|---|---|---|---|"]
         for obj, rows in results["noise_off"].items():
             for key, r in rows.items():
-                on = results["placement"].get(obj, {}).get(key)
+                on = (results.get("placement") or {}).get(obj, {}).get(key)
                 if on:
                     lines.append(f"| {obj} | {key.split('/')[0]} | {key.split('/')[1]} | on | {fmt(on['translation_mm'], ' mm')} | "
                                  f"{fmt(on['rotation_deg'], '°')} |")

@@ -33,7 +33,7 @@ import numpy as np
 from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
 
-from .common import act, scene_env, stats
+from .common import act, scene_env, seed_scene, stats
 
 __all__ = ["goal_template", "match_template", "template_choice", "selection_experiment", "selection_success",
            "SELECTION_OBJECTS"]
@@ -161,7 +161,7 @@ def _selection(env, systems, *, object_set, trials, seed, n_objects, record, log
         ids = rng.choice(n_types, size=n_objects, replace=n_types < n_objects).tolist()
         env.configure(spawn_ids=ids)
         for i, s in enumerate(systems):
-            env.set_seed(s_seed)
+            seed_scene(env, s, s_seed)
             td = env.reset()
             target = int(env.goal.objects[0][0]) if env.goal.objects else -1
             if i == 0:
