@@ -60,8 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Re-ranked pairs score log psi + W log xi + log xi_w; default: the recipe's policy.rerank_merge_weight.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
-                        "experiment and cell reproduces alone; run: one stream through the whole evaluation (the reports "
-                        "made before 2026-12-17 08:30).")
+                        "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "
+                        "reports made before this option.")
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
     e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
