@@ -52,7 +52,7 @@ fi
 VPY="$VENV/bin/python"
 
 # 3. python packages -----------------------------------------------------------------------
-EXTRAS=""; [ "$JOB" = test ] && EXTRAS="[test]"   # the test job adds pytest, trimesh and Ray
+EXTRAS=""; [ "$JOB" = test ] && EXTRAS="[test]"   # the test job adds pytest (with xdist), trimesh and Ray
 STAMP="$VENV/.torchrl_pp_installed${EXTRAS:+_test}"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   say "installing torch (CPU wheel), then torchrl-pp${EXTRAS} with its dependencies"
@@ -79,7 +79,9 @@ case "$JOB" in
   setup) say "setup done; activate with: source $VENV/bin/activate" ;;
   main)  say "running the main job: torchrl-pp train quickstart (SAPIEN on the CPU, wandb offline)"
          exec "$VENV/bin/torchrl-pp" train quickstart "$@" ;;
-  test)  say "running the test suite"
-         exec "$VPY" -m pytest -q tests "$@" ;;
+  test)  # one pytest worker per core, at most 4 (each worker holds torch, SAPIEN and a renderer)
+         WORKERS="${TORCHRL_PP_TEST_WORKERS:-$(nproc 2>/dev/null || echo 1)}"; [ "$WORKERS" -gt 4 ] && WORKERS=4
+         say "running the test suite in $WORKERS pytest worker processes (TORCHRL_PP_TEST_WORKERS=N to change)"
+         exec "$VPY" -m pytest -q -n "$WORKERS" tests "$@" ;;
   *) echo "bootstrap.sh: unknown job '$JOB': use one of setup, main, test" >&2; exit 2 ;;
 esac

@@ -1,6 +1,9 @@
 """Recipes, overrides and the command line's one-line errors."""
+import json
 import subprocess
 import sys
+from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -90,7 +93,22 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "torchrl_pp", *args], capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("args,needle", [
+def _cli_batch(argvs: list) -> list:
+    """Each command line's exit status, stdout and stderr, run in one process (tests/cli_batch.py)."""
+    r = subprocess.run([sys.executable, str(Path(__file__).with_name("cli_batch.py"))], input=json.dumps(argvs),
+                       capture_output=True, text=True, timeout=60 + 30 * len(argvs))
+    assert r.returncode == 0, r.stderr
+    return [SimpleNamespace(**x) for x in json.loads(r.stdout)]
+
+
+def _assert_one_line_error(r, needle, *, fix=True):
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert len(err) == 1 and needle in err[0], err
+    assert not fix or "Fix:" in err[0], err
+
+
+CLI_ERRORS = [
     (["train", "no_such_recipe"], "unknown recipe 'no_such_recipe'"),
     (["train", "quickstart", "train.batch_size=big"], "'train.batch_size' must be int"),
     (["resume", "/nonexistent/run"], "run folder"),
@@ -122,13 +140,23 @@ def _cli(*args):
      "train.offline_nets has match, but the recipe's nets have no Window Match NN"),
     (["train", "quickstart", "train.offline_from=models/paper.pt", "--run-dir", "/nonexistent/x"],
      "train.offline_from 'models/paper.pt' has other nets: width 1.0 (recipe: 0.5)"),
-])
-def test_cli_errors_are_one_line_without_traceback(args, needle):
-    r = _cli(*args)
-    assert r.returncode == 2, r.stderr
-    assert "Traceback" not in r.stderr
-    err = r.stderr.strip().splitlines()
-    assert len(err) == 1 and needle in err[0] and "Fix:" in err[0]
+]
+
+
+@pytest.fixture(scope="module")
+def cli_error_runs():
+    """Every command line of CLI_ERRORS, run once in one process."""
+    return dict(zip((tuple(a) for a, _ in CLI_ERRORS), _cli_batch([a for a, _ in CLI_ERRORS])))
+
+
+@pytest.mark.parametrize("args,needle", CLI_ERRORS)
+def test_cli_errors_are_one_line_without_traceback(cli_error_runs, args, needle):
+    _assert_one_line_error(cli_error_runs[tuple(args)], needle)
+
+
+def test_cli_error_in_its_own_process_is_one_line():
+    """The same through the real entry point, once: the batch above shares one interpreter."""
+    _assert_one_line_error(_cli("train", "quickstart", "train.batch_size=big"), "'train.batch_size' must be int")
 
 
 def test_cli_help_lists_options():
@@ -144,11 +172,10 @@ def test_cli_object_folder_errors(tmp_path):
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "x.obj").write_text("this is not a mesh\n")
-    for folder, needle in ((empty, "holds no"), (bad, "x.obj")):
-        r = _cli("demo", "--objects", str(folder), "--out", str(tmp_path / "out"))
-        err = r.stderr.strip().splitlines()
-        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-        assert len(err) == 1 and needle in err[0] and "Fix:" in err[0]
+    cases = ((empty, "holds no"), (bad, "x.obj"))
+    runs = _cli_batch([["demo", "--objects", str(folder), "--out", str(tmp_path / "out")] for folder, _ in cases])
+    for r, (_, needle) in zip(runs, cases):
+        _assert_one_line_error(r, needle)
 
 
 def test_cli_infer_and_eval_input_errors(tmp_path):
@@ -178,12 +205,10 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
         (["eval", str(tmp_path / "missing.pt"), "--quick"], "does not exist"),
         (["eval", str(stray_checkpoint), "--quick"], "is not inside a run folder"),
     ]
-    for args, needle in cases:
-        r = _cli(*args)
-        err = r.stderr.strip().splitlines()
-        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-        assert len(err) == 1 and needle in err[0], err
-    r = _cli("infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png"))
+    ok = ["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png")]
+    *runs, r = _cli_batch([args for args, _ in cases] + [ok])
+    for r_case, (_, needle) in zip(runs, cases):
+        _assert_one_line_error(r_case, needle, fix=False)
     assert r.returncode == 0 and (tmp_path / "i.png").exists() and '"grasp"' in r.stdout
 
 
