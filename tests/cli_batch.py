@@ -5,8 +5,9 @@ Every command line of the one-line-error tests costs the imports of torch and To
 points file descriptors 1 and 2 at files of their own, so whatever reaches the terminal
 (``print``, logging, tqdm, C extensions) is captured per command, calls
 ``torchrl_pp.cli.main`` and records the exit status; an uncaught exception is printed as a
-traceback into that command's stderr, as the interpreter would. The tests still run one real
-``python -m torchrl_pp`` process per kind of command elsewhere.
+traceback into that command's stderr, as the interpreter would. The real entry point,
+``python -m torchrl_pp`` in a process of its own, is tested beside it (one error, ``--help``, the
+training runs).
 
 Usage: ``python tests/cli_batch.py`` with a JSON list of argument lists on stdin; prints a JSON
 list of ``{"returncode", "stdout", "stderr"}`` on the original stdout.
