@@ -79,8 +79,14 @@ case "$JOB" in
   setup) say "setup done; activate with: source $VENV/bin/activate" ;;
   main)  say "running the main job: torchrl-pp train quickstart (SAPIEN on the CPU, wandb offline)"
          exec "$VENV/bin/torchrl-pp" train quickstart "$@" ;;
-  test)  # one pytest worker per core, at most 4 (each worker holds torch, SAPIEN and a renderer)
-         WORKERS="${TORCHRL_PP_TEST_WORKERS:-$(nproc 2>/dev/null || echo 1)}"; [ "$WORKERS" -gt 4 ] && WORKERS=4
+  test)  # one pytest worker per core, at most 4 and one per 3 GiB of free memory: a worker holds torch,
+         # SAPIEN and a renderer, and its collector tests start training runs with worker processes of their
+         # own (3.25 GiB RSS summed over that process tree at its peak, measured on the 2-core CPU machine)
+         WORKERS="$(nproc 2>/dev/null || echo 1)"; [ "$WORKERS" -gt 4 ] && WORKERS=4
+         MEM_KB="$(awk '/^MemAvailable:/ {print $2}' /proc/meminfo 2>/dev/null || true)"
+         if [ -n "$MEM_KB" ]; then BY_MEM=$(( MEM_KB / 3145728 )); [ "$BY_MEM" -lt 1 ] && BY_MEM=1
+                                   [ "$WORKERS" -gt "$BY_MEM" ] && WORKERS=$BY_MEM; fi
+         WORKERS="${TORCHRL_PP_TEST_WORKERS:-$WORKERS}"
          say "running the test suite in $WORKERS pytest worker processes (TORCHRL_PP_TEST_WORKERS=N to change)"
          exec "$VPY" -m pytest -q -n "$WORKERS" tests "$@" ;;
   *) echo "bootstrap.sh: unknown job '$JOB': use one of setup, main, test" >&2; exit 2 ;;
