@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Re-rank the K best pairs with the model's Window Match NN (0: off); default: the recipe's policy.rerank_top.")
     e.add_argument("--rerank-merge-weight", type=float, default=None, metavar="W",
                    help="Re-ranked pairs score log psi + W log xi + log xi_w; default: the recipe's policy.rerank_merge_weight.")
+    e.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
+                   help="Refine the model's greedy places by laying the grasp image's heights onto the goal's object "
+                        "(ours, over every turn); default: the recipe's policy.align_place.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "
@@ -79,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's.")
     i.add_argument("--rerank-top", type=int, default=None, metavar="K",
                    help="Greedy: re-rank the K best pairs with the model's Window Match NN (0: off); default: the recipe's.")
+    i.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
+                   help="Greedy: refine the place by laying the grasp image's heights onto the goal's object (ours); "
+                        "default: the recipe's policy.align_place.")
 
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
     d.add_argument("--out", default="demo", help="Folder for the pictures.")

@@ -81,6 +81,7 @@ class PolicyConfig:
     window_match: bool = _f(False, "Add a Window Match NN (ours): it compares the grasp window with the place pair pixel by pixel, trained with the Merge NN's term; a model without one trains it on from fresh weights (e.g. in an offline phase).")
     rerank_top: int = _f(0, "Greedy inference re-ranks this many best pairs (by psi * xi) with the Window Match NN (0: off; needs policy.window_match).")
     rerank_merge_weight: float = _f(0.0, "Re-ranked pairs score log psi + w * log xi + log xi_w (0: the Window Match NN replaces the Merge NN there; 1: both).")
+    align_place: bool = _f(False, "Greedy inference lays the grasp image's heights onto the object the goal adds and moves the chosen place to match, searched over every turn (ours, torchrl_pp.place_alignment; no object model).")
 
 
 @dataclass

@@ -78,7 +78,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    clutter: bool | None = None, clutter_cap: int | None = None, experiments=None,
                    counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
                    place_rotations: int | None = None, rerank_top: int | None = None,
-                   rerank_merge_weight: float | None = None, proposal_seed: str = "scene", log=print) -> dict:
+                   rerank_merge_weight: float | None = None, align_place: bool | None = None,
+                   proposal_seed: str = "scene", log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -103,6 +104,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         rerank_top: pairs re-ranked by the model's Window Match NN (0: off; default: the
             recipe's ``policy.rerank_top``).
         rerank_merge_weight: the Merge NN's weight in the re-ranked score (default: the recipe's).
+        align_place: refine the models' greedy places by :mod:`torchrl_pp.place_alignment`
+            (default: the recipe's ``policy.align_place``).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -133,15 +136,15 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
-                         rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight,
+                         rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                          proposal_seed=proposal_seed, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
-              experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, proposal_seed,
-              log) -> dict:
+              experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
+              proposal_seed, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -173,6 +176,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     if rerank_top and loaded.nets.match is None:
         raise UserError(f"--rerank-top {rerank_top}: the model '{model_path}' has no Window Match NN.",
                         "train one (policy.window_match=true) or drop --rerank-top")
+    align_place = bool(policy_cfg.get("align_place", False)) if align_place is None else bool(align_place)
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -186,7 +190,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     out_dir.mkdir(parents=True, exist_ok=True)
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
                            place_rotations=place_rotations, rerank_top=rerank_top,
-                           rerank_merge_weight=rerank_merge_weight, scene_seeded=proposal_seed == "scene")
+                           rerank_merge_weight=rerank_merge_weight, align_place=align_place,
+                           scene_seeded=proposal_seed == "scene")
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -195,7 +200,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
                "rotations": rotations, "place_rotations": place_rotations,
-               "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "proposal_seed": proposal_seed,
+               "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "align_place": align_place,
+               "proposal_seed": proposal_seed,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
@@ -280,6 +286,7 @@ def evaluate_cli(args) -> None:
                             threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None),
                             rerank_top=getattr(args, "rerank_top", None),
                             rerank_merge_weight=getattr(args, "rerank_merge_weight", None),
+                            align_place=getattr(args, "align_place", None),
                             proposal_seed=getattr(args, "proposal_seed", "scene"))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

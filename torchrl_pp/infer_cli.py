@@ -28,6 +28,8 @@ def infer_cli(args) -> None:
                              num_proposals=args.proposals or int(pol_cfg.get("proposals", 200)),
                              alpha=float(pol_cfg.get("alpha", 6.0)), selection=args.selection, keep_maps=True,
                              rerank_top=rerank, rerank_merge_weight=float(pol_cfg.get("rerank_merge_weight", 0.0)),
+                             align_place=args.align_place if getattr(args, "align_place", None) is not None
+                             else bool(pol_cfg.get("align_place", False)),
                              generator=torch.Generator().manual_seed(0))
     plan = policy.plan(*imgs)
     save_png(args.out, inference_picture(plan, *imgs, policy=policy))

@@ -204,6 +204,10 @@ class PickPlacePolicy(TensorDictModuleBase):
             cut from the rotated canvases, and the best by ``log psi + w log xi + log xi_w``
             is taken (0: off, the paper).
         rerank_merge_weight: ``w`` above (0: xi_w replaces xi for those pairs; 1: both count).
+        align_place: greedy selection only: refine the chosen place pose by laying the grasp
+            image's heights onto the object the goal adds (:mod:`torchrl_pp.place_alignment`,
+            ours); the nets' own place stays in the plan as ``planned_place_pose``.
+        align_turn_deg: that search's half width in turn about the nets' (180: every turn).
         *_key: tensordict keys read and written.
 
     Examples:
@@ -245,6 +249,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         buckets: int = 4,
         rerank_top: int = 0,
         rerank_merge_weight: float = 0.0,
+        align_place: bool = False,
+        align_turn_deg: float = 180.0,
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
@@ -288,6 +294,10 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.rerank_merge_weight = float(rerank_merge_weight)
         if self.rerank_top < 0:
             raise ValueError(f"rerank_top must be >= 0, got {rerank_top}")
+        self.align_place = bool(align_place)
+        self.align_turn_deg = float(align_turn_deg)
+        if not 0.0 <= self.align_turn_deg <= 180.0:
+            raise ValueError(f"align_turn_deg must be in [0, 180], got {align_turn_deg}")
         if self.rerank_top and getattr(nets, "match", None) is None:
             raise ValueError("rerank_top needs nets with a Window Match NN (NetConfig(window_match=True))")
         self.last: list[dict] | None = None
@@ -424,7 +434,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         (a, r, c); with ``keep_maps`` also ``angles``, ``place_angles``, ``grasp_logits`` (A, P, h, w),
         ``place_logits`` (A_p, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) /
         ``place_proposals`` (n, 3) cells, their ``*_proposal_poses`` (n, 3) and
-        ``merge_logits`` (n_g, n_p). Runs in eval and inference mode.
+        ``merge_logits`` (n_g, n_p); with ``align_place`` also ``planned_place_pose`` (the nets' place
+        before the alignment) and ``align_turn_deg`` (1,). Runs in eval and inference mode.
         """
         with self._eval():
             return self._plan(grasp_image, place_image, goal_image)
@@ -511,9 +522,20 @@ class PickPlacePolicy(TensorDictModuleBase):
         if self.keep_maps:
             out.update(grasp_logits=glog, place_logits=plog, grasp_proposals=gcells, place_proposals=pcells,
                        merge_logits=merge, angles=self.angles.clone(), place_angles=self.place_angles.clone())
-        return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
+        plan = self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
                             psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
                             torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
+        if self.align_place and self.selection == "greedy" and self.exploration is None:
+            from torchrl_pp.place_alignment import align_place_pose
+
+            plan["planned_place_pose"] = plan["place_pose"]
+            plan["place_pose"], info = align_place_pose(grasp_image, place_image, goal_image, plan["grasp_pose"],
+                                                        plan["place_pose"], turn_deg=self.align_turn_deg,
+                                                        pixel_size=self.pixel_size)
+            xyt = plan["place_pose"][[0, 1, 3]][None]
+            plan["place_pose"][2] = geo.place_height(place_image[None].float(), xyt)[0]  # the release height there
+            plan["align_turn_deg"] = torch.tensor([info["turn_deg"]], dtype=torch.float32)
+        return plan
 
     def _rerank(self, log_score, merge, grasp_logits, gcanvas, pcanvas, gcells, pcells, out) -> int:
         """The flat index of the pair chosen among the ``rerank_top`` best by the Window Match NN.

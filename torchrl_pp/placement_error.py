@@ -29,16 +29,25 @@ import numpy as np
 from torchrl_pp import geometry as geo
 
 
-def _object_mask(diff: np.ndarray, threshold: float) -> np.ndarray:
+def object_mask(diff: np.ndarray, threshold: float, *, near: tuple[float, float] | None = None) -> np.ndarray:
+    """``(H, W)`` bool: the connected part of ``diff > threshold`` that is the object.
+
+    The largest part (noise and shadows make small specks), or with ``near = (row, col)`` the
+    part with a pixel nearest that point (a goal that adds several objects: the one planned for).
+    """
     import cv2
 
     mask = (diff > threshold).astype(np.uint8)
-    # keep the largest component: noise and shadows make small specks
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return mask.astype(bool)
-    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return labels == big
+    if near is None:
+        pick = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    else:
+        rows, cols = np.nonzero(labels)
+        dist = np.hypot(rows - near[0], cols - near[1])
+        pick = int(labels[rows[int(np.argmin(dist))], cols[int(np.argmin(dist))]])
+    return labels == pick
 
 
 def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL_SIZE,
@@ -70,7 +79,7 @@ def image_placement_error(before, goal, result, *, pixel_size: float = geo.PIXEL
     before, goal, result = h(before), h(goal), h(result)
     dg = np.clip(goal - before, 0, None)
     dr = np.clip(result - before, 0, None)
-    mg, mr = _object_mask(dg, threshold), _object_mask(dr, threshold)
+    mg, mr = object_mask(dg, threshold), object_mask(dr, threshold)
     if mg.sum() < 4 or mr.sum() < 4:
         return float("nan"), float("nan")
     dg = np.where(mg, dg, 0).astype(np.float32)

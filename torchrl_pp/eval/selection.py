@@ -60,10 +60,10 @@ def goal_template(before, goal, *, threshold: float = 0.003, pad: int = 2) -> np
         rotation fits) with the object centred and zero around it, or ``None`` when the goal
         adds nothing.
     """
-    from torchrl_pp.placement_error import _object_mask
+    from torchrl_pp.placement_error import object_mask
 
     before, goal = _height(before), _height(goal)
-    mask = _object_mask(np.clip(goal - before, 0, None), threshold)
+    mask = object_mask(np.clip(goal - before, 0, None), threshold)
     if mask.sum() < 4:
         return None
     rows, cols = np.nonzero(mask)

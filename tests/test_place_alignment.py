@@ -1,0 +1,147 @@
+"""Place-pose alignment (torchrl_pp.place_alignment): synthetic heightmaps with known motions, the
+policy's option, and the real cell (a perturbed oracle place, aligned from the images)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_pp import geometry as geo
+from torchrl_pp import keys as K
+from torchrl_pp.place_alignment import align_place_pose
+
+
+def _draw(image, shape, x, y, theta, height=0.02):
+    """Paint ``shape`` (list of (x, y) offsets in m, the object frame) at pose (x, y, theta), nearest pixel."""
+    c, s = math.cos(theta), math.sin(theta)
+    for ox, oy in shape:
+        r, q = geo.metric_to_pixel(x + c * ox - s * oy, y + s * ox + c * oy)
+        image[0, int(round(r)), int(round(q))] = height
+    return image
+
+
+def _l_block():
+    """An L of 0.5 mm samples (no symmetry): a 45 x 15 mm bar and a 15 x 30 mm foot at one end."""
+    pts = [(x, y) for x in np.arange(-0.0225, 0.0225, 0.0005) for y in np.arange(-0.0075, 0.0075, 0.0005)]
+    pts += [(x, y) for x in np.arange(-0.0225, -0.0075, 0.0005) for y in np.arange(0.0075, 0.0375, 0.0005)]
+    return pts
+
+
+def _landing(grasp_pose, place_pose, obj):
+    """Where an object at grasp-bin pose ``obj`` lands when carried rigidly from ``grasp_pose`` to ``place_pose``."""
+    gx, gy, gt = float(grasp_pose[0]), float(grasp_pose[1]), float(grasp_pose[3])
+    px, py, pt = float(place_pose[0]), float(place_pose[1]), float(place_pose[3])
+    dx, dy = obj[0] - gx, obj[1] - gy
+    hx, hy = math.cos(gt) * dx + math.sin(gt) * dy, -math.sin(gt) * dx + math.cos(gt) * dy
+    return (px + math.cos(pt) * hx - math.sin(pt) * hy, py + math.sin(pt) * hx + math.cos(pt) * hy, obj[2] - gt + pt)
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_alignment_finds_a_large_turn_of_an_object_without_symmetry(noise):
+    """The goal shows the L turned by 150 deg from where the plan would lay it: the full-turn
+    search finds the turn (and the shift) within 4 deg and a pixel (the L is drawn to the nearest pixel), with or without depth
+    noise and invalid pixels; a 30 deg search cannot reach it."""
+    rng = np.random.default_rng(0)
+    floor = (lambda: torch.from_numpy(rng.normal(0, 0.001, (1, 110, 110)).astype(np.float32))) if noise else \
+        (lambda: torch.zeros(1, 110, 110))
+    obj, goal_pose = (0.01, -0.02, 0.3), (-0.03, 0.04, 0.3 + math.radians(150) + 0.5)
+    grasp = _draw(floor(), _l_block(), *obj)
+    place = floor()
+    goal = _draw(place.clone(), _l_block(), *goal_pose)
+    if noise:  # the noise model's invalid pixels: a few at random, on the object's edges too
+        for img in (grasp, goal):
+            img[0].view(-1)[torch.from_numpy(rng.choice(110 * 110, 300, replace=False))] = 0.0
+    gpose = torch.tensor([obj[0], obj[1], 0.01, obj[2]])  # grasp at the object's origin, jaws along its x
+    true_place = torch.tensor([goal_pose[0], goal_pose[1], 0.01, goal_pose[2]])
+    plan = true_place.clone()
+    plan[3] -= math.radians(150)  # the nets' turn is 150 deg short; their point is right
+    pose, info = align_place_pose(grasp, place, goal, gpose, plan, centre_in_jaws=False)
+    assert info["aligned"] and info["cost_mm"] < info["plan_cost_mm"]
+    x, y, t = _landing(gpose, pose, obj)
+    assert math.hypot(x - goal_pose[0], y - goal_pose[1]) < geo.PIXEL_SIZE
+    assert abs(math.degrees(geo.wrap_angle(t - goal_pose[2]))) < 4.0
+    near, _ = align_place_pose(grasp, place, goal, gpose, plan, centre_in_jaws=False, turn_deg=30)
+    assert abs(math.degrees(geo.wrap_angle(_landing(gpose, near, obj)[2] - goal_pose[2]))) > 90
+
+
+def test_alignment_centres_the_object_between_the_jaws():
+    """A bar grasped 4.7 mm off the jaws' centre along their closing axis: the jaws will push it
+    there, so the aligned place is moved by that offset along the place's closing axis."""
+    bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
+    obj = (0.0047, 0.0, 0.0)                     # the bar's centre, 4.7 mm along the jaws (x at theta 0)
+    grasp = _draw(torch.zeros(1, 110, 110), bar, *obj)
+    goal = _draw(torch.zeros(1, 110, 110), bar, 0.02, 0.01, math.pi / 2)
+    gpose = torch.tensor([0.0, 0.0, 0.01, 0.0])
+    plan = torch.tensor([0.02, 0.01 - 0.0047, 0.01, math.pi / 2])  # lays the bar right if it stays put
+    free, _ = align_place_pose(grasp, torch.zeros(1, 110, 110), goal, gpose, plan, centre_in_jaws=False)
+    jaws, _ = align_place_pose(grasp, torch.zeros(1, 110, 110), goal, gpose, plan)
+    assert float((free[:2] - plan[:2]).norm()) < geo.PIXEL_SIZE  # the plan was right for a bar that stays put
+    # the bar ends centred (hand x = 0); the place's hand x is the bin's y at theta = pi/2
+    assert float(jaws[1] - free[1]) == pytest.approx(0.0047, abs=0.0008)
+    assert float(jaws[0] - free[0]) == pytest.approx(0.0, abs=0.0008)
+
+
+def test_alignment_keeps_the_plan_when_the_goal_adds_nothing_near_it():
+    goal = _draw(torch.zeros(1, 110, 110), _l_block(), 0.08, 0.08, 0.0)
+    plan = torch.tensor([-0.05, -0.05, 0.01, 0.2])
+    pose, info = align_place_pose(goal.clone(), torch.zeros(1, 110, 110), goal, torch.tensor([0.0, 0, 0.01, 0]), plan)
+    assert not info["aligned"] and torch.equal(pose, plan)
+    empty, info = align_place_pose(goal, torch.zeros(1, 110, 110), torch.zeros(1, 110, 110),
+                                   torch.tensor([0.0, 0, 0.01, 0]), plan)
+    assert not info["aligned"] and torch.equal(empty, plan)
+
+
+def test_policy_aligns_only_its_greedy_places():
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    torch.manual_seed(0)
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    grasp = _draw(torch.zeros(1, 110, 110), _l_block(), 0.0, 0.0, 0.0)
+    place = torch.zeros(1, 110, 110)
+    goal = place.clone()
+    goal[0, 5:105, 5:105] = 0.02  # a slab over the bin: whatever place the untrained nets choose is on it
+    def policy(**kw):
+        return PickPlacePolicy(nets, rotations=5, num_proposals=10, generator=torch.Generator().manual_seed(0), **kw)
+
+    plain = policy().plan(grasp, place, goal)
+    aligned = policy(align_place=True).plan(grasp, place, goal)
+    assert "planned_place_pose" not in plain
+    assert torch.equal(aligned["planned_place_pose"], plain["place_pose"])  # the nets chose the same
+    assert not torch.equal(aligned["place_pose"], plain["place_pose"])
+    sampled = policy(align_place=True, selection="sample").plan(grasp, place, goal)
+    assert "planned_place_pose" not in sampled
+    with pytest.raises(ValueError, match="align_turn_deg"):
+        policy(align_place=True, align_turn_deg=200)
+
+
+def test_alignment_corrects_a_turned_place_in_the_cell():
+    """The real cell: the oracle's place turned by 12 deg and moved by 4 mm misplaces each object
+    by about that; aligned from the three rendered heightmaps (noise model on), the same grasps
+    place them within a few mm and degrees."""
+    from torchrl_pp.envs import PickPlaceEnv
+
+    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)
+    errors = {"turned": [], "aligned": []}
+    try:
+        for seed in (11, 12, 13):
+            for how in errors:
+                env.set_seed(seed)
+                td = env.reset()
+                gpose, ppose = td[K.ORACLE_GRASP_POSE].clone(), td[K.ORACLE_PLACE_POSE].clone()
+                ppose[0] += 0.004
+                ppose[3] += math.radians(12)
+                if how == "aligned":
+                    ppose, info = align_place_pose(td[K.GRASP_IMAGE], td[K.PLACE_IMAGE], td[K.GOAL_IMAGE], gpose, ppose)
+                    assert info["aligned"]
+                td.set(K.GRASP_POSE, gpose)
+                td.set(K.GRASP_PRIMITIVE, td[K.ORACLE_GRASP_PRIMITIVE])
+                td.set(K.PLACE_POSE, ppose)
+                out = env.step(td)["next"]
+                errors[how].append((float(out[K.PLACE_ERROR_MM]), float(out[K.PLACE_ERROR_DEG])))
+    finally:
+        env.close()
+    turned, aligned = np.array(errors["turned"]), np.array(errors["aligned"])
+    assert np.isfinite(turned).all() and np.isfinite(aligned).all()
+    assert aligned[:, 1].mean() < turned[:, 1].mean() / 2
+    assert aligned[:, 0].mean() < turned[:, 0].mean()
