@@ -91,28 +91,47 @@ def test_alignment_keeps_the_plan_when_the_goal_adds_nothing_near_it():
     assert not info["aligned"] and torch.equal(empty, plan)
 
 
+def test_alignment_keeps_the_plan_when_the_best_fit_is_poor():
+    """The grasp image shows a tall block where the goal shows a flat bar: no motion lays one on the
+    other (the grasped object leans, or is another one), so the plan stays, and says why."""
+    bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
+    grasp = _draw(torch.zeros(1, 110, 110), bar, 0.0, 0.0, 0.0, height=0.045)
+    goal = _draw(torch.zeros(1, 110, 110), bar, 0.02, 0.01, 0.3, height=0.012)
+    plan = torch.tensor([0.02, 0.01, 0.01, 0.3])
+    pose, info = align_place_pose(grasp, torch.zeros(1, 110, 110), goal, torch.tensor([0.0, 0, 0.01, 0]), plan)
+    assert not info["aligned"] and torch.equal(pose, plan) and info["cost_mm"] > 2.5
+    flat = _draw(torch.zeros(1, 110, 110), bar, 0.0, 0.0, 0.0, height=0.012)
+    assert align_place_pose(flat, torch.zeros(1, 110, 110), goal, torch.tensor([0.0, 0, 0.01, 0]), plan)[1]["aligned"]
+
+
 def test_policy_aligns_only_its_greedy_places():
+    """``PickPlacePolicy(align_place=True)`` aligns the nets' greedy place and keeps theirs beside it;
+    sampled plans (exploration) are left alone. The nets' plan is fixed here (untrained nets place
+    anywhere), so the test sees the policy's use of the alignment only."""
     from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
 
-    torch.manual_seed(0)
-    nets = PickPlaceNets(NetConfig(width=0.25))
+    class FixedPlan(PickPlacePolicy):
+        def _plan(self, grasp_image, place_image, goal_image):
+            return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.2])}
+
     grasp = _draw(torch.zeros(1, 110, 110), _l_block(), 0.0, 0.0, 0.0)
     place = torch.zeros(1, 110, 110)
-    goal = place.clone()
-    goal[0, 5:105, 5:105] = 0.02  # a slab over the bin: whatever place the untrained nets choose is on it
-    def policy(**kw):
-        return PickPlacePolicy(nets, rotations=5, num_proposals=10, generator=torch.Generator().manual_seed(0), **kw)
-
-    plain = policy().plan(grasp, place, goal)
-    aligned = policy(align_place=True).plan(grasp, place, goal)
-    assert "planned_place_pose" not in plain
-    assert torch.equal(aligned["planned_place_pose"], plain["place_pose"])  # the nets chose the same
-    assert not torch.equal(aligned["place_pose"], plain["place_pose"])
-    sampled = policy(align_place=True, selection="sample").plan(grasp, place, goal)
+    goal = _draw(place.clone(), _l_block(), 0.02, 0.01, 0.5)  # the plan's place, turned 0.3 rad further
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    aligned = FixedPlan(nets, align_place=True).plan(grasp, place, goal)
+    assert torch.equal(aligned["planned_place_pose"], torch.tensor([0.02, 0.01, 0.01, 0.2]))
+    assert float(aligned["align_turn_deg"][0]) == pytest.approx(math.degrees(0.3), abs=4.0)
+    assert float(aligned["place_pose"][3]) == pytest.approx(0.5, abs=math.radians(4.0))
+    plain = FixedPlan(nets).plan(grasp, place, goal)
+    assert "planned_place_pose" not in plain and torch.equal(plain["place_pose"], torch.tensor([0.02, 0.01, 0.01, 0.2]))
+    sampled = FixedPlan(nets, align_place=True, selection="sample").plan(grasp, place, goal)
     assert "planned_place_pose" not in sampled
     with pytest.raises(ValueError, match="align_turn_deg"):
-        policy(align_place=True, align_turn_deg=200)
+        PickPlacePolicy(nets, align_place=True, align_turn_deg=200)
+    # the real nets' plan goes through the same step
+    real = PickPlacePolicy(nets, rotations=3, num_proposals=4, align_place=True).plan(grasp, place, goal)
+    assert "planned_place_pose" in real and real["place_pose"].shape == (4,)
 
 
 def test_alignment_corrects_a_turned_place_in_the_cell():
@@ -145,3 +164,11 @@ def test_alignment_corrects_a_turned_place_in_the_cell():
     assert np.isfinite(turned).all() and np.isfinite(aligned).all()
     assert aligned[:, 1].mean() < turned[:, 1].mean() / 2
     assert aligned[:, 0].mean() < turned[:, 0].mean()
+
+
+def test_module_example_runs():
+    import doctest
+
+    import torchrl_pp.place_alignment as module
+
+    assert doctest.testmod(module).failed == 0

@@ -438,7 +438,10 @@ class PickPlacePolicy(TensorDictModuleBase):
         before the alignment) and ``align_turn_deg`` (1,). Runs in eval and inference mode.
         """
         with self._eval():
-            return self._plan(grasp_image, place_image, goal_image)
+            plan = self._plan(grasp_image, place_image, goal_image)
+        if self.align_place and self.selection == "greedy" and self.exploration is None:
+            plan = self._align(plan, grasp_image, place_image, goal_image)
+        return plan
 
     def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
         if self.selection not in SELECTIONS:
@@ -522,19 +525,20 @@ class PickPlacePolicy(TensorDictModuleBase):
         if self.keep_maps:
             out.update(grasp_logits=glog, place_logits=plog, grasp_proposals=gcells, place_proposals=pcells,
                        merge_logits=merge, angles=self.angles.clone(), place_angles=self.place_angles.clone())
-        plan = self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
+        return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
                             psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
                             torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
-        if self.align_place and self.selection == "greedy" and self.exploration is None:
-            from torchrl_pp.place_alignment import align_place_pose
 
-            plan["planned_place_pose"] = plan["place_pose"]
-            plan["place_pose"], info = align_place_pose(grasp_image, place_image, goal_image, plan["grasp_pose"],
-                                                        plan["place_pose"], turn_deg=self.align_turn_deg,
-                                                        pixel_size=self.pixel_size)
-            xyt = plan["place_pose"][[0, 1, 3]][None]
-            plan["place_pose"][2] = geo.place_height(place_image[None].float(), xyt)[0]  # the release height there
-            plan["align_turn_deg"] = torch.tensor([info["turn_deg"]], dtype=torch.float32)
+    def _align(self, plan: dict, grasp_image, place_image, goal_image) -> dict:
+        """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.place_alignment`)."""
+        from torchrl_pp.place_alignment import align_place_pose
+
+        pose, info = align_place_pose(grasp_image, place_image, goal_image, plan["grasp_pose"], plan["place_pose"],
+                                      turn_deg=self.align_turn_deg, pixel_size=self.pixel_size)
+        if info["aligned"]:
+            pose[2] = geo.place_height(place_image[None].float(), pose[[0, 1, 3]][None])[0]  # the release height there
+        plan["planned_place_pose"], plan["place_pose"] = plan["place_pose"], pose
+        plan["align_turn_deg"] = torch.tensor([info["turn_deg"]], dtype=torch.float32)
         return plan
 
     def _rerank(self, log_score, merge, grasp_logits, gcanvas, pcanvas, gcells, pcells, out) -> int:

@@ -16,7 +16,10 @@ place pose ``M G`` (``G`` the grasp pose) that carries the grasped object there:
    the best (0.75 deg and mm, then 0.25), of fits within 0.1 mm the one turned least from the plan; the cost is the mean absolute height difference
    (clipped at 1 cm, so a neighbour in clutter costs no more than a missing pixel) between the
    template and the grasp image sampled (bilinear) where ``M`` sends it back.
-3. **Jaws**: a parallel gripper centres what it closes on along its closing axis (measured in the
+3. **Check**: a best fit that still differs by more than ``max_cost`` (2.5 mm) on average keeps
+   the plan: the grasped object does not look from above as the goal's does (it leans on others
+   in clutter, or it is another object), and its alignment would mislead.
+4. **Jaws**: a parallel gripper centres what it closes on along its closing axis (measured in the
    simulator: 2.3 mm mean motion along that axis, 0.5 mm across it and 1.2 deg of turn in the
    hand); the place pose is moved by the object's offset from the jaws' centre so the centred
    object still lands on the goal (``centre_in_jaws``).
@@ -33,11 +36,11 @@ Examples:
     >>> ppose = torch.tensor([-0.015, -0.004, 0.01, math.pi / 2 + 0.1])       # the plan: 5.7 deg off
     >>> aligned, info = align_place_pose(grasp, place, goal, gpose, ppose)
     >>> [round(1000 * float(v), 1) for v in aligned[:2]], round(math.degrees(float(aligned[3] - ppose[3])), 2)
-    ([-15.6, -3.1], -5.75)
+    ([-15.7, -3.1], -5.75)
     >>> round(info["plan_cost_mm"], 1), round(info["cost_mm"], 1)
-    (1.6, 0.1)
+    (1.6, 0.0)
 
-    The bar lands 15.6 mm left and 6.25 mm below where it lay, unturned; the jaws will centre it
+    The bar lands 15.6 mm left and 6.25 mm below where it lay, unturned (to the 0.25 mm grid); the jaws will centre it
     (it lies 3.1 mm off their centre along their closing axis, the bin's y), so the place is 3.1 mm
     higher than that.
 """
@@ -92,7 +95,7 @@ def _costs(grasp, points, heights, weights, origins, turns, shifts, pixel_size):
 
 def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor,
                      grasp_pose: torch.Tensor, place_pose: torch.Tensor, *, turn_deg: float = 180.0,
-                     threshold: float = 0.003, ring: int = 2, max_gap: float = 0.015,
+                     threshold: float = 0.003, ring: int = 2, max_gap: float = 0.015, max_cost: float = 0.0025,
                      centre_in_jaws: bool = True, pixel_size: float = geo.PIXEL_SIZE) -> tuple[torch.Tensor, dict]:
     """The place pose that lays the grasped object onto the goal's, searched near ``place_pose``.
 
@@ -105,14 +108,18 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
         ring: pixels around the goal's object that must match the grasp bin's (empty) floor.
         max_gap: the plan is kept when the goal adds nothing within this distance (m) of its place
             point: the nets did not aim at an object of the goal.
+        max_cost: the plan is kept when the best fit's mean height difference exceeds this (m): the
+            grasped object does not look as the goal's does from above (it leans on others in clutter,
+            or is another object). Measured on the shipped model: good fits 1.1-1.7 mm, those of objects
+            grasped tilted or of another type 3-7 mm.
         centre_in_jaws: move the place by the object's offset from the jaws' centre along their
             closing axis (the jaws centre it as they close).
         pixel_size: metres per pixel.
 
     Returns:
         ``(pose, info)``: the aligned place pose ``(4,)`` (its ``z`` is the plan's) and a dict with
-        ``aligned`` (False when the goal adds nothing within ``max_gap`` of the place: the plan is
-        returned),
+        ``aligned`` (False when the goal adds nothing within ``max_gap`` of the place, or the best fit
+        costs more than ``max_cost``: the plan is returned),
         ``cost_mm`` (mean height difference after, in mm), ``plan_cost_mm`` (at the plan),
         ``turn_deg`` and ``shift_mm`` (how far the place moved).
     """
@@ -174,6 +181,8 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
         a, k = divmod(int(torch.argmin(cost + prior)), cost.shape[1])
         best_turn, best_shift, best_pivot = float(turns[a]), grid[k], origins[a]
     cost, back = cost[a, k], back[a, k]
+    if float(cost) > max_cost:
+        return place_pose.clone(), dict(unchanged, cost_mm=1000 * float(cost), plan_cost_mm=1000 * float(plan_cost[0, 0]))
     origin = best_pivot.double()
     phi = best_turn
     # P = M G: the grasp pose carried by M (origin -> centroid + d, turned by phi)
