@@ -14,6 +14,7 @@ Examples:
     python bench/bench_inference.py --rotations 9 --proposals 50 --repeats 1 --trials 2
     python bench/bench_inference.py --place-rotations 81     # also the fast path with full-turn place angles
     python bench/bench_inference.py --rerank-top 200         # also the fast path re-ranking with a Window Match NN
+    python bench/bench_inference.py --align-place            # also the fast path with the place alignment (ours)
 """
 from __future__ import annotations
 
@@ -92,6 +93,8 @@ def main(argv=None):
                     help="also time the fast path with this many place angles over the full turn (0: no)")
     ap.add_argument("--rerank-top", type=int, default=0,
                     help="also time the fast path re-ranking this many pairs with a Window Match NN (0: no)")
+    ap.add_argument("--align-place", action="store_true",
+                    help="also time the fast path followed by the place alignment (torchrl_pp.place_alignment)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", default=None, help="also save the fast plan's picture (heatmaps, proposals, action)")
@@ -111,6 +114,8 @@ def main(argv=None):
         variants[f"fast fp32, {args.place_rotations} place angles"] = dict(fast=True, place_rotations=args.place_rotations)
     if args.rerank_top:  # the same proposals, another choice among them: no same-action check either
         variants[f"fast fp32, re-rank {args.rerank_top}"] = dict(fast=True, rerank_top=args.rerank_top)
+    if args.align_place:  # the same choice, its place then moved: no same-action check
+        variants["fast fp32, aligned"] = dict(fast=True, align_place=True)
     policies = {k: PickPlacePolicy(nets, **kw, **v) for k, v in variants.items()}
     imgs = observation(args.size, args.channels, args.seed)
     calibrate_batchnorm(nets, imgs)
@@ -136,7 +141,8 @@ def main(argv=None):
               f"speed-up x{base_t / t:5.1f} (CPU x{base_c / c:4.1f})  {f / t / 1e9:5.1f} GFLOP/s")
 
     # Same action as dense, same RNG seed, on --trials observations and selection functions.
-    same = {k: 0 for k in policies if k != "dense fp32" and "place angles" not in k and "re-rank" not in k}
+    same = {k: 0 for k in policies
+            if k != "dense fp32" and "place angles" not in k and "re-rank" not in k and "aligned" not in k}
     err = {k: [] for k in same}
     n = 0
     for trial in range(args.trials):
