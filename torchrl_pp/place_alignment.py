@@ -11,11 +11,12 @@ place pose ``M G`` (``G`` the grasp pose) that carries the grasped object there:
 1. **Template**: the pixels the goal adds (``goal - place`` above ``threshold``), the connected
    part nearest the planned place, plus a ring of ``ring`` pixels around it (which must stay
    empty). Invalid depth pixels (0) of either image carry no weight.
-2. **Search**: turns ``phi`` about the template's centroid within ``turn_deg`` of the plan's
-   turn and shifts within 7.5 mm, on a coarse grid (3 deg, 2.5 mm), then on finer ones around
-   the best (0.75 deg and mm, then 0.25), of fits within 0.1 mm the one turned least from the plan; the cost is the mean absolute height difference
-   (clipped at 1 cm, so a neighbour in clutter costs no more than a missing pixel) between the
-   template and the grasp image sampled (bilinear) where ``M`` sends it back.
+2. **Search**: turns ``phi`` within ``turn_deg`` of the plan's turn and shifts within 7.5 mm, on
+   a coarse grid (3 deg, 2.5 mm), then on finer ones around the best (0.75 deg and mm, then
+   0.25); of fits within 0.1 mm, the one turned least from the plan wins. The cost is the mean
+   absolute height difference (clipped at 1 cm, so a neighbour in clutter costs no more than a
+   missing pixel) between the template and the grasp image sampled (bilinear) where ``M`` sends
+   it back.
 3. **Check**: a best fit that still differs by more than ``max_cost`` (2.5 mm) on average keeps
    the plan: the grasped object does not look from above as the goal's does (it leans on others
    in clutter, or it is another object), and its alignment would mislead.
@@ -40,9 +41,9 @@ Examples:
     >>> round(info["plan_cost_mm"], 1), round(info["cost_mm"], 1)
     (1.6, 0.0)
 
-    The bar lands 15.6 mm left and 6.25 mm below where it lay, unturned (to the 0.25 mm grid); the jaws will centre it
-    (it lies 3.1 mm off their centre along their closing axis, the bin's y), so the place is 3.1 mm
-    higher than that.
+    The bar lands 15.6 mm left and 6.25 mm below where it lay, unturned (to the 0.25 mm grid); the
+    jaws will centre it (it lies 3.1 mm off their centre along their closing axis, the bin's y), so
+    the place is 3.1 mm higher than that.
 """
 from __future__ import annotations
 
@@ -182,7 +183,8 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
         best_turn, best_shift, best_pivot = float(turns[a]), grid[k], origins[a]
     cost, back = cost[a, k], back[a, k]
     if float(cost) > max_cost:
-        return place_pose.clone(), dict(unchanged, cost_mm=1000 * float(cost), plan_cost_mm=1000 * float(plan_cost[0, 0]))
+        return place_pose.clone(), dict(unchanged, cost_mm=1000 * float(cost),
+                                        plan_cost_mm=1000 * float(plan_cost[0, 0]))
     origin = best_pivot.double()
     phi = best_turn
     # P = M G: the grasp pose carried by M (origin -> centroid + d, turned by phi)

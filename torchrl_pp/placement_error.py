@@ -45,8 +45,8 @@ def object_mask(diff: np.ndarray, threshold: float, *, near: tuple[float, float]
         pick = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     else:
         rows, cols = np.nonzero(labels)
-        dist = np.hypot(rows - near[0], cols - near[1])
-        pick = int(labels[rows[int(np.argmin(dist))], cols[int(np.argmin(dist))]])
+        k = int(np.argmin(np.hypot(rows - near[0], cols - near[1])))
+        pick = int(labels[rows[k], cols[k]])
     return labels == pick
 
 
