@@ -1,7 +1,8 @@
 """Benchmark of the simulated cell with the ground-truth oracle.
 
 Prints (1) oracle pick-and-place actions per second in one process and in two (ParallelEnv,
-two workers), images rendered every action; (2) oracle placement error over isolated
+two workers), images rendered every action, and in one process with the fine pictures of the
+place alignment (``PickPlaceEnv(fine_images=3)``) beside the same run without them; (2) oracle placement error over isolated
 placements of each primitive (median / 90th percentile, mm and deg); (3) oracle grasp success
 in clutter.
 
@@ -24,8 +25,8 @@ from torchrl_pp.envs import OraclePolicy, PickPlaceEnv
 from torchrl_pp.envs.objects import make_object_set
 
 
-def throughput(actions: int, objects: int, seed: int) -> float:
-    env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed)
+def throughput(actions: int, objects: int, seed: int, fine_images: int = 1) -> float:
+    env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed, fine_images=fine_images)
     pol = OraclePolicy()
     td = env.reset()
     td = env.step(pol(td))["next"].clone()  # warm-up (first render of the process)
@@ -105,6 +106,8 @@ def main(argv=None):
     p.add_argument("--clutter-actions", type=int, default=200)
     p.add_argument("--clutter-objects", type=int, default=20)
     p.add_argument("--no-parallel", action="store_true", help="skip the two-process figure")
+    p.add_argument("--fine-images", type=int, default=3,
+                   help="also time one process rendering the place alignment's fine pictures this many times finer (1: skip)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
                    help="depth noise in the placement-error runs (the oracle uses ground truth anyway)")
     p.add_argument("--seed", type=int, default=0)
@@ -112,7 +115,12 @@ def main(argv=None):
     torch.set_num_threads(1)
     print(f"torch threads 1; images rendered every action ({a.objects} objects, noise on)")
     if a.actions > 0:
-        print(f"oracle actions/s, one process:  {throughput(a.actions, a.objects, a.seed):6.1f}")
+        plain = throughput(a.actions, a.objects, a.seed)
+        print(f"oracle actions/s, one process:  {plain:6.1f}")
+        if a.fine_images > 1:
+            fine = throughput(a.actions, a.objects, a.seed, fine_images=a.fine_images)
+            print(f"oracle actions/s, one process, fine_images={a.fine_images}: {fine:6.1f} "
+                  f"({fine / plain:.2f} x the plain one-process figure above, same run)")
         if not a.no_parallel:
             print(f"oracle actions/s, two independent processes (sum): "
                   f"{throughput_two_processes(a.actions, a.objects, a.seed):6.1f}")

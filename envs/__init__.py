@@ -14,11 +14,11 @@ from .goals import Goal, GoalDatabase, GoalObject, format_layout, load_layout, p
 from .gripper import OPENINGS, ParallelGripper
 from .metrics import is_toppled, placement_error, rotation_error
 from .objects import OBJECT_SETS, ObjectSpec, load_mesh_folder, make_object_set
-from .oracle import OraclePolicy, oracle_action
+from .oracle import OraclePolicy, PerturbedOraclePolicy, oracle_action
 from .pick_place_env import GOAL_MODES, PickPlaceEnv
 
 __all__ = [
-    "PickPlaceEnv", "OraclePolicy", "oracle_action", "Cell", "BIN_CENTERS", "ParallelGripper", "OPENINGS",
+    "PickPlaceEnv", "OraclePolicy", "PerturbedOraclePolicy", "oracle_action", "Cell", "BIN_CENTERS", "ParallelGripper", "OPENINGS",
     "TopDownCamera", "DepthNoise", "Goal", "GoalObject", "GoalDatabase", "parse_layout", "load_layout",
     "format_layout", "placement_error", "rotation_error", "is_toppled", "ObjectSpec", "make_object_set",
     "load_mesh_folder", "OBJECT_SETS", "GOAL_MODES", "render_demo",

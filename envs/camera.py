@@ -12,9 +12,16 @@ pixels (0) at depth discontinuities (a fraction of the pixels next to a height s
 8 mm, plus a "shadow" band on the lower side of each step, as a structured-light camera with
 an offset projector would give) and a small camera pose jitter (0.5 mm translation,
 0.1 deg yaw, drawn per picture).
+
+A camera made with ``fine=F`` also renders, from the same (jittered) pose, a height picture ``F``
+times finer over the same span (:attr:`TopDownCamera.fine_picture`, with the same noise model on
+its own random stream, its shadow band ``F`` times as many pixels wide): a real camera's image
+before it is scaled to the nets' resolution, for the place alignment
+(:mod:`torchrl_pp.place_alignment`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -70,6 +77,13 @@ class DepthNoise:
         return h
 
 
+def _heights(cam) -> np.ndarray:
+    """A camera's picture as heights above the bin floor, ``(H, W)`` float32 (no reading: 0)."""
+    cam.take_picture()
+    z = cam.get_picture("Position")[..., 2]  # (H, W) camera space, OpenGL (-z forward)
+    return np.clip(np.where(z < 0, CAMERA_HEIGHT + z, 0.0), 0.0, None).astype(np.float32)
+
+
 class TopDownCamera:
     """An orthographic depth camera looking down at a bin.
 
@@ -80,6 +94,8 @@ class TopDownCamera:
         size: image side (px), :data:`CANVAS` by default.
         pixel_size: metres per pixel.
         rgb: also return colour channels.
+        fine: also render the height picture ``fine`` times finer (1: not), kept in
+            :attr:`fine_picture` after every :meth:`capture`.
 
     Examples:
         >>> # doctest: +SKIP
@@ -89,7 +105,9 @@ class TopDownCamera:
     """
 
     def __init__(self, scene: sapien.Scene, *, center, name="cam", size: int = CANVAS, pixel_size: float = PIXEL_SIZE,
-                 rgb: bool = False):
+                 rgb: bool = False, fine: int = 1):
+        if int(fine) < 1:
+            raise ValueError(f"fine must be a factor >= 1 (1: no fine picture), got {fine!r}")
         self.scene = scene
         self.center = np.asarray(center, dtype=np.float64)
         self.size = size
@@ -97,6 +115,13 @@ class TopDownCamera:
         self.rgb = rgb
         self.cam = scene.add_camera(name, size, size, 1.0, 0.05, 2.0)
         self.cam.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, size * pixel_size / 2)
+        self.fine = int(fine)
+        self.fine_camera = None
+        self.fine_picture: np.ndarray | None = None  # (1, fine * size, fine * size) heights of the last capture
+        if self.fine > 1:
+            n = self.fine * size
+            self.fine_camera = scene.add_camera(f"{name}_fine", n, n, 1.0, 0.05, 2.0)
+            self.fine_camera.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, size * pixel_size / 2)
         self.set_jitter(0.0, 0.0, 0.0)
 
     def set_jitter(self, dx: float, dy: float, dyaw: float):
@@ -110,20 +135,27 @@ class TopDownCamera:
         T[:3, :3] = R
         T[:3, 3] = self.center + np.array([dx, dy, CAMERA_HEIGHT])
         self.cam.entity.set_pose(sapien.Pose(T))
+        if self.fine_camera is not None:
+            self.fine_camera.entity.set_pose(sapien.Pose(T))
 
-    def capture(self, *, noise: DepthNoise, rng: np.random.Generator, update: bool = True) -> np.ndarray:
-        """Render the bin: ``(C, H, W)`` float32 heightmap (+ RGB), row 0 = +y."""
+    def capture(self, *, noise: DepthNoise, rng: np.random.Generator, update: bool = True,
+                fine_rng: np.random.Generator | None = None) -> np.ndarray:
+        """Render the bin: ``(C, H, W)`` float32 heightmap (+ RGB), row 0 = +y.
+
+        With ``fine > 1`` the fine picture is rendered too, its noise drawn from ``fine_rng``, so that
+        ``rng``'s stream (and every coarse picture) is the same with or without it.
+        """
         if noise.enabled and (noise.jitter_xy > 0 or noise.jitter_yaw > 0):
             j = rng.normal(0.0, 1.0, 3)
             self.set_jitter(j[0] * noise.jitter_xy, j[1] * noise.jitter_xy, j[2] * noise.jitter_yaw)
         if update:
             self.scene.update_render()
-        self.cam.take_picture()
-        pos = self.cam.get_picture("Position")  # (H, W, 4) camera space, OpenGL (-z forward)
-        z = pos[..., 2]
-        height = np.where(z < 0, CAMERA_HEIGHT + z, 0.0).astype(np.float32)
-        height = np.clip(height, 0.0, None)
-        height = noise.apply(height, rng)
+        height = noise.apply(_heights(self.cam), rng)
+        if self.fine_camera is not None:
+            if fine_rng is None:
+                raise ValueError("a camera with fine > 1 needs fine_rng, the fine picture's noise stream")
+            fine_noise = dataclasses.replace(noise, shadow_px=noise.shadow_px * self.fine)  # the same band in metres
+            self.fine_picture = fine_noise.apply(_heights(self.fine_camera), fine_rng)[None]
         chans = [height[None]]
         if self.rgb:
             col = self.cam.get_picture("Color")[..., :3]

@@ -66,6 +66,8 @@ class Cell:
         rgb: also render colour channels.
         noise: the depth-camera noise model.
         timestep: physics timestep (s).
+        fine_images: every camera also renders its height picture this many times finer
+            (:meth:`fine_picture`; 1: not), its noise on a stream of its own seeded by :meth:`build`.
 
     Examples:
         >>> # doctest: +SKIP
@@ -77,8 +79,10 @@ class Cell:
         (1, 110, 110)
     """
 
-    def __init__(self, *, catalogue: list, rgb: bool = False, noise: DepthNoise | None = None, timestep: float = 1 / 250):
+    def __init__(self, *, catalogue: list, rgb: bool = False, noise: DepthNoise | None = None, timestep: float = 1 / 250,
+                 fine_images: int = 1):
         self.catalogue = list(catalogue)
+        self.fine_images = int(fine_images)
         self.rgb = rgb
         self.noise = noise if noise is not None else DepthNoise()
         self.timestep = timestep
@@ -116,7 +120,9 @@ class Cell:
         self.static_entities = set(self.walls)
         for fixture in self.fixtures:
             self.static_entities |= set(fixture.build(self))
-        self.cameras = [TopDownCamera(self.scene, center=c, name=f"cam{i}", rgb=self.rgb) for i, c in enumerate(BIN_CENTERS)]
+        self.cameras = [TopDownCamera(self.scene, center=c, name=f"cam{i}", rgb=self.rgb, fine=self.fine_images)
+                        for i, c in enumerate(BIN_CENTERS)]
+        self.fine_rng = np.random.default_rng([int(seed), 1])  # the fine pictures' noise: the env's stream stays as it is
         self.gripper = ParallelGripper(self.scene, park=(0.0, 0.55, 0.35))
         self.objects: list[SimObject] = []
         self._ghosts: dict = {}
@@ -293,11 +299,15 @@ class Cell:
 
     # ---------------------------------------------------------------- images
     def render(self, bin_index: int, *, rng: np.random.Generator, update: bool = True) -> np.ndarray:
-        return self.cameras[bin_index].capture(noise=self.noise, rng=rng, update=update)
+        return self.cameras[bin_index].capture(noise=self.noise, rng=rng, update=update, fine_rng=self.fine_rng)
 
     def render_both(self, *, rng: np.random.Generator):
         self.scene.update_render()
-        return [cam.capture(noise=self.noise, rng=rng, update=False) for cam in self.cameras]
+        return [cam.capture(noise=self.noise, rng=rng, update=False, fine_rng=self.fine_rng) for cam in self.cameras]
+
+    def fine_picture(self, bin_index: int) -> np.ndarray | None:
+        """The fine height picture ``(1, F H, F W)`` of the bin's last picture (``None`` with ``fine_images=1``)."""
+        return self.cameras[bin_index].fine_picture
 
     def render_layout(self, bin_index: int, layout, *, rng: np.random.Generator, keep_existing: bool = False) -> np.ndarray:
         """Demonstrate a goal: set objects at ``layout`` poses in a bin, take the image, restore the bin.

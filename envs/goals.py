@@ -43,11 +43,15 @@ class GoalObject:
 
 @dataclass
 class Goal:
-    """A goal of the place bin: its image and the objects it shows (empty for an unknown state)."""
+    """A goal of the place bin: its image and the objects it shows (empty for an unknown state).
+
+    ``fine``: its fine height picture (``PickPlaceEnv(fine_images=F)``), ``None`` where there is none.
+    """
 
     image: np.ndarray
     objects: tuple = ()
     source: str = "database"
+    fine: np.ndarray | None = None
 
 
 _NUM = re.compile(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)([a-z]*)$")

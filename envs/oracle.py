@@ -327,3 +327,41 @@ class OraclePolicy(TensorDictModuleBase):
         tensordict.set(K.GRASP_PRIMITIVE, tensordict.get(ORACLE_GRASP_PRIMITIVE).clone())
         tensordict.set(K.PLACE_POSE, tensordict.get(ORACLE_PLACE_POSE).clone())
         return tensordict
+
+
+class PerturbedOraclePolicy(OraclePolicy):
+    """The oracle with its place moved by ``shift`` and turned by ``turn``: how much error a task
+    tolerates (e.g. the peg board's holes, :func:`torchrl_pp.eval.insertion.insertion_tolerance`).
+
+    Args:
+        shift: distance (m) the place moves, in a direction drawn uniformly.
+        turn: turn (rad) of the place about the TCP, either way at random.
+        seed: seed of :attr:`generator`, the draws' stream (the evaluation reseeds it per scene).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"oracle_grasp_pose": torch.zeros(4), "oracle_grasp_primitive": torch.tensor(0),
+        ...                  "oracle_place_pose": torch.tensor([0.01, 0.02, 0.01, 0.5])}, [])
+        >>> p = PerturbedOraclePolicy(shift=0.002, turn=0.1, seed=0)(td)["action", "place_pose"]
+        >>> round(float(torch.hypot(p[0] - 0.01, p[1] - 0.02)), 4), round(abs(float(p[3]) - 0.5), 4)
+        (0.002, 0.1)
+    """
+
+    def __init__(self, *, shift: float = 0.0, turn: float = 0.0, seed: int = 0):
+        super().__init__()
+        if shift < 0 or turn < 0:
+            raise ValueError(f"shift and turn must be >= 0 (their direction is drawn), got {shift} and {turn}")
+        self.shift, self.turn = float(shift), float(turn)
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = super().forward(tensordict)
+        pose = tensordict.get(K.PLACE_POSE)
+        u = torch.rand(pose.shape[:-1] + (2,), generator=self.generator, dtype=torch.float64)
+        phi = 2 * math.pi * u[..., 0]
+        sign = torch.where(u[..., 1] < 0.5, -1.0, 1.0)
+        pose[..., 0] += (self.shift * torch.cos(phi)).to(pose.dtype)
+        pose[..., 1] += (self.shift * torch.sin(phi)).to(pose.dtype)
+        pose[..., 3] += (sign * self.turn).to(pose.dtype)
+        return tensordict

@@ -102,6 +102,10 @@ class PickPlaceEnv(EnvBase):
         clear_place_bin: after every action, put the place bin's objects back into the grasp bin
             (dropped at free spots, onto the pile where none is free) and never swap the bins.
         seed: seed; the same seed gives bitwise-identical images and poses.
+        fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
+            pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
+            place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
+            observations are the same with or without them.
         device: torch device of the outputs.
 
     Examples:
@@ -118,8 +122,11 @@ class PickPlaceEnv(EnvBase):
     def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
-                 clear_place_bin: bool = False):
+                 clear_place_bin: bool = False, fine_images: int = 1):
         super().__init__(device=device, batch_size=torch.Size([]))
+        if int(fine_images) < 1:
+            raise ValueError(f"fine_images must be a factor >= 1 (1: none, 3: 1.04 mm pixels), got {fine_images!r}")
+        self.fine_images = int(fine_images)
         self.rgb = bool(rgb)
         self.channels = 4 if self.rgb else 1
         self.max_failed_grasps = int(max_failed_grasps)
@@ -132,10 +139,11 @@ class PickPlaceEnv(EnvBase):
                        clear_place_bin=clear_place_bin)
         self._apply_config()
         self.goal_db = GoalDatabase(capacity=goal_capacity)
-        self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise)
+        self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise, fine_images=self.fine_images)
         self._make_specs()
         self._seed = 0 if seed is None else int(seed)
         self.rng = np.random.default_rng(self._seed)
+        self.fine_rng = np.random.default_rng([self._seed, 1])
         self._built = False
         self.last_diag: dict | None = None
         self.last_in_hand: tuple | None = None
@@ -245,6 +253,9 @@ class PickPlaceEnv(EnvBase):
             OBJECTS_PUT_BACK: Unbounded((), dtype=torch.int64),
             GRASP_BIN: Unbounded((), dtype=torch.int64),
         }
+        if self.fine_images > 1:
+            fine = (1, self.fine_images * CANVAS, self.fine_images * CANVAS)
+            obs.update({k: Unbounded(fine, dtype=f32) for k in (K.FINE_GRASP_IMAGE, K.FINE_PLACE_IMAGE, K.FINE_GOAL_IMAGE)})
         self.observation_spec = Composite(obs, shape=())
         lo = torch.tensor([-BIN_HALF_SIZE, -BIN_HALF_SIZE, 0.0, -math.pi])
         hi = torch.tensor([BIN_HALF_SIZE, BIN_HALF_SIZE, _MAX_Z, math.pi])
@@ -265,6 +276,7 @@ class PickPlaceEnv(EnvBase):
     def _set_seed(self, seed: int | None):
         self._seed = 0 if seed is None else int(seed)
         self.rng = np.random.default_rng(self._seed)
+        self.fine_rng = np.random.default_rng([self._seed, 1])  # the fine pictures' noise: self.rng's stream stays as it is
         return seed
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -272,6 +284,7 @@ class PickPlaceEnv(EnvBase):
         self.cell.catalogue = self.catalogue
         self.cell.noise = self.noise
         self.cell.build(seed=self._seed)
+        self.cell.fine_rng = self.fine_rng  # one stream through the resets, as self.rng
         self.goal_db.clear()
         self.grasp_bin, self.place_bin = 0, 1
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
@@ -280,7 +293,7 @@ class PickPlaceEnv(EnvBase):
         self.failed_in_row = 0
         self.steps = 0
         self._layout_images = {}
-        self._images = self.cell.render_both(rng=self.rng)
+        self._render_bins()
         self._choose_goal()
         self._oracle = self._compute_oracle()
         return self._observation(result=self._images[self.place_bin], diag=None, reset=True)
@@ -301,7 +314,7 @@ class PickPlaceEnv(EnvBase):
         """
         self.cell.remove_objects()
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
-        self._images = self.cell.render_both(rng=self.rng)
+        self._render_bins()
 
     def _clear_place_bin(self) -> None:
         """Put every object of the place bin back into the grasp bin, let them settle, take new images."""
@@ -311,7 +324,28 @@ class PickPlaceEnv(EnvBase):
         for o in placed:
             self.cell.put_back(o, self.grasp_bin, self.rng, count=False)
             self.cell.settle(max_time=0.6)  # one by one: each lands on the pile as it is when it drops
+        self._render_bins()
+
+    # ------------------------------------------------------------------ pictures
+    def _render_bins(self) -> None:
+        """Take both bins' pictures now (and their fine pictures, with ``fine_images``)."""
         self._images = self.cell.render_both(rng=self.rng)
+        self._fine = [self.cell.fine_picture(b) for b in range(len(self._images))]
+
+    def _render_layout(self, layout, *, keep_existing: bool = False) -> tuple:
+        """A demonstrated goal's picture of the place bin and its fine picture (``None`` without)."""
+        img = self.cell.render_layout(self.place_bin, layout, rng=self.rng, keep_existing=keep_existing)
+        return img, self.cell.fine_picture(self.place_bin)
+
+    def _fine_goal_entry(self) -> dict:
+        """``{fine_goal_image: ...}`` with ``fine_images`` (a goal without a fine picture, a database
+        state or ``goal_mode="none"``'s, is its image's heights repeated), else ``{}``."""
+        if self.fine_images == 1:
+            return {}
+        f, fine = self.fine_images, self.goal.fine
+        if fine is None:
+            fine = np.repeat(np.repeat(np.asarray(self.goal.image[:1], np.float32), f, 1), f, 2)
+        return {K.FINE_GOAL_IMAGE: torch.from_numpy(np.ascontiguousarray(fine, dtype=np.float32))}
 
     # ------------------------------------------------------------------ goals / oracle
     def _bin_objects(self, b):
@@ -325,17 +359,18 @@ class PickPlaceEnv(EnvBase):
             if len(self.goal_db):
                 self.goal = self.goal_db.sample(self.rng)
             else:
-                self.goal = Goal(self._images[self.place_bin], self._bin_objects(self.place_bin), "database")
+                self.goal = Goal(self._images[self.place_bin], self._bin_objects(self.place_bin), "database",
+                                 fine=self._fine[self.place_bin])
         elif mode == "layout":
             k = int(self.rng.integers(len(self.layouts)))
             key = (k, self.place_bin)
             if key not in self._layout_images:
-                self._layout_images[key] = self.cell.render_layout(self.place_bin, self.layouts[k], rng=self.rng)
-            self.goal = Goal(self._layout_images[key], tuple(self.layouts[k]), "layout")
+                self._layout_images[key] = self._render_layout(self.layouts[k])
+            self.goal = Goal(self._layout_images[key][0], tuple(self.layouts[k]), "layout", fine=self._layout_images[key][1])
         else:  # random: one object type of the grasp bin at a free pose of the place bin
             objs = self.cell.objects_in(self.grasp_bin)
             if not objs:
-                self.goal = Goal(self._images[self.place_bin], (), "random")
+                self.goal = Goal(self._images[self.place_bin], (), "random", fine=self._fine[self.place_bin])
                 return
             o = objs[int(self.rng.integers(len(objs)))]
             x, y, _ = self.cell._free_spot(self.place_bin, o.spec, self.rng, self.cell._placed_circles(self.place_bin))
@@ -343,8 +378,8 @@ class PickPlaceEnv(EnvBase):
             x, y = float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim))
             th = float(self.rng.uniform(-math.pi, math.pi))
             lay = [(o.catalogue_id, x, y, th)]
-            img = self.cell.render_layout(self.place_bin, lay, rng=self.rng, keep_existing=True)
-            self.goal = Goal(img, tuple(lay), "random")
+            img, fine = self._render_layout(lay, keep_existing=True)
+            self.goal = Goal(img, tuple(lay), "random", fine=fine)
 
     def set_goal(self, layout) -> TensorDictBase:
         """Demonstrate a new goal for the current place bin now (an instruction list's next step).
@@ -366,11 +401,12 @@ class PickPlaceEnv(EnvBase):
             >>> td.update(env.set_goal([("cube", 0.0, 0.02, 0.0)]))
         """
         lay = self._resolve_layout(layout)
-        img = self.cell.render_layout(self.place_bin, lay, rng=self.rng)
-        self.goal = Goal(img, tuple(lay), "layout")
+        img, fine = self._render_layout(lay)
+        self.goal = Goal(img, tuple(lay), "layout", fine=fine)
         self._oracle = self._compute_oracle()
         gpose, gprim, ppose, _, forced = self._oracle
         return TensorDict({
+            **self._fine_goal_entry(),
             K.GOAL_IMAGE: torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32)),
             ORACLE_GRASP_POSE: torch.from_numpy(np.asarray(gpose, np.float32)),
             ORACLE_GRASP_PRIMITIVE: torch.tensor(int(gprim), dtype=torch.int64),
@@ -456,7 +492,7 @@ class PickPlaceEnv(EnvBase):
         if res["collided"]:
             g.go_park()
             cell.settle(max_time=0.3)
-            self._images = cell.render_both(rng=self.rng)
+            self._render_bins()
             return None
         held, landing = None, None
         if res["success"]:
@@ -487,14 +523,14 @@ class PickPlaceEnv(EnvBase):
                 slot = [s for s in self._unfilled if s[0] == held.catalogue_id][cands.index(min(cands))]
                 diag["plan_mm"], diag["plan_deg"] = placement_error(landing, slot[1:], symmetry=held.spec.symmetry)
                 diag["release_mm"] = placement_error((x, y, th), landing)[0]
-        self._images = cell.render_both(rng=self.rng)
+        self._render_bins()
         result = self._images[self.place_bin]
         stray = cell.stray_objects(max_tilt=TOPPLE_TILT)
         if stray:
             for o in stray:
                 cell.put_back(o, self.grasp_bin, self.rng)
             cell.settle(max_time=0.6)
-            self._images = cell.render_both(rng=self.rng)
+            self._render_bins()
         self._images_result = result
         self.last_diag = diag
         return diag
@@ -523,6 +559,10 @@ class PickPlaceEnv(EnvBase):
             ORACLE_PLACE_POSE: t(np.asarray(ppose, np.float32)),
             ORACLE_FORCED: torch.tensor([bool(forced)]),
             OBJECTS_PUT_BACK: torch.tensor(self.cell.put_back_count, dtype=torch.int64),
+            **self._fine_goal_entry(),
+            **({} if self.fine_images == 1 else {
+                K.FINE_GRASP_IMAGE: t(np.ascontiguousarray(self._fine[self.grasp_bin])),
+                K.FINE_PLACE_IMAGE: t(np.ascontiguousarray(self._fine[self.place_bin]))}),
             GRASP_BIN: torch.tensor(self.grasp_bin, dtype=torch.int64),
         }, batch_size=[], device=self.device)
         if reset:

@@ -123,6 +123,8 @@ CLI_ERRORS = [
     (["train", "quickstart", "policy.merge_input=sum"], "policy.merge_input 'sum' is not one of"),
     (["train", "quickstart", "policy.rerank_top=50"], "policy.rerank_top=50 needs a count >= 0 and, above 0, policy.window_match=true"),
     (["eval", "models/quickstart.pt", "--rerank-top", "20"], "has no Window Match NN"),
+    (["train", "quickstart", "policy.align_fine=0"], "policy.align_fine=0 is not a factor >= 1"),
+    (["eval", "models/quickstart.pt", "--align-place", "--align-fine", "0"], "--align-fine 0 is not a factor >= 1"),
     (["infer", "models/quickstart.pt", "--grasp", "a.npy", "--place", "a.npy", "--goal", "a.npy", "--rerank-top", "-2"],
      "--rerank-top -2: needs a count >= 0"),
     (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
@@ -192,6 +194,8 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
     np.save(wrong_shape, np.zeros((64, 64), np.float32))
     wrong_dtype = tmp_path / "d.npy"
     np.save(wrong_dtype, np.zeros((110, 110), np.int32))
+    fine = tmp_path / "f.npy"
+    np.save(fine, np.zeros((330, 330), np.float32))
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint")
     stray_checkpoint = tmp_path / "checkpoint-000000000010"  # a TorchRL checkpoint outside a run folder
@@ -204,12 +208,21 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
         (["infer", str(tmp_path / "missing.pt"), "--grasp", str(good), "--place", str(good), "--goal", str(good)], "does not exist"),
         (["eval", str(tmp_path / "missing.pt"), "--quick"], "does not exist"),
         (["eval", str(stray_checkpoint), "--quick"], "is not inside a run folder"),
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--align-place",
+          "--fine-grasp", str(fine), "--fine-place", str(fine)], "--fine-goal is missing"),
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--align-place",
+          "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(good)], "expected (1, F*110, F*110)"),
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good),
+          "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(fine)], "add --align-place"),
     ]
     ok = ["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png")]
-    *runs, r = _cli_batch([args for args, _ in cases] + [ok])
+    ok_fine = ok[:-1] + [str(tmp_path / "f.png"), "--align-place", "--fine-grasp", str(fine), "--fine-place", str(fine),
+                         "--fine-goal", str(fine)]
+    *runs, r, r_fine = _cli_batch([args for args, _ in cases] + [ok, ok_fine])
     for r_case, (_, needle) in zip(runs, cases):
         _assert_one_line_error(r_case, needle, fix=False)
     assert r.returncode == 0 and (tmp_path / "i.png").exists() and '"grasp"' in r.stdout
+    assert r_fine.returncode == 0 and (tmp_path / "f.png").exists() and '"place"' in r_fine.stdout
 
 
 def test_a_run_folder_has_one_writer(tmp_path):

@@ -40,9 +40,15 @@ def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys)
     assert res["selection"]["primitives"]["systems"]["oracle"]["success"]["mean"] == 1.0
     assert res["insertion"]["oracle/isolation"]["success"]["mean"] >= 0.8
     assert res["sequence"]["oracle"]["completion"]["mean"] >= 0.75
+    # the cell's tolerance: the oracle's exact place goes in, moved by 3 mm (beyond the 1 mm clearance) it does not
+    tol = res["tolerance"]
+    assert tol["oracle moved 0 mm/isolation"]["success"]["n"] == 5
+    assert tol["oracle moved 0 mm/isolation"]["success"]["mean"] >= 0.8
+    assert tol["oracle moved 3 mm/isolation"]["success"]["mean"] <= 0.4
     pics = list((out / "pictures").glob("*.png"))
     assert any("heatmaps" in p.name for p in pics) and any("before_goal_result" in p.name for p in pics)
     md = (out / "report.md").read_text()
+    assert "## The cell's insertion tolerance" in md and "| moved 3 mm |" in md
     for paper in ("2.7 mm / 2.6°", "86 %", "74 ± 6 %", "72 %"):  # the paper's figures beside ours
         assert paper in md, paper
     oracle = res["placement"]["primitives"]["oracle/isolation"]  # medians beside the means
@@ -86,6 +92,21 @@ def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path)
     assert any("heatmaps" in p.name for p in (tmp_path / "eval" / "pictures").glob("*.png"))
     with pytest.raises(UserError, match="--place-rotations -1 is negative"):
         evaluate_model(tiny_model, quick=True, experiments=["placement"], place_rotations=-1, out_dir=tmp_path / "e2")
+
+
+def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path):
+    """``align_place`` gives the suite's env fine pictures (``align_fine``, 3 by default) and the
+    report says so; a factor below 1 is a one-line error."""
+    from torchrl_pp.evaluate import evaluate_model
+
+    report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
+                            clutter=False, align_place=True, out_dir=tmp_path / "eval", log=None)
+    assert report["results"]["align_place"] and report["results"]["align_fine"] == 3
+    assert "place alignment on (ours; on 3x finer pictures)" in report["markdown"]
+    assert report["results"]["placement"]["primitives"]["default/isolation"]["translation_mm"]["n"] >= 0
+    with pytest.raises(UserError, match="--align-fine 0 is not a factor"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], align_place=True, align_fine=0,
+                       out_dir=tmp_path / "e2")
 
 
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):

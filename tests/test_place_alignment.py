@@ -12,10 +12,13 @@ from torchrl_pp.place_alignment import align_place_pose
 
 
 def _draw(image, shape, x, y, theta, height=0.02):
-    """Paint ``shape`` (list of (x, y) offsets in m, the object frame) at pose (x, y, theta), nearest pixel."""
+    """Paint ``shape`` (list of (x, y) offsets in m, the object frame) at pose (x, y, theta), nearest
+    pixel; the image's pixel is the canvas's span over its width (the nets' 3.125 mm at 110)."""
     c, s = math.cos(theta), math.sin(theta)
+    size = image.shape[-1]
+    pixel = geo.CANVAS * geo.PIXEL_SIZE / size
     for ox, oy in shape:
-        r, q = geo.metric_to_pixel(x + c * ox - s * oy, y + s * ox + c * oy)
+        r, q = geo.metric_to_pixel(x + c * ox - s * oy, y + s * ox + c * oy, size=size, pixel_size=pixel)
         image[0, int(round(r)), int(round(q))] = height
     return image
 
@@ -134,13 +137,45 @@ def test_policy_aligns_only_its_greedy_places():
     assert "planned_place_pose" in real and real["place_pose"].shape == (4,)
 
 
-def test_alignment_corrects_a_turned_place_in_the_cell():
+def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
+    """With ``fine_*_image`` entries beside the three images, the policy's alignment reads those: here
+    the fine goal shows the object 9 mm further right than the nets' goal image, and the aligned
+    place follows the fine one; without them it follows the nets' images."""
+    from tensordict import TensorDict
+
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    class FixedPlan(PickPlacePolicy):
+        def _plan(self, grasp_image, place_image, goal_image):
+            one = torch.ones(1)
+            return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.3]),
+                    "grasp_primitive": torch.tensor(0), "psi": one, "xi_p": one, "xi": one, "score": one}
+
+    def images(size, goal_x):
+        empty = torch.zeros(1, size, size)
+        return (_draw(empty.clone(), _l_block(), 0.0, 0.0, 0.0), empty, _draw(empty.clone(), _l_block(), goal_x, 0.01, 0.3))
+
+    coarse, fine = images(110, 0.02), images(330, 0.029)
+    td = TensorDict({K.GRASP_IMAGE: coarse[0], K.PLACE_IMAGE: coarse[1], K.GOAL_IMAGE: coarse[2]}, [])
+    policy = FixedPlan(PickPlaceNets(NetConfig(width=0.25)), align_place=True)
+    on_coarse = float(policy(td.clone())[K.PLACE_POSE][0])
+    td.update({K.FINE_GRASP_IMAGE: fine[0], K.FINE_PLACE_IMAGE: fine[1], K.FINE_GOAL_IMAGE: fine[2]})
+    on_fine = float(policy(td)[K.PLACE_POSE][0])
+    assert on_fine - on_coarse == pytest.approx(0.009, abs=0.0015)
+
+
+@pytest.mark.parametrize("fine", [1, 3])
+def test_alignment_corrects_a_turned_place_in_the_cell(fine):
     """The real cell: the oracle's place turned by 12 deg and moved by 4 mm misplaces each object
     by about that; aligned from the three rendered heightmaps (noise model on), the same grasps
-    place them within a few mm and degrees."""
+    place them within a few mm and degrees; the same from the fine pictures (``fine_images=3``),
+    whose env's observations are the nets' images as without them."""
     from torchrl_pp.envs import PickPlaceEnv
 
-    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)
+    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000, fine_images=fine)
+    keys = (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)
+    fine_keys = (K.FINE_GRASP_IMAGE, K.FINE_PLACE_IMAGE, K.FINE_GOAL_IMAGE)
     errors = {"turned": [], "aligned": []}
     try:
         for seed in (11, 12, 13):
@@ -151,8 +186,15 @@ def test_alignment_corrects_a_turned_place_in_the_cell():
                 ppose[0] += 0.004
                 ppose[3] += math.radians(12)
                 if how == "aligned":
-                    ppose, info = align_place_pose(td[K.GRASP_IMAGE], td[K.PLACE_IMAGE], td[K.GOAL_IMAGE], gpose, ppose)
+                    pictures = [td[k] for k in (fine_keys if fine > 1 else keys)]
+                    assert all(p.shape == (1, 110 * fine, 110 * fine) for p in pictures)
+                    ppose, info = align_place_pose(*pictures, gpose, ppose, pixel_size=geo.PIXEL_SIZE / fine, ring=2 * fine)
                     assert info["aligned"]
+                if fine > 1 and seed == 11 and how == "turned":
+                    plain = PickPlaceEnv(num_objects=1, goal_mode="random", seed=seed)
+                    reference = plain.reset()
+                    plain.close()
+                    assert all(torch.equal(td[k], reference[k]) for k in keys)
                 td.set(K.GRASP_POSE, gpose)
                 td.set(K.GRASP_PRIMITIVE, td[K.ORACLE_GRASP_PRIMITIVE])
                 td.set(K.PLACE_POSE, ppose)

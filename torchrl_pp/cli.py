@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=10_000, help="Evaluation seed (disjoint from training seeds).")
     e.add_argument("--no-noise", action="store_true", help="Switch the depth-camera noise model off.")
     e.add_argument("--only", nargs="+", default=None, metavar="EXP",
-                   help="Run only these experiments: placement noise_off selection insertion multistep sequence.")
+                   help="Run only these experiments: placement noise_off selection insertion tolerance multistep sequence.")
     e.add_argument("--no-baselines", action="store_true", help="Only the model (no separated, random, oracle).")
     e.add_argument("--no-clutter", action="store_true", help="Placement and insertion in isolation only.")
     e.add_argument("--clutter-cap", type=int, default=None, metavar="N",
@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
                    help="Refine the model's greedy places by laying the grasp image's heights onto the goal's object "
                         "(ours, over every turn); default: the recipe's policy.align_place.")
+    e.add_argument("--align-fine", type=int, default=None, metavar="F",
+                   help="With --align-place, the cameras also render heights F times finer and the alignment reads "
+                        "those (1: the nets' 3.125 mm images); default: the recipe's policy.align_fine (3: 1.04 mm).")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "
@@ -68,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
     e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
-                        "selection=50 insertion=20 multistep=10 sequence=5).")
+                        "selection=50 insertion=20 tolerance=10 multistep=10 sequence=5).")
 
     i = sub.add_parser("infer", help="Choose a grasp and a place for three images and draw the heatmaps.")
     i.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
@@ -85,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
                    help="Greedy: refine the place by laying the grasp image's heights onto the goal's object (ours); "
                         "default: the recipe's policy.align_place.")
+    for k in ("grasp", "place", "goal"):
+        i.add_argument(f"--fine-{k}", default=None, metavar="FILE",
+                       help=f"With --align-place: the {k} image's heights at F times the resolution (1 x F*110 x F*110, "
+                            "e.g. the camera's picture before it is scaled), read by the alignment instead.")
 
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
     d.add_argument("--out", default="demo", help="Folder for the pictures.")

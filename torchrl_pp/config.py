@@ -82,6 +82,7 @@ class PolicyConfig:
     rerank_top: int = _f(0, "Greedy inference re-ranks this many best pairs (by psi * xi) with the Window Match NN (0: off; needs policy.window_match).")
     rerank_merge_weight: float = _f(0.0, "Re-ranked pairs score log psi + w * log xi + log xi_w (0: the Window Match NN replaces the Merge NN there; 1: both).")
     align_place: bool = _f(False, "Greedy inference lays the grasp image's heights onto the object the goal adds and moves the chosen place to match, searched over every turn (ours, torchrl_pp.place_alignment; no object model).")
+    align_fine: int = _f(3, "With align_place, the evaluation's and checkpoint selection's cameras also render heights this many times finer (3: 1.04 mm pixels, a camera's picture before it is scaled to the nets'), and the alignment reads those (1: the nets' 3.125 mm images; training's collectors always align on those).")
 
 
 @dataclass
@@ -312,6 +313,9 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.merge_input not in merge_inputs:
         raise UserError(f"policy.merge_input '{cfg.policy.merge_input}' is not one of {', '.join(merge_inputs)}.",
                         "write policy.merge_input=difference (the paper) or difference_product")
+    if cfg.policy.align_fine < 1:
+        raise UserError(f"policy.align_fine={cfg.policy.align_fine} is not a factor >= 1.",
+                        "write policy.align_fine=3 (1.04 mm pixels) or 1 (the nets' images)")
     if cfg.policy.rerank_top < 0 or (cfg.policy.rerank_top and not cfg.policy.window_match):
         raise UserError(f"policy.rerank_top={cfg.policy.rerank_top} needs a count >= 0 and, above 0, policy.window_match=true.",
                         "write policy.rerank_top=0 (off), or add policy.window_match=true")

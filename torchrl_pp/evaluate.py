@@ -10,6 +10,8 @@ Experiments (one module each under :mod:`torchrl_pp.eval`):
   trained and the unknown set; against template matching, random actions and chance (20 %).
 * **insertion** (§IV-C, Table I): the five shapes into a peg board at 1 mm clearance, isolation
   and clutter.
+* **tolerance** (ours): the same isolation insertions by the oracle with its place moved by
+  0.5–3 mm or turned by 1–8°: the precision the holes ask for.
 * **multiple steps** (§IV-E, Fig. 8): one goal with six objects; a sequence of goal images.
 
 Compared systems: the model (``default``: N proposals, greedy), the **separated** system
@@ -43,12 +45,14 @@ from torchrl_pp.model_io import load_model
 __all__ = ["evaluate_model", "evaluate_cli", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS", "placement_experiment",
            "make_systems", "report_markdown"]
 
-EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "multistep", "sequence")
+EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "tolerance", "multistep", "sequence")
 # Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
 # Measured (2-core CPU beside a training job, untrained quickstart-size model, every grasp failing = full step
 # budgets): one third of these counts took 139 s, so the full suite takes ~12 min.
-FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 20, "multistep": 10, "sequence": 5}
-QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "multistep": 1, "sequence": 1}
+FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 20, "tolerance": 10, "multistep": 10,
+               "sequence": 5}
+QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "tolerance": 1, "multistep": 1,
+                "sequence": 1}
 # --quick also: clutter capped at 8 objects, 3 objects in the multi-object goal, 2 actions per placement run
 QUICK_OPTIONS = {"clutter_cap": 8, "multistep_objects": 3, "budget": 2.0, "attempts": 1}
 FULL_OPTIONS = {"clutter_cap": None, "multistep_objects": 6, "budget": 3.0, "attempts": 2}
@@ -79,7 +83,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
                    place_rotations: int | None = None, rerank_top: int | None = None,
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
-                   proposal_seed: str = "scene", log=print) -> dict:
+                   align_fine: int | None = None, proposal_seed: str = "scene", log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -106,6 +110,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         rerank_merge_weight: the Merge NN's weight in the re-ranked score (default: the recipe's).
         align_place: refine the models' greedy places by :mod:`torchrl_pp.place_alignment`
             (default: the recipe's ``policy.align_place``).
+        align_fine: with ``align_place``, the cameras also render heights this many times finer and
+            the alignment reads those (1: the nets' images; default: the recipe's ``policy.align_fine``,
+            3 where it has none).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -137,15 +144,15 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                         proposal_seed=proposal_seed, log=log)
+                         align_fine=align_fine, proposal_seed=proposal_seed, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
-              proposal_seed, log) -> dict:
-    from torchrl_pp.eval.insertion import insertion_experiment
+              align_fine, proposal_seed, log) -> dict:
+    from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
     from torchrl_pp.eval.selection import selection_experiment
@@ -177,6 +184,9 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         raise UserError(f"--rerank-top {rerank_top}: the model '{model_path}' has no Window Match NN.",
                         "train one (policy.window_match=true) or drop --rerank-top")
     align_place = bool(policy_cfg.get("align_place", False)) if align_place is None else bool(align_place)
+    align_fine = int(policy_cfg.get("align_fine", 3)) if align_fine is None else int(align_fine)
+    if align_fine < 1:
+        raise UserError(f"--align-fine {align_fine} is not a factor >= 1.", "give 3 (1.04 mm pixels) or 1 (the nets' images)")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -201,13 +211,15 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
                "rotations": rotations, "place_rotations": place_rotations,
                "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "align_place": align_place,
+               "align_fine": align_fine if align_place else None,
                "proposal_seed": proposal_seed,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
 
-    env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed)
+    env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
+                       fine_images=align_fine if align_place else 1)
 
     def timed(name, fn):
         t0 = time.time()
@@ -232,6 +244,10 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         timed("insertion", lambda: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000, noise=noise,
                                                         rgb=rgb, settings=settings, record=record, log=log,
                                                         clutter_cap=opt["clutter_cap"], env=env))
+    if "tolerance" in experiments:  # the oracle's place perturbed: what the holes ask (quick: two perturbations)
+        grid = {"shifts_mm": (0.0, 3.0), "turns_deg": ()} if quick else {}
+        timed("tolerance", lambda: insertion_tolerance(tries=n["tolerance"], seed=seed + 20_000, noise=noise, log=log,
+                                                       env=env, **grid))
     if "multistep" in experiments:
         timed("multistep", lambda: multistep_experiment(models, object_set=trained, episodes=n["multistep"],
                                                         seed=seed + 30_000, noise=noise, rgb=rgb, record=record, log=log,
@@ -287,6 +303,7 @@ def evaluate_cli(args) -> None:
                             rerank_top=getattr(args, "rerank_top", None),
                             rerank_merge_weight=getattr(args, "rerank_merge_weight", None),
                             align_place=getattr(args, "align_place", None),
+                            align_fine=getattr(args, "align_fine", None),
                             proposal_seed=getattr(args, "proposal_seed", "scene"))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

@@ -34,13 +34,14 @@ def save_heightmap_png(path, image) -> Path:
     return Path(path)
 
 
-def load_heightmap(path, *, channels: int = 1, size: int = geo.CANVAS, what: str = "image") -> torch.Tensor:
+def load_heightmap(path, *, channels: int = 1, size: int | None = geo.CANVAS, what: str = "image") -> torch.Tensor:
     """Load and validate a heightmap file; ``(channels, size, size)`` float32 metres.
 
     Args:
         path: ``.npy`` or 16-bit ``.png``.
         channels: channels the model expects (1 depth, 4 RGBD).
-        size: side the model expects (the 110 px canvas).
+        size: side the model expects (the 110 px canvas); ``None``: a fine picture, one height
+            channel of side ``F * 110`` for an ``F >= 2`` (the place alignment's).
         what: name used in error messages (e.g. ``"--grasp"``).
 
     Raises:
@@ -72,7 +73,13 @@ def load_heightmap(path, *, channels: int = 1, size: int = geo.CANVAS, what: str
         raise UserError(f"{what} '{p}' has an unknown format '{p.suffix}'.", "use .npy (metres) or a 16-bit .png (0.1 mm)")
     if a.ndim == 2:
         a = a[None]
-    if a.ndim != 3 or a.shape[0] != channels or a.shape[1:] != (size, size):
+    if size is None:  # a fine picture: the canvas's span at F times the nets' resolution
+        f = a.shape[-1] // geo.CANVAS if a.ndim == 3 else 0
+        if a.ndim != 3 or a.shape[0] != 1 or f < 2 or a.shape[1:] != (f * geo.CANVAS, f * geo.CANVAS):
+            raise UserError(f"{what} '{p}' has shape {tuple(a.shape)}, expected (1, F*{geo.CANVAS}, F*{geo.CANVAS}) "
+                            "for an F >= 2.", f"give the heights of the same {geo.CANVAS}-pixel canvas at F times its "
+                            f"resolution ({geo.PIXEL_SIZE * 1000:.3f} / F mm/px)")
+    elif a.ndim != 3 or a.shape[0] != channels or a.shape[1:] != (size, size):
         raise UserError(f"{what} '{p}' has shape {tuple(a.shape)}, expected ({channels}, {size}, {size}).",
                         f"crop/scale the bin to a {size}x{size} canvas at {geo.PIXEL_SIZE * 1000:.3f} mm/px"
                         + (" with RGBD channels" if channels == 4 else ""))

@@ -31,7 +31,8 @@ def infer_cli(args) -> None:
                              align_place=args.align_place if getattr(args, "align_place", None) is not None
                              else bool(pol_cfg.get("align_place", False)),
                              generator=torch.Generator().manual_seed(0))
-    plan = policy.plan(*imgs)
+    fine = _fine_pictures(args, policy.align_place)
+    plan = policy.plan(*imgs, fine_images=fine)
     save_png(args.out, inference_picture(plan, *imgs, policy=policy))
     g, p = plan["grasp_pose"].tolist(), plan["place_pose"].tolist()
     print(json.dumps({
@@ -40,3 +41,22 @@ def infer_cli(args) -> None:
         "psi": float(plan["psi"][0]), "xi": float(plan["xi"][0]), "score": float(plan["score"][0]),
         "units": "metres and radians in each bin's frame (torchrl_pp.geometry)", "picture": str(args.out),
     }, indent=2))
+
+
+def _fine_pictures(args, align_place: bool):
+    """``--fine-grasp/--fine-place/--fine-goal``: the three fine pictures for the place alignment, or ``None``."""
+    names = ("grasp", "place", "goal")
+    paths = [getattr(args, f"fine_{k}", None) for k in names]
+    if not any(paths):
+        return None
+    if not all(paths):
+        missing = ", ".join(f"--fine-{k}" for k, p in zip(names, paths) if not p)
+        raise UserError(f"--fine-grasp, --fine-place and --fine-goal go together: {missing} is missing.",
+                        "give all three fine pictures, or none")
+    if not align_place:
+        raise UserError("the fine pictures are read by the place alignment only, which is off.", "add --align-place")
+    fine = tuple(load_heightmap(p, size=None, what=f"--fine-{k}") for k, p in zip(names, paths))
+    if len({f.shape for f in fine}) != 1:
+        raise UserError(f"the fine pictures differ in size ({', '.join(str(tuple(f.shape)) for f in fine)}).",
+                        "give the three at the same resolution")
+    return fine

@@ -53,7 +53,8 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
-from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
+from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE,
+                             GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE)
 from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
@@ -208,6 +209,9 @@ class PickPlacePolicy(TensorDictModuleBase):
             image's heights onto the object the goal adds (:mod:`torchrl_pp.place_alignment`,
             ours); the nets' own place stays in the plan as ``planned_place_pose``.
         align_turn_deg: that search's half width in turn about the nets' (180: every turn).
+            Where the tensordict also holds the three ``fine_*_image_key`` images (a camera's picture
+            before it is scaled to the nets', e.g. ``PickPlaceEnv(fine_images=3)``), the alignment
+            reads those: their pixel is the nets' times ``H / H_fine``.
         *_key: tensordict keys read and written.
 
     Examples:
@@ -254,6 +258,9 @@ class PickPlacePolicy(TensorDictModuleBase):
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
+        fine_grasp_image_key=FINE_GRASP_IMAGE,
+        fine_place_image_key=FINE_PLACE_IMAGE,
+        fine_goal_image_key=FINE_GOAL_IMAGE,
         grasp_pose_key=GRASP_POSE,
         grasp_primitive_key=GRASP_PRIMITIVE,
         place_pose_key=PLACE_POSE,
@@ -303,6 +310,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.last: list[dict] | None = None
         self._mask_cache: dict = {}
         self.image_keys = (grasp_image_key, place_image_key, goal_image_key)
+        self.fine_image_keys = (fine_grasp_image_key, fine_place_image_key, fine_goal_image_key)
         self.action_keys = (grasp_pose_key, grasp_primitive_key, place_pose_key)
         self.info_keys = (psi_key, xi_p_key, xi_key, score_key)
         self.in_keys = list(self.image_keys)
@@ -426,8 +434,11 @@ class PickPlacePolicy(TensorDictModuleBase):
             for m, t in zip(nets, flags):
                 m.train(t)
 
-    def plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
+    def plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor, *,
+             fine_images: tuple | None = None) -> dict:
         """Plan one action from unbatched ``(C, H, W)`` images; returns a dict of tensors.
+
+        ``fine_images``: the three images' fine pictures ``(1, F H, F W)``, for ``align_place`` only.
 
         Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
         ``xi_p``, ``xi``, ``score`` (1,), ``grasp_cell`` (a, p, r, c), ``place_cell``
@@ -440,7 +451,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         with self._eval():
             plan = self._plan(grasp_image, place_image, goal_image)
         if self.align_place and self.selection == "greedy" and self.exploration is None:
-            plan = self._align(plan, grasp_image, place_image, goal_image)
+            plan = self._align(plan, grasp_image, place_image, goal_image, fine_images)
         return plan
 
     def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
@@ -529,12 +540,18 @@ class PickPlacePolicy(TensorDictModuleBase):
                             psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
                             torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
 
-    def _align(self, plan: dict, grasp_image, place_image, goal_image) -> dict:
-        """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.place_alignment`)."""
+    def _align(self, plan: dict, grasp_image, place_image, goal_image, fine_images=None) -> dict:
+        """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.place_alignment`),
+        their fine pictures where given (the template's ring and the search are in metres; the ring
+        keeps its width)."""
         from torchrl_pp.place_alignment import align_place_pose
 
-        pose, info = align_place_pose(grasp_image, place_image, goal_image, plan["grasp_pose"], plan["place_pose"],
-                                      turn_deg=self.align_turn_deg, pixel_size=self.pixel_size)
+        images, pixel, factor = (grasp_image, place_image, goal_image), self.pixel_size, 1
+        if fine_images is not None:
+            factor = fine_images[0].shape[-1] / grasp_image.shape[-1]
+            images, pixel = fine_images, self.pixel_size / factor
+        pose, info = align_place_pose(*images, plan["grasp_pose"], plan["place_pose"], turn_deg=self.align_turn_deg,
+                                      pixel_size=pixel, ring=max(1, round(2 * factor)))
         if info["aligned"]:
             pose[2] = geo.place_height(place_image[None].float(), pose[[0, 1, 3]][None])[0]  # the release height there
         plan["planned_place_pose"], plan["place_pose"] = plan["place_pose"], pose
@@ -596,7 +613,11 @@ class PickPlacePolicy(TensorDictModuleBase):
         g, p, o = tensordict.get(gk), tensordict.get(pk), tensordict.get(ok)
         lead = tensordict.batch_size
         flat = [t.reshape(-1, *t.shape[-3:]) for t in (g, p, o)]
-        plans = [self.plan(flat[0][b], flat[1][b], flat[2][b]) for b in range(flat[0].shape[0])]
+        fine = None
+        if self.align_place and all(k in tensordict.keys(include_nested=True) for k in self.fine_image_keys):
+            fine = [tensordict.get(k).reshape(-1, *tensordict.get(k).shape[-3:]) for k in self.fine_image_keys]
+        plans = [self.plan(flat[0][b], flat[1][b], flat[2][b], fine_images=None if fine is None else tuple(f[b] for f in fine))
+                 for b in range(flat[0].shape[0])]
         self.last = plans if self.keep_maps else None
 
         def stack(name, tail):

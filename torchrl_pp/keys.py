@@ -18,6 +18,11 @@ GRASP_IMAGE = "grasp_image"      # (C, H, W) float32: grasp bin before the actio
 PLACE_IMAGE = "place_image"      # (C, H, W) float32: place bin before the action
 GOAL_IMAGE = "goal_image"        # (C, H, W) float32: demonstrated goal of the place bin
 PIXEL_SIZE = "pixel_size"        # (1,) float32: metres per pixel of the three images
+# optional (PickPlaceEnv(fine_images=F)): the three images' heights F times finer over the same span,
+# a camera's picture before it is scaled to the nets'; only the place alignment reads them
+FINE_GRASP_IMAGE = "fine_grasp_image"  # (1, F H, F W) float32
+FINE_PLACE_IMAGE = "fine_place_image"  # (1, F H, F W) float32
+FINE_GOAL_IMAGE = "fine_goal_image"    # (1, F H, F W) float32
 
 # --- action (nested under "action") ---------------------------------------------------------
 ACTION = "action"
@@ -88,6 +93,9 @@ KEY_TABLE = [
     (PLACE_IMAGE, "(C,110,110)", "float32", "m above bin floor", "env", "policy, buffer"),
     (GOAL_IMAGE, "(C,110,110)", "float32", "m above bin floor", "env", "policy, buffer"),
     (PIXEL_SIZE, "(1,)", "float32", "m/px", "env", "policy"),
+    (FINE_GRASP_IMAGE, "(1,F·110,F·110)", "float32", "m above bin floor", "env (fine_images=F)", "place alignment"),
+    (FINE_PLACE_IMAGE, "(1,F·110,F·110)", "float32", "m above bin floor", "env (fine_images=F)", "place alignment"),
+    (FINE_GOAL_IMAGE, "(1,F·110,F·110)", "float32", "m above bin floor", "env (fine_images=F)", "place alignment"),
     (GRASP_POSE, "(4,)", "float32", "m, m, m, rad", "policy", "env, buffer"),
     (GRASP_PRIMITIVE, "()", "int64", "index", "policy", "env, buffer"),
     (PLACE_POSE, "(4,)", "float32", "m, m, m, rad", "policy", "env, buffer"),

@@ -77,7 +77,8 @@ class BestModelSelector:
         cfg = self.cfg
         if self.env is None:  # one env for the run: a new one costs seconds (renderer start)
             self.env = PickPlaceEnv(object_set=cfg.env.object_set, num_objects=1, goal_mode="random",
-                                    noise=cfg.env.noise, rgb=cfg.env.rgb, seed=self.seed)
+                                    noise=cfg.env.noise, rgb=cfg.env.rgb, seed=self.seed,
+                                    fine_images=cfg.policy.align_fine if cfg.policy.align_place else 1)
         policy = PickPlacePolicy(copy.deepcopy(nets).eval(), rotations=cfg.policy.rotations,
                                  place_rotations=cfg.policy.place_rotations,
                                  num_proposals=cfg.policy.proposals, alpha=cfg.policy.alpha, selection="greedy",

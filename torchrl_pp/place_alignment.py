@@ -23,7 +23,8 @@ place pose ``M G`` (``G`` the grasp pose) that carries the grasped object there:
 4. **Jaws**: a parallel gripper centres what it closes on along its closing axis (measured in the
    simulator: 2.3 mm mean motion along that axis, 0.5 mm across it and 1.2 deg of turn in the
    hand); the place pose is moved by the object's offset from the jaws' centre so the centred
-   object still lands on the goal (``centre_in_jaws``).
+   object still lands on the goal (``centre_in_jaws``), the offset of the part the fingers meet
+   (within their width across the axis, above their tips).
 
 It works on any heightmaps (simulated or recorded) and is used by
 :class:`~torchrl_pp.inference.PickPlacePolicy` with ``align_place=True``.
@@ -193,9 +194,14 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
     ty = float(centroid[1] + best_shift[1]) + math.sin(phi) * ex + math.cos(phi) * ey
     theta = phi + g[3]
     if centre_in_jaws:
-        # the object's extent along the closing axis (hand x), seen where M sends the goal's object back
+        # the object's extent along the closing axis (hand x) where the fingers meet it: within their
+        # width across that axis and above their tips, seen where M sends the goal's object back
         bx, by = back[inside, 0] - g[0], back[inside, 1] - g[1]
         along = math.cos(g[3]) * bx + math.sin(g[3]) * by
+        across = -math.sin(g[3]) * bx + math.cos(g[3]) * by
+        touched = (across.abs() <= geo.FINGER_WIDTH / 2) & (heights[inside] > g[2])
+        if bool(touched.any()):
+            along = along[touched]
         offset = float(along.min() + along.max()) / 2
         tx, ty = tx + math.cos(theta) * offset, ty + math.sin(theta) * offset
     pose = place_pose.clone()

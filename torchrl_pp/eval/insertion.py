@@ -9,20 +9,28 @@ Isolation: only that object in the grasp bin; clutter: it among
 ``CLUTTER_OBJECTS["primitives"] - 1`` others drawn at random. Each try is a fresh scene
 (seeded); every system sees the same scenes. The objects are always the ``primitives``.
 
+:func:`insertion_tolerance` measures what the holes ask of a system: the oracle's exact place moved
+by a distance (in a random direction) or turned by an angle, on the same isolation scenes.
+
 Examples:
     >>> insertion_experiment([System("oracle", OraclePolicy())], tries=2, seed=10_000)["oracle/isolation"]["success"]["mean"]  # doctest: +SKIP
     1.0
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from torchrl_pp import keys as K
 
-from .common import act, scene_env, seed_scene, stats
+from .common import System, act, scene_env, seed_scene, stats
 from .placement import CLUTTER_OBJECTS
 
-__all__ = ["insertion_experiment"]
+__all__ = ["insertion_experiment", "insertion_tolerance", "TOLERANCE_SHIFTS_MM", "TOLERANCE_TURNS_DEG"]
+
+TOLERANCE_SHIFTS_MM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)  # the oracle's place moved by these ...
+TOLERANCE_TURNS_DEG = (1.0, 2.0, 4.0, 8.0)            # ... or turned by these (about the TCP)
 
 
 def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation", "clutter"), noise=True,
@@ -52,6 +60,35 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
                    noise=noise, rgb=rgb, seed=seed, fixtures=[board]) as e:
         return _insertion(e, systems, board, cat, tries=tries, seed=seed, settings=settings, clearance=clearance,
                           record=record, log=log, clutter_cap=clutter_cap)
+
+
+def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLERANCE_TURNS_DEG,
+                        noise=True, clearance: float = 0.001, log=print, env=None) -> dict:
+    """The cell's insertion tolerance: success of the oracle's place moved by each of ``shifts_mm``
+    (in a direction drawn per try) or turned by each of ``turns_deg`` (about the TCP, either way),
+    on :func:`insertion_experiment`'s isolation scenes.
+
+    Args:
+        tries: tries per shape and perturbation.
+        seed: the insertion experiment's base seed (the same scenes).
+        shifts_mm, turns_deg: the perturbations.
+        noise, clearance, env: as :func:`insertion_experiment`.
+
+    Returns:
+        :func:`insertion_experiment`'s dict for the systems ``"oracle moved D mm"`` and ``"oracle turned T deg"``,
+        plus ``"perturbations"``: ``[(system name, shift mm, turn deg), ...]``.
+
+    Examples:
+        >>> insertion_tolerance(tries=1, seed=10_000, shifts_mm=(0.0, 3.0), turns_deg=())  # doctest: +SKIP
+    """
+    from torchrl_pp.envs.oracle import PerturbedOraclePolicy
+
+    grid = [(f"oracle moved {d:g} mm", d, 0.0) for d in shifts_mm] + [(f"oracle turned {t:g} deg", 0.0, t) for t in turns_deg]
+    systems = [System(name, PerturbedOraclePolicy(shift=d / 1000, turn=math.radians(t), seed=seed)) for name, d, t in grid]
+    out = insertion_experiment(systems, tries=tries, seed=seed, settings=("isolation",), noise=noise,
+                               clearance=clearance, log=log, env=env)
+    out["perturbations"] = grid
+    return out
 
 
 def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap) -> dict:

@@ -135,6 +135,21 @@ def _insertion_md(ins: dict) -> list:
     return lines
 
 
+def _tolerance_md(tol: dict) -> list:
+    shapes = tol.get("shapes", [])
+    lines = ["", "## The cell's insertion tolerance", "",
+             f"The oracle's exact place (from the simulator) moved by a distance in a random direction, or turned about "
+             f"the TCP, on the insertion's isolation scenes: what the holes' {tol.get('clearance_mm', 1):.1f} mm clearance "
+             "asks of a system's precision.", "",
+             "| the oracle's place | success | " + " | ".join(shapes) + " |", "|---|---|" + "---|" * len(shapes)]
+    for name, _, _ in tol.get("perturbations", []):
+        r = tol.get(f"{name}/isolation")
+        if r:
+            per = " | ".join(f"{100 * r['per_shape'][s]['mean']:.0f} %" if r["per_shape"][s]["n"] else "–" for s in shapes)
+            lines.append(f"| {name.removeprefix('oracle ')} | {fmt_rate(r['success'])} | {per} |")
+    return lines
+
+
 def _multi_md(multi: dict, seq: dict) -> list:
     lines = ["", "## Multiple steps (§IV-E, Fig. 8)", "",
              "Per goal object: error of the nearest placed object of its type; completion = within 10 mm.", "",
@@ -173,12 +188,20 @@ def _draws_note(results: dict) -> str:
     return ", one stream of proposal draws through the run"
 
 
+def _align_note(results: dict) -> str:
+    if not results.get("align_place"):
+        return ""
+    fine = results.get("align_fine") or 1
+    return (f", place alignment on (ours; on {fine}x finer pictures)" if fine > 1
+            else ", place alignment on (ours; on the nets' images)")
+
+
 def report_markdown(results: dict) -> str:
     """The whole report (``results`` as :func:`torchrl_pp.evaluate.evaluate_model` returns them)."""
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
-             f"{_cap_note(results)}{_draws_note(results)}; "
+             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
@@ -198,6 +221,8 @@ def report_markdown(results: dict) -> str:
         lines += _selection_md(results["selection"])
     if results.get("insertion"):
         lines += _insertion_md(results["insertion"])
+    if results.get("tolerance"):
+        lines += _tolerance_md(results["tolerance"])
     if results.get("multistep") or results.get("sequence"):
         lines += _multi_md(results.get("multistep", {}), results.get("sequence", {}))
     if results.get("timing_s"):
