@@ -26,8 +26,12 @@ place pose ``M G`` (``G`` the grasp pose) that carries the grasped object there:
    object still lands on the goal (``centre_in_jaws``), the offset of the part the fingers meet
    (within their width across the axis, above their tips).
 
-It works on any heightmaps (simulated or recorded) and is used by
-:class:`~torchrl_pp.inference.PickPlacePolicy` with ``align_place=True``.
+It works on any heightmaps (simulated or recorded) at any resolution (``pixel_size``), and is used
+by :class:`~torchrl_pp.inference.PickPlacePolicy` with ``align_place=True``, which hands it a camera's
+finer pictures where the tensordict has them (``PickPlaceEnv(fine_images=3)``: 1.04 mm pixels; a
+rendered pixel is a point sample, so on the nets' 3.125 mm an edge is known to 3 mm). Measured on the
+shipped model, 162 isolation placements: 1.50 mm / 2.8 deg on the fine pictures, 2.26 mm / 4.5 deg on
+the nets' images (without the fingers' band), 2.34 mm / 10.3 deg without the alignment.
 
 Examples:
     >>> import math, torch
