@@ -77,6 +77,14 @@ class DepthNoise:
         return h
 
 
+def _ortho_camera(scene: sapien.Scene, name: str, pixels: int, span: float):
+    """A square orthographic camera of ``pixels`` side over ``span`` metres, seeing from 5 cm to
+    half a metre below the bin floor."""
+    cam = scene.add_camera(name, pixels, pixels, 1.0, 0.05, 2.0)
+    cam.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, span / 2)
+    return cam
+
+
 def _heights(cam) -> np.ndarray:
     """A camera's picture as heights above the bin floor, ``(H, W)`` float32 (no reading: 0)."""
     cam.take_picture()
@@ -113,15 +121,12 @@ class TopDownCamera:
         self.size = size
         self.pixel_size = pixel_size
         self.rgb = rgb
-        self.cam = scene.add_camera(name, size, size, 1.0, 0.05, 2.0)
-        self.cam.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, size * pixel_size / 2)
+        self.cam = _ortho_camera(scene, name, size, size * pixel_size)
         self.fine = int(fine)
         self.fine_camera = None
         self.fine_picture: np.ndarray | None = None  # (1, fine * size, fine * size) heights of the last capture
         if self.fine > 1:
-            n = self.fine * size
-            self.fine_camera = scene.add_camera(f"{name}_fine", n, n, 1.0, 0.05, 2.0)
-            self.fine_camera.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, size * pixel_size / 2)
+            self.fine_camera = _ortho_camera(scene, f"{name}_fine", self.fine * size, size * pixel_size)
         self.set_jitter(0.0, 0.0, 0.0)
 
     def set_jitter(self, dx: float, dy: float, dyaw: float):

@@ -615,7 +615,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         flat = [t.reshape(-1, *t.shape[-3:]) for t in (g, p, o)]
         fine = None
         if self.align_place and all(k in tensordict.keys(include_nested=True) for k in self.fine_image_keys):
-            fine = [tensordict.get(k).reshape(-1, *tensordict.get(k).shape[-3:]) for k in self.fine_image_keys]
+            fine = [t.reshape(-1, *t.shape[-3:]) for t in (tensordict.get(k) for k in self.fine_image_keys)]
         plans = [self.plan(flat[0][b], flat[1][b], flat[2][b], fine_images=None if fine is None else tuple(f[b] for f in fine))
                  for b in range(flat[0].shape[0])]
         self.last = plans if self.keep_maps else None
