@@ -194,13 +194,24 @@ class Cell:
             e.set_pose(sapien.Pose([0, 0, -5]))
 
     # ---------------------------------------------------------------- state
-    def bin_pose(self, obj: SimObject, bin_index: int | None = None):
-        """Object pose ``(x, y, z, theta, tilt)`` in a bin's frame (its own bin by default)."""
+    def bin_pose(self, obj: SimObject, bin_index: int | None = None, *, centre: bool = False):
+        """Object pose ``(x, y, z, theta, tilt)`` in a bin's frame (its own bin by default).
+
+        ``centre``: the position is the object's centre (half its height along its own z axis above its
+        origin) instead of its origin, which lies on the face it rests on upright. The two coincide
+        while it stands upright and are half its height apart once it lies on a side (a 40 mm cube:
+        20 mm): the placement error is measured at the centre, where the images see the object.
+        """
         p = obj.entity.get_pose()
         if bin_index is None:
             bin_index = self.which_bin(obj)
         c = BIN_CENTERS[max(bin_index, 0)]
         yaw, tilt = _yaw_tilt(p.q)
+        if centre:  # origin + R (0, 0, h/2): R's third column
+            w, qx, qy, qz = p.q
+            half = obj.spec.height / 2
+            c = (c[0] - half * 2 * (qx * qz + w * qy), c[1] - half * 2 * (qy * qz - w * qx),
+                 c[2] - half * (1 - 2 * (qx * qx + qy * qy)))
         if obj.spec.roll_x:  # heading and elevation of the symmetry axis (roll about it is free)
             w, qx, qy, qz = p.q
             ax = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + w * qz), 2 * (qx * qz - w * qy))

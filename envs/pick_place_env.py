@@ -448,7 +448,7 @@ class PickPlaceEnv(EnvBase):
         safe = self._check_action(gp, prim, pp)
         self._unfilled = self._unfilled_goal()
         self.last_diag = None  # ground-truth details of this action (eval only; not in the tensordict)
-        self.last_in_hand = None  # the held object's (x, y, theta) in the TCP frame after the lift
+        self.last_in_hand = None  # the held object's centre (x, y, theta) in the TCP frame after the lift
         diag = self._execute(gp, prim, pp) if safe else None
         if diag is None:
             diag = dict(safe=False, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
@@ -499,7 +499,7 @@ class PickPlaceEnv(EnvBase):
             ent = g.held_entity({o.entity for o in cell.objects})
             held = next((o for o in cell.objects if o.entity is ent), None)
             if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
-                self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin), gp)
+                self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin, centre=True), gp)
                 landing = _carry(self.last_in_hand, pp)
             g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening)
         else:
@@ -512,7 +512,7 @@ class PickPlaceEnv(EnvBase):
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
         if held is not None:
             in_place = cell.which_bin(held) == self.place_bin
-            x, y, z, th, tilt = cell.bin_pose(held, self.place_bin)
+            x, y, z, th, tilt = cell.bin_pose(held, self.place_bin, centre=True)  # the goal's are upright: centre = origin
             diag["place"] = bool(in_place and np.linalg.norm(held.body.linear_velocity) < 0.02)
             diag["toppled"] = is_toppled(tilt)
             cands = [placement_error((x, y, th), (gx, gy, gth), symmetry=held.spec.symmetry)

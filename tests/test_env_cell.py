@@ -45,6 +45,22 @@ def test_heightmap_of_known_box(cell):
     assert cell.render(1, rng=np.random.default_rng(0))[0, 20:90, 20:90].max() < 1e-6
 
 
+def test_bin_pose_centre_is_where_the_object_lies_whatever_face_it_rests_on(cell):
+    """The placement error is measured at an object's centre: a 40 mm cube standing at (0.05, 0.03)
+    and one rolled onto a side over the same footprint have the same centre, while their origins
+    (on the face they stood on) lie 20 mm apart."""
+    _fresh(cell)
+    bx, by = BIN_CENTERS[0][0], BIN_CENTERS[0][1]
+    upright = cell.add_object(0, sapien.Pose([bx + 0.05, by + 0.03, 0.0]))
+    on_side = cell.add_object(0, sapien.Pose([bx - 0.05 - 0.02, by - 0.03, 0.02], [math.cos(math.pi / 4), 0, math.sin(math.pi / 4), 0]))
+    x, y, z, _, tilt = cell.bin_pose(upright, 0, centre=True)
+    assert (x, y, z) == pytest.approx((0.05, 0.03, 0.02), abs=1e-6) and tilt == pytest.approx(0.0, abs=1e-6)
+    assert cell.bin_pose(upright, 0)[:2] == pytest.approx((0.05, 0.03), abs=1e-6)  # upright: centre above origin
+    x, y, z, _, tilt = cell.bin_pose(on_side, 0, centre=True)
+    assert (x, y, z) == pytest.approx((-0.05, -0.03, 0.02), abs=1e-6) and tilt == pytest.approx(math.pi / 2, abs=1e-6)
+    assert cell.bin_pose(on_side, 0)[:2] == pytest.approx((-0.07, -0.03), abs=1e-6)  # its origin: 20 mm aside
+
+
 def test_noise_model(cell):
     _fresh(cell)
     cell.add_object(1, sapien.Pose([BIN_CENTERS[0][0], 0.0, 0.0]))

@@ -96,17 +96,22 @@ def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path)
 
 def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path):
     """``align_place`` gives the suite's env fine pictures (``align_fine``, 3 by default) and the
-    report says so; a factor below 1 is a one-line error."""
+    report says so, with the grasps it may try (``align_candidates``); a factor or a count below 1
+    is a one-line error."""
     from torchrl_pp.evaluate import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
-                            clutter=False, align_place=True, out_dir=tmp_path / "eval", log=None)
+                            clutter=False, align_place=True, align_candidates=4, out_dir=tmp_path / "eval", log=None)
     assert report["results"]["align_place"] and report["results"]["align_fine"] == 3
-    assert "place alignment on (ours; on 3x finer pictures)" in report["markdown"]
+    assert report["results"]["align_candidates"] == 4
+    assert "place alignment on (ours; on 3x finer pictures, up to 4 grasps tried until one fits)" in report["markdown"]
     assert report["results"]["placement"]["primitives"]["default/isolation"]["translation_mm"]["n"] >= 0
     with pytest.raises(UserError, match="--align-fine 0 is not a factor"):
         evaluate_model(tiny_model, quick=True, experiments=["placement"], align_place=True, align_fine=0,
                        out_dir=tmp_path / "e2")
+    with pytest.raises(UserError, match="--align-candidates 0 tries no grasp"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], align_place=True, align_candidates=0,
+                       out_dir=tmp_path / "e3")
 
 
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):

@@ -116,7 +116,7 @@ def test_policy_aligns_only_its_greedy_places():
 
     class FixedPlan(PickPlacePolicy):
         def _plan(self, grasp_image, place_image, goal_image):
-            return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.2])}
+            return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.2])}, None
 
     grasp = _draw(torch.zeros(1, 110, 110), _l_block(), 0.0, 0.0, 0.0)
     place = torch.zeros(1, 110, 110)
@@ -137,6 +137,47 @@ def test_policy_aligns_only_its_greedy_places():
     assert "planned_place_pose" in real and real["place_pose"].shape == (4,)
 
 
+def test_policy_tries_the_next_grasps_where_the_chosen_one_does_not_fit():
+    """``align_candidates``: the nets' first grasp takes a tall block (its fit fails the check: the
+    goal shows a flat bar), the second lies 10 mm from the first (skipped: the same object, not
+    counted), the third takes the flat bar. With 1 candidate the first plan stands, unaligned; with
+    2 or 3 the bar's grasp is the second tried, and is taken and aligned."""
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
+    grasp = _draw(torch.zeros(1, 110, 110), bar, -0.04, 0.0, 0.0, height=0.045)   # the tall block
+    grasp = _draw(grasp, bar, 0.04, 0.0, 0.0, height=0.012)                       # the flat bar
+    goal = _draw(torch.zeros(1, 110, 110), bar, 0.02, 0.01, 0.3, height=0.012)
+    grasps = {0: (-0.04, 0.0), 1: (-0.04, 0.01), 2: (0.04, 0.0)}  # flat pair index -> grasp point
+    one = torch.ones(1)
+
+    def plan_of(k):
+        x, y = grasps[k]
+        return {"grasp_pose": torch.tensor([x, y, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.25]),
+                "grasp_primitive": torch.tensor(0), "psi": one, "xi_p": one, "xi": one * 0.5 ** k, "score": one}
+
+    class RankedPlan(PickPlacePolicy):
+        def _plan(self, grasp_image, place_image, goal_image):
+            return plan_of(0), (plan_of, torch.tensor([0, 1, 2]))
+
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    first = RankedPlan(nets, align_place=True).plan(grasp, torch.zeros(1, 110, 110), goal)
+    assert float(first["grasp_pose"][0]) == pytest.approx(-0.04) and int(first["align_tries"]) == 1
+    assert torch.equal(first["place_pose"], first["planned_place_pose"])  # its fit failed: the plan stands
+    for k in (2, 3):
+        tried = RankedPlan(nets, align_place=True, align_candidates=k).plan(grasp, torch.zeros(1, 110, 110), goal)
+        assert float(tried["grasp_pose"][0]) == pytest.approx(0.04) and int(tried["align_tries"]) == 2
+        assert float(tried["xi"]) == 0.25  # the chosen pair's own scores come with it
+        assert float(tried["place_pose"][3]) == pytest.approx(0.3, abs=math.radians(2.0))
+    with pytest.raises(ValueError, match="align_candidates"):
+        PickPlacePolicy(nets, align_place=True, align_candidates=0)
+    # the real nets' ranking goes through the same step
+    real = PickPlacePolicy(nets, rotations=3, num_proposals=4, align_place=True, align_candidates=4).plan(
+        grasp, torch.zeros(1, 110, 110), goal)
+    assert 1 <= int(real["align_tries"]) <= 4 and real["place_pose"].shape == (4,)
+
+
 def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
     """With ``fine_*_image`` entries beside the three images, the policy's alignment reads those: here
     the fine goal shows the object 9 mm further right than the nets' goal image, and the aligned
@@ -150,7 +191,7 @@ def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
         def _plan(self, grasp_image, place_image, goal_image):
             one = torch.ones(1)
             return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.3]),
-                    "grasp_primitive": torch.tensor(0), "psi": one, "xi_p": one, "xi": one, "score": one}
+                    "grasp_primitive": torch.tensor(0), "psi": one, "xi_p": one, "xi": one, "score": one}, None
 
     def images(size, goal_x):
         empty = torch.zeros(1, size, size)

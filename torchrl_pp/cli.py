@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--align-fine", type=int, default=None, metavar="F",
                    help="With --align-place, the cameras also render heights F times finer and the alignment reads "
                         "those (1: the nets' 3.125 mm images); default: the recipe's policy.align_fine (3: 1.04 mm).")
+    e.add_argument("--align-candidates", type=int, default=None, metavar="K",
+                   help="With --align-place, where the chosen grasp's fit fails the alignment's check, try the next "
+                        "grasps, K in all, and take the first that fits (1: off); default: the recipe's "
+                        "policy.align_candidates.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "
@@ -88,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
                    help="Greedy: refine the place by laying the grasp image's heights onto the goal's object (ours); "
                         "default: the recipe's policy.align_place.")
+    i.add_argument("--align-candidates", type=int, default=None, metavar="K",
+                   help="With --align-place, try up to K grasps until one's fit passes the alignment's check (1: off); "
+                        "default: the recipe's policy.align_candidates.")
     for k in ("grasp", "place", "goal"):
         i.add_argument(f"--fine-{k}", default=None, metavar="FILE",
                        help=f"With --align-place: the {k} image's heights at F times the resolution (1 x F*110 x F*110, "

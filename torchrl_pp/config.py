@@ -82,6 +82,7 @@ class PolicyConfig:
     rerank_top: int = _f(0, "Greedy inference re-ranks this many best pairs (by psi * xi) with the Window Match NN (0: off; needs policy.window_match).")
     rerank_merge_weight: float = _f(0.0, "Re-ranked pairs score log psi + w * log xi + log xi_w (0: the Window Match NN replaces the Merge NN there; 1: both).")
     align_place: bool = _f(False, "Greedy inference lays the grasp image's heights onto the object the goal adds and moves the chosen place to match, searched over every turn (ours, torchrl_pp.place_alignment; no object model).")
+    align_candidates: int = _f(1, "With align_place, grasps tried in all: where the chosen grasp's fit fails the alignment's check (another object, or the right one lying on a side or leaning), the next grasps in the ranking are aligned in turn and the first that fits is taken (1: the chosen grasp always).")
     align_fine: int = _f(3, "With align_place, the evaluation's and checkpoint selection's cameras also render heights this many times finer (3: 1.04 mm pixels, a camera's picture before it is scaled to the nets'), and the alignment reads those (1: the nets' 3.125 mm images; training's collectors always align on those).")
 
 
@@ -313,6 +314,9 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.merge_input not in merge_inputs:
         raise UserError(f"policy.merge_input '{cfg.policy.merge_input}' is not one of {', '.join(merge_inputs)}.",
                         "write policy.merge_input=difference (the paper) or difference_product")
+    if cfg.policy.align_candidates < 1:
+        raise UserError(f"policy.align_candidates={cfg.policy.align_candidates} tries no grasp.",
+                        "write policy.align_candidates=1 (the chosen grasp only) or more, e.g. 8")
     if cfg.policy.align_fine < 1:
         raise UserError(f"policy.align_fine={cfg.policy.align_fine} is not a factor >= 1.",
                         "write policy.align_fine=3 (1.04 mm pixels) or 1 (the nets' images)")
@@ -343,3 +347,17 @@ def help_lines(cls=RecipeConfig, prefix: str = "") -> list[str]:
             if key == "curriculum":
                 lines += ["    " + l.strip() for l in help_lines(CurriculumStage, "curriculum[].")]
     return lines
+
+
+def align_candidates_option(value: int | None, policy: dict) -> int:
+    """``--align-candidates K`` of ``eval`` and ``infer``, or a saved recipe's ``policy.align_candidates``
+    (1 where it has none); a count below 1 is a one-line error.
+
+    Examples:
+        >>> align_candidates_option(None, {"align_candidates": 8}), align_candidates_option(2, {})
+        (8, 2)
+    """
+    k = int(policy.get("align_candidates", 1)) if value is None else int(value)
+    if k < 1:
+        raise UserError(f"--align-candidates {k} tries no grasp.", "give 1 (the chosen grasp only) or more, e.g. 8")
+    return k

@@ -36,6 +36,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from torchrl_pp.config import align_candidates_option
 from torchrl_pp.errors import UserError
 from torchrl_pp.eval.common import PictureRecorder, log_results, make_systems
 from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment  # noqa: F401
@@ -83,7 +84,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
                    place_rotations: int | None = None, rerank_top: int | None = None,
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
-                   align_fine: int | None = None, proposal_seed: str = "scene", log=print) -> dict:
+                   align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
+                   log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -113,6 +115,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         align_fine: with ``align_place``, the cameras also render heights this many times finer and
             the alignment reads those (1: the nets' images; default: the recipe's ``policy.align_fine``,
             3 where it has none).
+        align_candidates: with ``align_place``, the grasps tried until one's fit passes the
+            alignment's check (1: the chosen one only; default: the recipe's ``policy.align_candidates``).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -144,14 +148,14 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                         align_fine=align_fine, proposal_seed=proposal_seed, log=log)
+                         align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
-              align_fine, proposal_seed, log) -> dict:
+              align_fine, align_candidates, proposal_seed, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -187,6 +191,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     align_fine = int(policy_cfg.get("align_fine", 3)) if align_fine is None else int(align_fine)
     if align_fine < 1:
         raise UserError(f"--align-fine {align_fine} is not a factor >= 1.", "give 3 (1.04 mm pixels) or 1 (the nets' images)")
+    align_candidates = align_candidates_option(align_candidates, policy_cfg)
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -201,7 +206,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
                            place_rotations=place_rotations, rerank_top=rerank_top,
                            rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                           scene_seeded=proposal_seed == "scene")
+                           align_candidates=align_candidates, scene_seeded=proposal_seed == "scene")
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -212,6 +217,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "rotations": rotations, "place_rotations": place_rotations,
                "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "align_place": align_place,
                "align_fine": align_fine if align_place else None,
+               "align_candidates": align_candidates if align_place else None,
                "proposal_seed": proposal_seed,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
@@ -304,6 +310,7 @@ def evaluate_cli(args) -> None:
                             rerank_merge_weight=getattr(args, "rerank_merge_weight", None),
                             align_place=getattr(args, "align_place", None),
                             align_fine=getattr(args, "align_fine", None),
+                            align_candidates=getattr(args, "align_candidates", None),
                             proposal_seed=getattr(args, "proposal_seed", "scene"))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

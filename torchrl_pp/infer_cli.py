@@ -5,6 +5,7 @@ import json
 
 import torch
 
+from torchrl_pp.config import align_candidates_option
 from torchrl_pp.errors import UserError
 from torchrl_pp.images import load_heightmap
 from torchrl_pp.model_io import load_model
@@ -21,6 +22,7 @@ def infer_cli(args) -> None:
     if rerank < 0 or (rerank and model.nets.match is None):
         raise UserError(f"--rerank-top {rerank}: needs a count >= 0 and, above 0, a model with a Window Match NN.",
                         "drop --rerank-top, or use a model trained with policy.window_match=true")
+    tries = align_candidates_option(getattr(args, "align_candidates", None), pol_cfg)
     imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
     policy = PickPlacePolicy(model.nets, rotations=int(pol_cfg.get("rotations", 37)),
                              place_rotations=args.place_rotations if args.place_rotations is not None
@@ -30,6 +32,7 @@ def infer_cli(args) -> None:
                              rerank_top=rerank, rerank_merge_weight=float(pol_cfg.get("rerank_merge_weight", 0.0)),
                              align_place=args.align_place if getattr(args, "align_place", None) is not None
                              else bool(pol_cfg.get("align_place", False)),
+                             align_candidates=tries,
                              generator=torch.Generator().manual_seed(0))
     fine = _fine_pictures(args, policy.align_place)
     plan = policy.plan(*imgs, fine_images=fine)

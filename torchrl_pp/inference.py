@@ -82,6 +82,10 @@ XI_P = "xi_p"                          # Place-NN pre-estimate of the chosen pla
 XI = "xi"                              # Merge-NN place reward of the chosen pair
 PICK_PLACE_SCORE = "pick_place_score"  # psi * xi of the chosen pair
 
+# m: grasps tried by ``align_candidates`` lie at least this far apart, so that each try is another
+# object or another part of a long one (the objects are 25-62 mm across).
+ALIGN_CANDIDATE_SPACING = 0.015
+
 SELECTIONS = ("greedy", "sample", "random")
 # oneDNN runs small-batch fp32 convs ~2x faster on channels_last inputs (measured here).
 _MEMORY_FORMAT = [torch.channels_last]
@@ -212,6 +216,10 @@ class PickPlacePolicy(TensorDictModuleBase):
             Where the tensordict also holds the three ``fine_*_image_key`` images (a camera's picture
             before it is scaled to the nets', e.g. ``PickPlaceEnv(fine_images=3)``), the alignment
             reads those: their pixel is the nets' times ``H / H_fine``.
+        align_candidates: with ``align_place``, the grasps tried in all: where the chosen pair's fit
+            fails the alignment's check, the next grasps in the ranking (each with its best place,
+            ``ALIGN_CANDIDATE_SPACING`` apart) are aligned in turn and the first that fits is taken
+            (1: the chosen pair always, aligned or not; ours).
         *_key: tensordict keys read and written.
 
     Examples:
@@ -255,6 +263,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         rerank_merge_weight: float = 0.0,
         align_place: bool = False,
         align_turn_deg: float = 180.0,
+        align_candidates: int = 1,
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
@@ -305,6 +314,9 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.align_turn_deg = float(align_turn_deg)
         if not 0.0 <= self.align_turn_deg <= 180.0:
             raise ValueError(f"align_turn_deg must be in [0, 180], got {align_turn_deg}")
+        self.align_candidates = int(align_candidates)
+        if self.align_candidates < 1:
+            raise ValueError(f"align_candidates must be >= 1, got {align_candidates}")
         if self.rerank_top and getattr(nets, "match", None) is None:
             raise ValueError("rerank_top needs nets with a Window Match NN (NetConfig(window_match=True))")
         self.last: list[dict] | None = None
@@ -446,15 +458,19 @@ class PickPlacePolicy(TensorDictModuleBase):
         ``place_logits`` (A_p, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) /
         ``place_proposals`` (n, 3) cells, their ``*_proposal_poses`` (n, 3) and
         ``merge_logits`` (n_g, n_p); with ``align_place`` also ``planned_place_pose`` (the nets' place
-        before the alignment) and ``align_turn_deg`` (1,). Runs in eval and inference mode.
+        before the alignment), ``align_turn_deg`` (1,) and ``align_tries`` (1,), the grasps aligned
+        (``align_candidates``). Runs in eval and inference mode.
         """
         with self._eval():
-            plan = self._plan(grasp_image, place_image, goal_image)
-        if self.align_place and self.selection == "greedy" and self.exploration is None:
-            plan = self._align(plan, grasp_image, place_image, goal_image, fine_images)
+            plan, ranking = self._plan(grasp_image, place_image, goal_image)
+            if self.align_place and self.selection == "greedy" and self.exploration is None:
+                plan = self._align(plan, ranking, grasp_image, place_image, goal_image, fine_images)
         return plan
 
-    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor) -> dict:
+    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor):
+        """The chosen pair's plan and, for greedy selection with ``align_candidates`` > 1 (else ``None``),
+        ``(plan_of, ranked)``: a function from a flat pair index to its plan, and each grasp proposal's
+        best pair's flat index, best first."""
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
         if self.exploration not in EXPLORATIONS:
@@ -472,7 +488,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             pi = gumbel_topk(torch.where(pmask.flatten(), 0.0, -math.inf), 1, generator=gen)
             nan = torch.full((1,), math.nan)
             return self._finish(grasp_image, place_image, gi[0], pi[0], (A, P, hg, wg), (Ap, hp, wp),
-                                nan, nan, nan, nan, out)
+                                nan, nan, nan, nan, out), None
 
         gcanvas = geo.rotate_images(grasp_image[None].float(), self.angles, pixel_size=self.pixel_size)[0]
         pg = torch.cat([place_image, goal_image], 0)[None].float()
@@ -524,42 +540,84 @@ class PickPlacePolicy(TensorDictModuleBase):
             # log(psi * xi) in float64: float32 psi * xi rounds to exactly 1.0 for confident
             # pairs, and ties would then be broken by float noise.
             log_score = F.logsigmoid(glog.flatten()[gi].double())[:, None] + F.logsigmoid(merge.double())
-            if self.rerank_top:
-                k = self._rerank(log_score, merge, glog.flatten()[gi], gcanvas, pcanvas, gcells, pcells, out)
-            else:
-                k = int(torch.argmax(log_score.flatten()))
+            ranked = torch.argsort(log_score.flatten(), descending=True, stable=True)
+            if self.rerank_top:  # its pairs first, in its order; the rest by psi * xi
+                top = self._rerank(log_score, merge, glog.flatten()[gi], gcanvas, pcanvas, gcells, pcells, out)
+                ranked = torch.cat([top, ranked[~torch.isin(ranked, top)]])
+            k = int(ranked[0])
         elif self.selection == "sample":
             k = int(torch.multinomial(flat.double().clamp_min(0) + 1e-300, 1, generator=gen))
         else:
             k = int(torch.randint(flat.numel(), (1,), generator=gen))
-        i, j = divmod(k, score.shape[1])
         if self.keep_maps:
             out.update(grasp_logits=glog, place_logits=plog, grasp_proposals=gcells, place_proposals=pcells,
                        merge_logits=merge, angles=self.angles.clone(), place_angles=self.place_angles.clone())
-        return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
-                            psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
-                            torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), out)
 
-    def _align(self, plan: dict, grasp_image, place_image, goal_image, fine_images=None) -> dict:
+        def pair(k: int, into: dict) -> dict:  # the plan of the flat pair index k
+            i, j = divmod(k, score.shape[1])
+            return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
+                                psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
+                                torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), into)
+
+        ranking = None
+        if self.selection == "greedy" and self.align_place and self.align_candidates > 1:
+            # each grasp proposal's best pair, in the pairs' order
+            order = torch.arange(ranked.numel())
+            first = torch.full((score.shape[0],), ranked.numel()).scatter_reduce(0, ranked // score.shape[1], order, "amin")
+            ranking = (lambda k: pair(k, {}), ranked[first[first < ranked.numel()].sort().values])
+        return pair(k, out), ranking
+
+    def _align(self, plan: dict, ranking, grasp_image, place_image, goal_image, fine_images=None) -> dict:
         """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.place_alignment`),
         their fine pictures where given (the template's ring and the search are in metres; the ring
-        keeps its width)."""
+        keeps its width).
+
+        With ``align_candidates`` K > 1, a chosen grasp whose fit fails the check gives way to the next
+        pairs in the ranking, one per grasp at least ``ALIGN_CANDIDATE_SPACING`` from those tried, up
+        to K grasps in all; the first whose fit passes is taken, and if none does the chosen plan
+        stands. Why: a fit fails where the grasp bin's object does not look from above as the goal's
+        does: another type, or the right one lying on a side or leaning on others, which the place
+        cannot correct.
+        """
         from torchrl_pp.place_alignment import align_place_pose
 
         images, pixel, factor = (grasp_image, place_image, goal_image), self.pixel_size, 1
         if fine_images is not None:
             factor = fine_images[0].shape[-1] / grasp_image.shape[-1]
             images, pixel = fine_images, self.pixel_size / factor
-        pose, info = align_place_pose(*images, plan["grasp_pose"], plan["place_pose"], turn_deg=self.align_turn_deg,
-                                      pixel_size=pixel, ring=max(1, round(2 * factor)))
+
+        def align(candidate):
+            return align_place_pose(*images, candidate["grasp_pose"], candidate["place_pose"],
+                                    turn_deg=self.align_turn_deg, pixel_size=pixel, ring=max(1, round(2 * factor)))
+
+        pose, info = align(plan)
+        chosen, tried = plan, [plan["grasp_pose"][:2]]
+        if not info["aligned"] and self.align_candidates > 1 and ranking is not None:
+            plan_of, ranked = ranking
+            for k in ranked[1:].tolist():
+                candidate = plan_of(k)
+                xy = candidate["grasp_pose"][:2]
+                if min(float(torch.linalg.vector_norm(xy - t)) for t in tried) < ALIGN_CANDIDATE_SPACING:
+                    continue
+                tried.append(xy)
+                c_pose, c_info = align(candidate)
+                if c_info["aligned"]:
+                    chosen, pose, info = candidate, c_pose, c_info
+                    break
+                if len(tried) >= self.align_candidates:
+                    break
+        if chosen is not plan:
+            plan.pop("xi_w", None)  # the Window Match NN's score was the first pair's
+            plan.update(chosen)
         if info["aligned"]:
             pose[2] = geo.place_height(place_image[None].float(), pose[[0, 1, 3]][None])[0]  # the release height there
         plan["planned_place_pose"], plan["place_pose"] = plan["place_pose"], pose
         plan["align_turn_deg"] = torch.tensor([info["turn_deg"]], dtype=torch.float32)
+        plan["align_tries"] = torch.tensor([len(tried)])
         return plan
 
-    def _rerank(self, log_score, merge, grasp_logits, gcanvas, pcanvas, gcells, pcells, out) -> int:
-        """The flat index of the pair chosen among the ``rerank_top`` best by the Window Match NN.
+    def _rerank(self, log_score, merge, grasp_logits, gcanvas, pcanvas, gcells, pcells, out) -> torch.Tensor:
+        """The flat indices of the ``rerank_top`` best pairs, best first by the Window Match NN's score.
 
         The windows are the canvases' crops at the cells, which are the training windows of
         those poses (``tests/test_nets.py::test_dense_cell_equals_window_of_the_pose``).
@@ -575,9 +633,9 @@ class PickPlacePolicy(TensorDictModuleBase):
             match = self.nets.match(gw, pw[:, :c], pw[:, c:])[:, 0].float()
         rescored = (F.logsigmoid(grasp_logits[i].double()) + self.rerank_merge_weight * F.logsigmoid(merge[i, j].double())
                     + F.logsigmoid(match.double()))
-        best = int(torch.argmax(rescored))
-        out["xi_w"] = torch.sigmoid(match[best]).view(1)
-        return int(top[best])
+        ranked = torch.argsort(rescored, descending=True, stable=True)
+        out["xi_w"] = torch.sigmoid(match[ranked[0]]).view(1)
+        return top[ranked]
 
     def cell_poses(self, cells: torch.Tensor, *, grasp: bool, size: int) -> torch.Tensor:
         """``(n, 4)`` grasp cells (a, p, r, c) or ``(n, 3)`` place cells (a, r, c) -> ``(n, 3)`` x, y, theta."""

@@ -83,7 +83,7 @@ class BestModelSelector:
                                  place_rotations=cfg.policy.place_rotations,
                                  num_proposals=cfg.policy.proposals, alpha=cfg.policy.alpha, selection="greedy",
                                  rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
-                                 align_place=cfg.policy.align_place,
+                                 align_place=cfg.policy.align_place, align_candidates=cfg.policy.align_candidates,
                                  generator=torch.Generator().manual_seed(self.seed))
         types = list(range(len(self.env.catalogue)))
         return placement_experiment(self.env, policy, episodes=self.placements, max_steps=3 * self.placements,

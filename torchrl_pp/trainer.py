@@ -314,7 +314,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                                    place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
                                    alpha=cfg.policy.alpha, selection="sample",
                                    rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
-                                   align_place=cfg.policy.align_place,
+                                   align_place=cfg.policy.align_place, align_candidates=cfg.policy.align_candidates,
                                    generator=torch.Generator().manual_seed(cfg.run.seed))
     grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
     if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):

@@ -93,7 +93,7 @@ def seed_scene(env, system: System, seed: int) -> None:
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
                  names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
                  rerank_top: int = 0, rerank_merge_weight: float = 0.0, align_place: bool = False,
-                 scene_seeded: bool = True) -> list:
+                 align_candidates: int = 1, scene_seeded: bool = True) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
@@ -103,6 +103,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         rerank_top, rerank_merge_weight: the Window Match NN's re-ranking
             (:class:`~torchrl_pp.inference.PickPlacePolicy`; 0: off).
         align_place: the models' greedy places are refined by :mod:`torchrl_pp.place_alignment`.
+        align_candidates: with it, the grasps tried until one fits (:class:`~torchrl_pp.inference.PickPlacePolicy`).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
@@ -122,7 +123,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         return PickPlacePolicy(nets, rotations=rotations, place_rotations=place_rotations, num_proposals=n,
                                selection="greedy", keep_maps=True, rerank_top=rerank_top,
                                rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                               generator=torch.Generator().manual_seed(seed))
+                               align_candidates=align_candidates, generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
             "random": lambda: RandomPickPlacePolicy(seed=seed), "oracle": OraclePolicy}

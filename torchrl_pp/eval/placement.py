@@ -3,7 +3,8 @@
 A demonstrated goal shows one object of the grasp bin's types at a random free pose of the
 place bin (``PickPlaceEnv(goal_mode="random")``); the system makes one pick-and-place action;
 the error is measured two ways: from the simulator's ground-truth poses (symmetry-aware,
-:mod:`torchrl_pp.envs.metrics`) and from the images as the paper did
+:mod:`torchrl_pp.envs.metrics`; at the object's centre, so an object that lands on a side is measured
+where it lies, not at the face it stood on) and from the images as the paper did
 (:func:`torchrl_pp.placement_error.image_placement_error`). Isolation: one object in the
 grasp bin; clutter: :data:`CLUTTER_OBJECTS` of the set, and only places of the goal's object
 type count (the env scores nothing else). In clutter the place bin is emptied into the grasp bin

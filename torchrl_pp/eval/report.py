@@ -191,9 +191,11 @@ def _draws_note(results: dict) -> str:
 def _align_note(results: dict) -> str:
     if not results.get("align_place"):
         return ""
-    fine = results.get("align_fine") or 1
-    return (f", place alignment on (ours; on {fine}x finer pictures)" if fine > 1
-            else ", place alignment on (ours; on the nets' images)")
+    fine, tries = results.get("align_fine") or 1, results.get("align_candidates") or 1
+    where = f"on {fine}x finer pictures" if fine > 1 else "on the nets' images"
+    if tries > 1:
+        where += f", up to {tries} grasps tried until one fits"
+    return f", place alignment on (ours; {where})"
 
 
 def report_markdown(results: dict) -> str:
