@@ -512,7 +512,9 @@ class PickPlaceEnv(EnvBase):
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
         if held is not None:
             in_place = cell.which_bin(held) == self.place_bin
-            x, y, z, th, tilt = cell.bin_pose(held, self.place_bin, centre=True)  # the goal's are upright: centre = origin
+            # the goal's slots are its render-only copies' origins, resting flat (centre over origin); a screw
+            # settles tilted 4.8 deg, its centre 0.83 mm aside, so exact screw placements read 0.8 mm (README)
+            x, y, z, th, tilt = cell.bin_pose(held, self.place_bin, centre=True)
             diag["place"] = bool(in_place and np.linalg.norm(held.body.linear_velocity) < 0.02)
             diag["toppled"] = is_toppled(tilt)
             cands = [placement_error((x, y, th), (gx, gy, gth), symmetry=held.spec.symmetry)
