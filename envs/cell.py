@@ -29,6 +29,7 @@ __all__ = ["Cell", "SimObject", "BIN_CENTERS", "WALL_HEIGHT", "WALL_THICKNESS"]
 BIN_CENTERS = ((-0.18, 0.0, 0.0), (0.18, 0.0, 0.0))
 WALL_HEIGHT = 0.05
 WALL_THICKNESS = 0.01
+REST_TILT_MIN = math.radians(0.5)  # a type that settles tilted more than this is pictured in goals as it rests
 
 def _yaw_tilt(q) -> tuple[float, float]:
     """Yaw about z (rad) and tilt of the body z axis from vertical (rad) of a wxyz quaternion."""
@@ -37,6 +38,23 @@ def _yaw_tilt(q) -> tuple[float, float]:
     r10 = 2 * (x * y + w * z)
     r22 = 1 - 2 * (x * x + y * y)
     return math.atan2(r10, r00), math.acos(max(-1.0, min(1.0, r22)))
+
+
+def _planar_pose(pose: sapien.Pose, spec: ObjectSpec, origin, *, centre: bool = False) -> tuple:
+    """``(x, y, z, theta, tilt)`` of an object of type ``spec`` at world ``pose``, relative to ``origin``
+    (a bin centre); :meth:`Cell.bin_pose` says what ``centre`` and ``theta`` are."""
+    c = origin
+    yaw, tilt = _yaw_tilt(pose.q)
+    if centre:  # origin + R (0, 0, h/2): R's third column
+        w, qx, qy, qz = pose.q
+        half = spec.height / 2
+        c = (c[0] - half * 2 * (qx * qz + w * qy), c[1] - half * 2 * (qy * qz - w * qx),
+             c[2] - half * (1 - 2 * (qx * qx + qy * qy)))
+    if spec.roll_x:  # heading and elevation of the symmetry axis (roll about it is free)
+        w, qx, qy, qz = pose.q
+        ax = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + w * qz), 2 * (qx * qz - w * qy))
+        yaw, tilt = math.atan2(ax[1], ax[0]), math.asin(min(1.0, abs(ax[2])))
+    return (float(pose.p[0] - c[0]), float(pose.p[1] - c[1]), float(pose.p[2] - c[2]), yaw, tilt)
 
 
 class SimObject:
@@ -91,6 +109,7 @@ class Cell:
         # Static fixtures rebuilt with the scene (e.g. :class:`~torchrl_pp.envs.peg_board.PegBoard`):
         # objects with ``build(cell) -> list[sapien.Entity]``.
         self.fixtures: list = []
+        self._rest: dict = {}  # catalogue id -> how the type rests (:meth:`rest_pose`); the same for every build
 
     # ---------------------------------------------------------------- building
     def build(self, *, seed: int = 0):
@@ -202,21 +221,9 @@ class Cell:
         while it stands upright and are half its height apart once it lies on a side (a 40 mm cube:
         20 mm): the placement error is measured at the centre, where the images see the object.
         """
-        p = obj.entity.get_pose()
         if bin_index is None:
             bin_index = self.which_bin(obj)
-        c = BIN_CENTERS[max(bin_index, 0)]
-        yaw, tilt = _yaw_tilt(p.q)
-        if centre:  # origin + R (0, 0, h/2): R's third column
-            w, qx, qy, qz = p.q
-            half = obj.spec.height / 2
-            c = (c[0] - half * 2 * (qx * qz + w * qy), c[1] - half * 2 * (qy * qz - w * qx),
-                 c[2] - half * (1 - 2 * (qx * qx + qy * qy)))
-        if obj.spec.roll_x:  # heading and elevation of the symmetry axis (roll about it is free)
-            w, qx, qy, qz = p.q
-            ax = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + w * qz), 2 * (qx * qz - w * qy))
-            yaw, tilt = math.atan2(ax[1], ax[0]), math.asin(min(1.0, abs(ax[2])))
-        return (float(p.p[0] - c[0]), float(p.p[1] - c[1]), float(p.p[2] - c[2]), yaw, tilt)
+        return _planar_pose(obj.entity.get_pose(), obj.spec, BIN_CENTERS[max(bin_index, 0)], centre=centre)
 
     def which_bin(self, obj: SimObject, margin: float = 0.0) -> int:
         """Index of the bin whose inner area holds the object's origin (below 20 cm), or -1."""
@@ -320,11 +327,57 @@ class Cell:
         """The fine height picture ``(1, F H, F W)`` of the bin's last picture (``None`` with ``fine_images=1``)."""
         return self.cameras[bin_index].fine_picture
 
+    def rest_pose(self, catalogue_id: int) -> sapien.Pose | None:
+        """How an object of a type rests once set down flat at the origin, yaw 0 (``None``: it stays flat).
+
+        Settled once per type in a physics scene of its own (a floor and the object alone), so the
+        cell's simulation is not stepped. Types that settle within :data:`REST_TILT_MIN` of flat
+        (every primitive and unknown shape) count as flat; a screw rests on its head and its tip,
+        its axis tilted 4.8 deg and its centre 0.83 mm along it from where a flat one's would be.
+        """
+        if catalogue_id not in self._rest:
+            scene = sapien.Scene([physx.PhysxCpuSystem()])
+            scene.set_timestep(self.timestep)
+            b = scene.create_actor_builder()
+            b.add_box_collision(sapien.Pose([0, 0, -0.025]), [0.2, 0.2, 0.025], material=self.wood)
+            b.build_static(name="floor")
+            e = sapien.Entity()
+            body = physx.PhysxRigidDynamicComponent()
+            for shape in self._shapes(self.catalogue[catalogue_id]):
+                body.attach(shape)
+            e.add_component(body)
+            e.set_pose(sapien.Pose([0, 0, 0.0005]))  # as :meth:`spawn` and :meth:`put_back` set one down
+            scene.add_entity(e)
+            for _ in range(int(1.5 / self.timestep)):
+                scene.step()
+            pose = e.get_pose()
+            self._rest[catalogue_id] = pose if _yaw_tilt(pose.q)[1] > REST_TILT_MIN else None
+        return self._rest[catalogue_id]
+
+    def goal_copy_pose(self, catalogue_id: int, bin_index: int, x: float, y: float, theta: float) -> sapien.Pose:
+        """World pose of a goal's copy of a type at slot ``(x, y, theta)`` of a bin: set down flat with
+        its origin there and turned to ``theta``, then resting as the physics leaves it (:meth:`rest_pose`),
+        so a goal pictures the object as an exact placement onto that slot would leave it."""
+        c = BIN_CENTERS[bin_index]
+        flat = sapien.Pose([c[0] + x, c[1] + y, c[2]], _quat_yaw(theta))
+        rest = self.rest_pose(catalogue_id)
+        return flat if rest is None else flat * rest
+
+    def slot_centre(self, catalogue_id: int, bin_index: int, x: float, y: float, theta: float) -> tuple:
+        """``(x, y, theta)`` that ``bin_pose(..., centre=True)`` reads for the goal's copy at slot ``(x, y, theta)``:
+        the pose a placement onto that slot is measured against (the slot itself for a type resting flat)."""
+        if self.rest_pose(catalogue_id) is None:
+            return (x, y, theta)
+        px, py, _, th, _ = _planar_pose(self.goal_copy_pose(catalogue_id, bin_index, x, y, theta),
+                                        self.catalogue[catalogue_id], BIN_CENTERS[bin_index], centre=True)
+        return (px, py, th)
+
     def render_layout(self, bin_index: int, layout, *, rng: np.random.Generator, keep_existing: bool = False) -> np.ndarray:
         """Demonstrate a goal: set objects at ``layout`` poses in a bin, take the image, restore the bin.
 
-        ``layout`` is a list of ``(catalogue_id, x, y, theta)`` in the bin frame. The objects are
-        render-only copies resting flat, so the real bin state is untouched (restored exactly).
+        ``layout`` is a list of ``(catalogue_id, x, y, theta)`` in the bin frame: each object's origin
+        (the face it rests on upright) and yaw. The objects are render-only copies resting as the
+        real ones would (:meth:`goal_copy_pose`), so the real bin state is untouched (restored exactly).
         """
         hidden = []
         if not keep_existing:
@@ -333,11 +386,10 @@ class Cell:
                     o.render_body.visibility = 0.0
                     hidden.append(o)
         counts: dict = {}
-        c = BIN_CENTERS[bin_index]
         for cid, x, y, th in layout:
             k = counts.get(cid, 0)
             counts[cid] = k + 1
-            self.ghost(int(cid), k).set_pose(sapien.Pose([c[0] + x, c[1] + y, c[2]], _quat_yaw(th)))
+            self.ghost(int(cid), k).set_pose(self.goal_copy_pose(int(cid), bin_index, x, y, th))
         img = self.render(bin_index, rng=rng)
         self.hide_ghosts()
         for o in hidden:

@@ -2,8 +2,10 @@
 
 A **layout** is a list of :class:`GoalObject` ``(name, x, y, theta)`` in the place bin's frame
 (metres, radians, :mod:`torchrl_pp.geometry`). The env demonstrates it the way a person
-would: the objects are set resting flat at those poses in the place bin, the goal image is
-taken and the bin is restored (render-only copies, so the bin's real state is untouched).
+would: the objects are set down flat at those poses in the place bin (``x, y``: the origin, on
+the face an object rests on upright) and left resting as they would (a screw tilts onto its head
+and tip: :meth:`~torchrl_pp.envs.cell.Cell.goal_copy_pose`), the goal image is taken and the bin
+is restored (render-only copies, so the bin's real state is untouched).
 
 Layout file format (``.txt``, one object per line, ``#`` starts a comment)::
 

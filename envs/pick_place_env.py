@@ -57,7 +57,9 @@ class PickPlaceEnv(EnvBase):
     **Success conditions**: grasp success (the reward) = finger width after lifting > 5 mm
     and unchanged within 3 mm; place success = the released object rests inside the place
     bin; placement error = ground-truth translation (mm) and symmetry-aware rotation (deg)
-    error of the placed object against the nearest goal object of its type (nan without one);
+    error of the placed object against the nearest goal object of its type (nan without one),
+    both at their centres (where the images see them; a goal's copies rest as the real objects do,
+    so the oracle's exact placements read under a millimetre for every set, screws included);
     toppled = the placed object's z axis tilts more than 25 deg.
 
     **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin is empty or
@@ -512,18 +514,19 @@ class PickPlaceEnv(EnvBase):
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
         if held is not None:
             in_place = cell.which_bin(held) == self.place_bin
-            # the goal's slots are its render-only copies' origins, resting flat (centre over origin); a screw
-            # settles tilted 4.8 deg, its centre 0.83 mm aside, so exact screw placements read 0.8 mm (README)
+            # measured at the centre against the goal's copy's centre (they differ from the slot, its
+            # origin, for a type that rests tilted: a screw's by 0.83 mm, Cell.rest_pose)
             x, y, z, th, tilt = cell.bin_pose(held, self.place_bin, centre=True)
             diag["place"] = bool(in_place and np.linalg.norm(held.body.linear_velocity) < 0.02)
             diag["toppled"] = is_toppled(tilt)
-            cands = [placement_error((x, y, th), (gx, gy, gth), symmetry=held.spec.symmetry)
+            slots = [cell.slot_centre(cid, self.place_bin, gx, gy, gth)
                      for cid, gx, gy, gth in self._unfilled if cid == held.catalogue_id]
+            cands = [placement_error((x, y, th), s, symmetry=held.spec.symmetry) for s in slots]
             if cands and in_place:
                 diag["err_mm"], diag["err_deg"] = min(cands)
                 # the same slot, for the rigid landing (the plan's own error) and the release's drift
-                slot = [s for s in self._unfilled if s[0] == held.catalogue_id][cands.index(min(cands))]
-                diag["plan_mm"], diag["plan_deg"] = placement_error(landing, slot[1:], symmetry=held.spec.symmetry)
+                slot = slots[cands.index(min(cands))]
+                diag["plan_mm"], diag["plan_deg"] = placement_error(landing, slot, symmetry=held.spec.symmetry)
                 diag["release_mm"] = placement_error((x, y, th), landing)[0]
         self._render_bins()
         result = self._images[self.place_bin]

@@ -126,3 +126,29 @@ def test_layout_demonstration_restores_bin(cell):
     assert goal[0, int(round(r)), int(round(c))] == pytest.approx(0.04, abs=1e-5)
     assert (np.abs(goal[0, 20:90, 20:90] - 0.04) < 1e-4).sum() > 2 * 100  # two cubes, the old objects hidden
     assert (np.abs(goal[0, 20:90, 20:90] - 0.03) < 1e-4).sum() == 0  # cylinder (30 mm) is gone
+
+
+def test_goal_copies_rest_as_the_objects_do(cell):
+    """A screw rests on its head and tip (axis tilted about 4.8 deg): its goal copy is pictured so, and the
+    slot's centre (the placement measure's reference) lies along its axis; primitives stay flat and exact."""
+    screws = Cell(catalogue=make_object_set("screws"), noise=DepthNoise(enabled=False))
+    screws.build(seed=0)
+    rest = screws.rest_pose(0)
+    assert rest is not None
+    from torchrl_pp.envs.cell import _planar_pose
+    _, _, _, _, tilt = _planar_pose(rest, screws.catalogue[0], (0.0, 0.0, 0.0))
+    assert 3.0 < math.degrees(tilt) < 7.0
+    x, y, th = screws.slot_centre(0, 1, 0.02, -0.01, math.pi / 3)
+    aside = math.hypot(x - 0.02, y + 0.01)
+    assert 0.0005 < aside < 0.0012  # the centre of a tilted 60 mm shaft, about 0.8 mm along it
+    assert abs(math.cos(math.atan2(y + 0.01, x - 0.02) - math.pi / 3)) > 0.95  # along the axis, not across it
+    assert abs(th - math.pi / 3) < math.radians(0.5)
+    flat = screws.render_layout(1, [], rng=np.random.default_rng(0))
+    goal = screws.render_layout(1, [(0, 0.0, 0.0, 0.0)], rng=np.random.default_rng(0))
+    shown = goal[0] - flat[0]
+    rows, cols = np.nonzero(shown > 0.002)
+    heights = [shown[rows[cols == c], c].max() for c in (cols.min() + 2, cols.max() - 2)]
+    assert abs(heights[0] - heights[1]) > 0.002  # one end higher: the copy rests tilted, not flat
+    _fresh(cell)
+    assert all(cell.rest_pose(i) is None for i in range(len(cell.catalogue)))
+    assert cell.slot_centre(0, 1, 0.02, -0.01, 0.5) == (0.02, -0.01, 0.5)

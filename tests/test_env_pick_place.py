@@ -282,3 +282,19 @@ def test_placement_error_splits_into_plan_and_release():
         assert r["upright_translation_mm"]["n"] == 3 - r["toppled"]
     finally:
         env.close()
+
+
+def test_the_oracle_places_screws_exactly_onto_their_goal():
+    """A screw rests tilted on its head and tip; measured at its centre against the goal copy's centre,
+    the oracle's exact placements read a fraction of a millimetre (0.83 mm with goal copies laid flat)."""
+    env = PickPlaceEnv(object_set="screws", num_objects=1, goal_mode="random", seed=10_000, clear_place_bin=True)
+    try:
+        td, errs = env.reset(), []
+        while len(errs) < 4:
+            td = env.step(OraclePolicy()(td))
+            if np.isfinite(env.last_diag["err_mm"]):
+                errs.append(env.last_diag["err_mm"])
+            td = td["next"]
+        assert max(errs) < 0.5, errs
+    finally:
+        env.close()
