@@ -577,11 +577,12 @@ class PickPlaceEnv(EnvBase):
         return td
 
     # ------------------------------------------------------------------ ground truth
-    def object_poses(self, bin_index: int | None = None) -> list:
-        """Ground truth: ``(name, bin, x, y, z, theta, tilt)`` of every object (bin frame)."""
+    def object_poses(self, bin_index: int | None = None, *, centre: bool = False) -> list:
+        """Ground truth: ``(name, bin, x, y, z, theta, tilt)`` of every object (bin frame); ``centre``:
+        ``x, y, z`` at the object's centre rather than its origin (:meth:`Cell.bin_pose`)."""
         out = []
         for o in self.cell.objects:
             b = self.cell.which_bin(o)
             if bin_index is None or b == bin_index:
-                out.append((o.name, b, *self.cell.bin_pose(o, b if b >= 0 else 0)))
+                out.append((o.name, b, *self.cell.bin_pose(o, b if b >= 0 else 0, centre=centre)))
         return out

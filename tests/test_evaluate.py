@@ -244,3 +244,28 @@ def test_peg_board_in_hole_exact_counts_5mm_off_does_not():
     assert h[int(round(r)), int(round(col))] == pytest.approx(board.thickness, abs=1e-3)
     # pure check: 5 mm off at floor height is not in the hole either
     assert not board.in_hole(hole, (hole.x + 0.005, hole.y, 0.0, 0.0, 0.0))
+
+
+def test_multistep_measures_a_goal_object_at_its_centre():
+    """A cube lying on a side with its centre exactly over its goal slot reads 0 mm, as in the placement
+    experiment (at its origin, on the face it stands on upright, it would read half its 40 mm)."""
+    import sapien
+
+    from torchrl_pp.envs import PickPlaceEnv
+    from torchrl_pp.envs.cell import BIN_CENTERS
+    from torchrl_pp.eval.multistep import final_errors
+
+    env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=0, noise=False)
+    try:
+        env.reset()
+        env.cell.remove_objects()
+        c = BIN_CENTERS[1]
+        s = math.sqrt(0.5)  # 90 deg about x: the cube's own z axis points along -y, its origin 20 mm along +y
+        env.cell.add_object(env.names["cube"], sapien.Pose([c[0] + 0.03, c[1] - 0.02 + 0.02, 0.02], [s, s, 0.0, 0.0]))
+        env.cell.settle(max_time=0.5)
+        ((name, mm, deg),) = final_errors(env, [("cube", 0.03, -0.02, 0.0)])
+        assert name == "cube" and mm < 1.0 and deg < 1.0, (mm, deg)
+        ((_, far, _),) = final_errors(env, [("cube", 0.03, 0.0, 0.0)])  # its origin's spot
+        assert 19.0 < far < 21.0
+    finally:
+        env.close()

@@ -53,14 +53,16 @@ def random_layout(names, radii: dict, rng, *, margin: float = 0.035, gap: float 
 
 
 def final_errors(env, layout) -> list:
-    """Per goal object ``(name, mm, deg)`` against the nearest unused placed object of its type (nan: none)."""
+    """Per goal object ``(name, mm, deg)`` against the nearest unused placed object of its type (nan: none),
+    measured at the centres as the placement experiment measures (``Cell.slot_centre``)."""
     from torchrl_pp.envs.metrics import placement_error
 
     sym = {o.name: o.symmetry for o in env.catalogue}
-    here = [(p[0], p[2], p[3], p[5]) for p in env.object_poses(1)]
+    here = [(p[0], p[2], p[3], p[5]) for p in env.object_poses(1, centre=True)]
     used, out = set(), []
     for name, gx, gy, gth in layout:
-        cands = [(placement_error((x, y, th), (gx, gy, gth), symmetry=sym[name]), i)
+        goal = env.cell.slot_centre(env.names[name], 1, gx, gy, gth)
+        cands = [(placement_error((x, y, th), goal, symmetry=sym[name]), i)
                  for i, (n, x, y, th) in enumerate(here) if n == name and i not in used]
         if cands:
             (mm, deg), i = min(cands)
