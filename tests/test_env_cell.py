@@ -152,3 +152,25 @@ def test_goal_copies_rest_as_the_objects_do(cell):
     _fresh(cell)
     assert all(cell.rest_pose(i) is None for i in range(len(cell.catalogue)))
     assert cell.slot_centre(0, 1, 0.02, -0.01, 0.5) == (0.02, -0.01, 0.5)
+
+
+def test_a_goal_copy_of_a_type_that_topples_is_pictured_lying_as_it_fell():
+    """A user mesh set down on an edge (a prism standing on its apex) falls onto a face; its goal copy is
+    pictured lying so (the lowest point of the copy on the floor, a wide footprint), not balanced on the edge."""
+    from torchrl_pp.envs.objects import ObjectSpec
+
+    a, b, h = 0.02, 0.02, 0.03  # a triangle in x-z (apex down at z = 0, off the middle), extruded along y
+    tri = np.array([[x, y, z] for y in (-b, b) for x, z in ((-a, h), (a, h), (0.012, 0.0))])
+    spec = ObjectSpec("apex_down", [tri], 1)
+    c = Cell(catalogue=[spec], noise=DepthNoise(enabled=False))
+    c.build(seed=0)
+    rest = c.rest_pose(0)
+    assert rest is not None
+    from torchrl_pp.envs.cell import _planar_pose
+    assert math.degrees(_planar_pose(rest, spec, (0.0, 0.0, 0.0))[4]) > 20.0  # it lies on a face
+    flat = c.render_layout(1, [], rng=np.random.default_rng(0))
+    goal = c.render_layout(1, [(0, 0.0, 0.0, 0.0)], rng=np.random.default_rng(0))
+    shown = goal[0] - flat[0]
+    assert 0.015 < shown.max() < 0.029  # lying: lower than the 30 mm it stands (a flat copy shows 30)
+    x, y, _ = c.slot_centre(0, 1, 0.0, 0.0, 0.0)
+    assert math.hypot(x, y) > 0.003  # its centre moved aside with the fall
