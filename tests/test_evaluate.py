@@ -114,6 +114,22 @@ def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path):
                        out_dir=tmp_path / "e3")
 
 
+def test_eval_avoid_failed_grasp_reaches_the_models_and_the_report(tiny_model, tmp_path):
+    """``--avoid-failed-grasp MM``: the model systems get it in metres, the report says so; negative is a one-line error."""
+    from torchrl_pp.eval.common import make_systems
+    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0, avoid_failed_grasp=0.015)
+    assert [s.policy.avoid_failed_grasp for s in systems[:2]] == [0.015, 0.015]
+    report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
+                            avoid_failed_grasp_mm=15, out_dir=tmp_path / "eval", log=None)
+    assert report["results"]["avoid_failed_grasp_mm"] == 15.0
+    assert "a failed grasp's next grasp kept 15 mm away (ours)" in report["markdown"]
+    with pytest.raises(UserError, match="--avoid-failed-grasp -1 is negative"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], avoid_failed_grasp_mm=-1, out_dir=tmp_path / "e2")
+
+
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):
     """The untrained model's actions depend on its proposal draws: with one stream through the run,
     selection after another experiment sees other draws than alone; reseeded per scene (the default),

@@ -433,3 +433,31 @@ def test_rerank_scores_the_best_pairs_on_the_windows_of_their_poses():
     assert chosen == pytest.approx(best, abs=1e-3)
     with pytest.raises(ValueError, match="Window Match NN"):
         small_policy(PickPlaceNets(NetConfig(width=0.25)), rerank_top=4)
+
+
+def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
+    """avoid_failed_grasp: a failed grasp's spot is left out of the next choice; a success, or forget(), avoids nothing."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_pp import keys as K
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    torch.manual_seed(0)
+    nets = PickPlaceNets(NetConfig(width=0.25)).eval()
+    policy = PickPlacePolicy(nets, rotations=3, num_proposals=1, avoid_failed_grasp=0.02)  # separated: the best cell
+    images = {k: torch.rand(1, 110, 110) * 0.02 for k in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)}
+
+    def grasp(success):
+        td = TensorDict(dict(images, **({} if success is None else {K.GRASP_SUCCESS: torch.tensor([success])})), [])
+        return policy(td).get(K.GRASP_POSE)[:2].clone()
+
+    first = grasp(None)
+    assert torch.equal(grasp(True), first)  # it succeeded: the same picture, the same grasp
+    away = grasp(False)  # the last grasp (the same spot) failed
+    assert torch.linalg.norm(away - first) >= 0.02
+    policy.forget()
+    assert torch.equal(grasp(False), first)  # a new scene: nothing remembered to avoid
+    with pytest.raises(ValueError, match="avoid_failed_grasp"):
+        PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=-1.0)

@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="With --align-place, where the chosen grasp's fit fails the alignment's check, try the next "
                         "grasps, K in all, and take the first that fits (1: off); default: the recipe's "
                         "policy.align_candidates.")
+    e.add_argument("--avoid-failed-grasp", type=float, default=0.0, metavar="MM",
+                   help="After a failed grasp, the models' next grasp keeps MM away from it (ours; 0: off, the paper): "
+                        "a failed grasp often leaves a pile as it was, and the nets would choose a like grasp again.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "

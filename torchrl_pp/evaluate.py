@@ -85,7 +85,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    place_rotations: int | None = None, rerank_top: int | None = None,
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
-                   log=print) -> dict:
+                   avoid_failed_grasp_mm: float = 0.0, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -117,6 +117,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             3 where it has none).
         align_candidates: with ``align_place``, the grasps tried until one's fit passes the
             alignment's check (1: the chosen one only; default: the recipe's ``policy.align_candidates``).
+        avoid_failed_grasp_mm: after a failed grasp the models' next grasp keeps this far (mm) from it
+            (0: off, the paper; ``PickPlacePolicy(avoid_failed_grasp=...)``, ours).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -148,14 +150,15 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                         align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed, log=log)
+                         align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
+                         avoid_failed_grasp_mm=avoid_failed_grasp_mm, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
-              align_fine, align_candidates, proposal_seed, log) -> dict:
+              align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -192,6 +195,9 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     if align_fine < 1:
         raise UserError(f"--align-fine {align_fine} is not a factor >= 1.", "give 3 (1.04 mm pixels) or 1 (the nets' images)")
     align_candidates = align_candidates_option(align_candidates, policy_cfg)
+    avoid_failed_grasp_mm = float(avoid_failed_grasp_mm or 0.0)
+    if avoid_failed_grasp_mm < 0:
+        raise UserError(f"--avoid-failed-grasp {avoid_failed_grasp_mm:g} is negative.", "give 0 (off) or a distance in mm, e.g. 15")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -206,7 +212,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
                            place_rotations=place_rotations, rerank_top=rerank_top,
                            rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                           align_candidates=align_candidates, scene_seeded=proposal_seed == "scene")
+                           align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp_mm / 1000,
+                           scene_seeded=proposal_seed == "scene")
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -218,7 +225,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "align_place": align_place,
                "align_fine": align_fine if align_place else None,
                "align_candidates": align_candidates if align_place else None,
-               "proposal_seed": proposal_seed,
+               "proposal_seed": proposal_seed, "avoid_failed_grasp_mm": avoid_failed_grasp_mm,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
@@ -311,6 +318,7 @@ def evaluate_cli(args) -> None:
                             align_place=getattr(args, "align_place", None),
                             align_fine=getattr(args, "align_fine", None),
                             align_candidates=getattr(args, "align_candidates", None),
-                            proposal_seed=getattr(args, "proposal_seed", "scene"))
+                            proposal_seed=getattr(args, "proposal_seed", "scene"),
+                            avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

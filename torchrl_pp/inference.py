@@ -53,8 +53,8 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
-from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE,
-                             GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE)
+from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE,
+                             GRASP_POSE, GRASP_PRIMITIVE, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE)
 from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
@@ -220,6 +220,12 @@ class PickPlacePolicy(TensorDictModuleBase):
             fails the alignment's check, the next grasps in the ranking (each with its best place,
             ``ALIGN_CANDIDATE_SPACING`` apart) are aligned in turn and the first that fits is taken
             (1: the chosen pair always, aligned or not; ours).
+        avoid_failed_grasp: after a failed grasp (the observation's ``grasp_success_key`` false), no
+            grasp is chosen within this distance (m) of the last one (0: off, the paper; ours). Why: a
+            failed grasp often leaves a pile as it was, so the next picture is nearly the same and the
+            nets choose a like grasp again. The policy remembers each batch entry's last grasp until
+            :meth:`forget` (call it at a new scene; the evaluation does; after a swap of the bins,
+            which follows the 12th failed grasp in a row, one spot of the new grasp bin is avoided once).
         *_key: tensordict keys read and written.
 
     Examples:
@@ -264,6 +270,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         align_place: bool = False,
         align_turn_deg: float = 180.0,
         align_candidates: int = 1,
+        avoid_failed_grasp: float = 0.0,
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
@@ -277,6 +284,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         xi_p_key=XI_P,
         xi_key=XI,
         score_key=PICK_PLACE_SCORE,
+        grasp_success_key=GRASP_SUCCESS,
     ):
         super().__init__()
         self.nets = nets
@@ -317,6 +325,11 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.align_candidates = int(align_candidates)
         if self.align_candidates < 1:
             raise ValueError(f"align_candidates must be >= 1, got {align_candidates}")
+        self.avoid_failed_grasp = float(avoid_failed_grasp)
+        if self.avoid_failed_grasp < 0:
+            raise ValueError(f"avoid_failed_grasp must be >= 0 (0: off), got {avoid_failed_grasp}")
+        self._last_grasps: list | None = None  # (x, y) of each batch entry's last grasp, for avoid_failed_grasp
+        self.grasp_success_key = grasp_success_key
         if self.rerank_top and getattr(nets, "match", None) is None:
             raise ValueError("rerank_top needs nets with a Window Match NN (NetConfig(window_match=True))")
         self.last: list[dict] | None = None
@@ -447,10 +460,11 @@ class PickPlacePolicy(TensorDictModuleBase):
                 m.train(t)
 
     def plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor, *,
-             fine_images: tuple | None = None) -> dict:
+             fine_images: tuple | None = None, avoid: tuple | None = None) -> dict:
         """Plan one action from unbatched ``(C, H, W)`` images; returns a dict of tensors.
 
         ``fine_images``: the three images' fine pictures ``(1, F H, F W)``, for ``align_place`` only.
+        ``avoid``: an ``(x, y)`` (m) no grasp may lie within ``avoid_failed_grasp`` of.
 
         Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
         ``xi_p``, ``xi``, ``score`` (1,), ``grasp_cell`` (a, p, r, c), ``place_cell``
@@ -462,12 +476,12 @@ class PickPlacePolicy(TensorDictModuleBase):
         (``align_candidates``). Runs in eval and inference mode.
         """
         with self._eval():
-            plan, ranking = self._plan(grasp_image, place_image, goal_image)
+            plan, ranking = self._plan(grasp_image, place_image, goal_image, avoid=avoid)
             if self.align_place and self.selection == "greedy" and self.exploration is None:
                 plan = self._align(plan, ranking, grasp_image, place_image, goal_image, fine_images)
         return plan
 
-    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor):
+    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor, avoid=None):
         """The chosen pair's plan and, for greedy selection with ``align_candidates`` > 1 (else ``None``),
         ``(plan_of, ranked)``: a function from a flat pair index to its plan, and each grasp proposal's
         best pair's flat index, best first."""
@@ -478,6 +492,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         gen = self.generator
         size = grasp_image.shape[-1]
         gmask, pmask = self.masks(size)
+        if avoid is not None and self.avoid_failed_grasp > 0:
+            gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, avoid)[:, None]
         A, P, hg, wg = gmask.shape
         Ap, hp, wp = pmask.shape
         gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge
@@ -637,6 +653,17 @@ class PickPlacePolicy(TensorDictModuleBase):
         out["xi_w"] = torch.sigmoid(match[ranked[0]]).view(1)
         return top[ranked]
 
+    def _grasp_cells_near(self, size: int, shape, xy) -> torch.Tensor:
+        """``(A, h, w)`` bool: the grasp cells whose TCP lies within ``avoid_failed_grasp`` of ``xy``."""
+        A, _, h, w = shape
+        key = ("grasp_xy", size, A, h, w)
+        if key not in self._mask_cache:  # every cell's TCP position, computed once per image size
+            a, r, c = torch.meshgrid(torch.arange(A), torch.arange(h), torch.arange(w), indexing="ij")
+            cells = torch.stack([a.flatten(), torch.zeros_like(a.flatten()), r.flatten(), c.flatten()], 1)
+            self._mask_cache[key] = self.cell_poses(cells, grasp=True, size=size)[:, :2].reshape(A, h, w, 2)
+        d2 = ((self._mask_cache[key] - torch.tensor(xy, dtype=torch.float32)) ** 2).sum(-1)
+        return d2 < self.avoid_failed_grasp ** 2
+
     def cell_poses(self, cells: torch.Tensor, *, grasp: bool, size: int) -> torch.Tensor:
         """``(n, 4)`` grasp cells (a, p, r, c) or ``(n, 3)`` place cells (a, r, c) -> ``(n, 3)`` x, y, theta."""
         a, r, c = (cells[:, 0], cells[:, 2], cells[:, 3]) if grasp else (cells[:, 0], cells[:, 1], cells[:, 2])
@@ -666,6 +693,19 @@ class PickPlacePolicy(TensorDictModuleBase):
 
     # -- TensorDict interface ------------------------------------------------------------------
 
+    def forget(self) -> None:
+        """Forget the last grasps (``avoid_failed_grasp``): the next call avoids nothing."""
+        self._last_grasps = None
+
+    def _avoided_grasps(self, tensordict: TensorDictBase, n: int) -> list:
+        """Per batch entry, the last grasp's ``(x, y)`` where it failed (``avoid_failed_grasp``), else ``None``."""
+        last = self._last_grasps
+        if (self.avoid_failed_grasp <= 0 or last is None or len(last) != n
+                or self.grasp_success_key not in tensordict.keys(include_nested=True)):
+            return [None] * n
+        ok = tensordict.get(self.grasp_success_key).reshape(n)
+        return [None if bool(ok[b]) else last[b] for b in range(n)]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         gk, pk, ok = self.image_keys
         g, p, o = tensordict.get(gk), tensordict.get(pk), tensordict.get(ok)
@@ -674,8 +714,11 @@ class PickPlacePolicy(TensorDictModuleBase):
         fine = None
         if self.align_place and all(k in tensordict.keys(include_nested=True) for k in self.fine_image_keys):
             fine = [t.reshape(-1, *t.shape[-3:]) for t in (tensordict.get(k) for k in self.fine_image_keys)]
-        plans = [self.plan(flat[0][b], flat[1][b], flat[2][b], fine_images=None if fine is None else tuple(f[b] for f in fine))
-                 for b in range(flat[0].shape[0])]
+        avoid = self._avoided_grasps(tensordict, flat[0].shape[0])
+        plans = [self.plan(flat[0][b], flat[1][b], flat[2][b], fine_images=None if fine is None else tuple(f[b] for f in fine),
+                           avoid=avoid[b]) for b in range(flat[0].shape[0])]
+        if self.avoid_failed_grasp > 0:
+            self._last_grasps = [tuple(float(v) for v in pl["grasp_pose"][:2]) for pl in plans]
         self.last = plans if self.keep_maps else None
 
         def stack(name, tail):

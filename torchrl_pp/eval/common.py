@@ -61,7 +61,8 @@ class System:
 
 
 def reseed_policy(policy, seed: int) -> bool:
-    """Reseed ``policy.generator`` (a ``torch.Generator``: the model's and the random policy's draws).
+    """Reseed ``policy.generator`` (a ``torch.Generator``: the model's and the random policy's draws) and
+    clear what it remembers of the last scene (``PickPlacePolicy.forget``).
 
     Returns whether the policy had one (the oracle draws from the env's stream, seeded with it).
 
@@ -71,6 +72,8 @@ def reseed_policy(policy, seed: int) -> bool:
         >>> reseed_policy(p, 7), torch.equal(torch.rand(3, generator=p.generator), torch.rand(3, generator=torch.Generator().manual_seed(7)))
         (True, True)
     """
+    if hasattr(policy, "forget"):  # a new scene: no failed grasp of the last one to avoid
+        policy.forget()
     gen = getattr(policy, "generator", None)
     if not isinstance(gen, torch.Generator):
         return False
@@ -93,7 +96,7 @@ def seed_scene(env, system: System, seed: int) -> None:
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
                  names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
                  rerank_top: int = 0, rerank_merge_weight: float = 0.0, align_place: bool = False,
-                 align_candidates: int = 1, scene_seeded: bool = True) -> list:
+                 align_candidates: int = 1, avoid_failed_grasp: float = 0.0, scene_seeded: bool = True) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
@@ -104,6 +107,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
             (:class:`~torchrl_pp.inference.PickPlacePolicy`; 0: off).
         align_place: the models' greedy places are refined by :mod:`torchrl_pp.place_alignment`.
         align_candidates: with it, the grasps tried until one fits (:class:`~torchrl_pp.inference.PickPlacePolicy`).
+        avoid_failed_grasp: the models' next grasp keeps this far (m) from a failed one (0: off; the same).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
@@ -123,7 +127,8 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         return PickPlacePolicy(nets, rotations=rotations, place_rotations=place_rotations, num_proposals=n,
                                selection="greedy", keep_maps=True, rerank_top=rerank_top,
                                rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                               align_candidates=align_candidates, generator=torch.Generator().manual_seed(seed))
+                               align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp,
+                               generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
             "random": lambda: RandomPickPlacePolicy(seed=seed), "oracle": OraclePolicy}

@@ -188,6 +188,11 @@ def _draws_note(results: dict) -> str:
     return ", one stream of proposal draws through the run"
 
 
+def _avoid_note(results: dict) -> str:
+    mm = results.get("avoid_failed_grasp_mm") or 0
+    return f", a failed grasp's next grasp kept {mm:g} mm away (ours)" if mm else ""
+
+
 def _align_note(results: dict) -> str:
     if not results.get("align_place"):
         return ""
@@ -203,7 +208,7 @@ def report_markdown(results: dict) -> str:
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
-             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}; "
+             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_avoid_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
