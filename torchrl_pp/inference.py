@@ -224,8 +224,9 @@ class PickPlacePolicy(TensorDictModuleBase):
             grasp is chosen within this distance (m) of the last one (0: off, the paper; ours). Why: a
             failed grasp often leaves a pile as it was, so the next picture is nearly the same and the
             nets choose a like grasp again. The policy remembers each batch entry's last grasp until
-            :meth:`forget` (call it at a new scene; the evaluation does; after a swap of the bins,
-            which follows the 12th failed grasp in a row, one spot of the new grasp bin is avoided once).
+            :meth:`forget` (call it at a new scene; the evaluation does; after a swap of the bins that
+            follows the env's ``max_failed_grasps`` failures in a row, one spot of the new grasp bin is
+            avoided once).
         *_key: tensordict keys read and written.
 
     Examples:
