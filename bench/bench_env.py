@@ -2,7 +2,8 @@
 
 Prints (1) oracle pick-and-place actions per second in one process and in two (ParallelEnv,
 two workers), images rendered every action, and in one process with the fine pictures of the
-place alignment (``PickPlaceEnv(fine_images=3)``) beside the same run without them; (2) oracle placement error over isolated
+place alignment (``PickPlaceEnv(fine_images=3)``) beside the same run without them, and with the
+look under the hand as well (``in_hand_look=True``); (2) oracle placement error over isolated
 placements of each primitive (median / 90th percentile, mm and deg); (3) oracle grasp success
 in clutter.
 
@@ -25,8 +26,9 @@ from torchrl_pp.envs import OraclePolicy, PickPlaceEnv
 from torchrl_pp.envs.objects import make_object_set
 
 
-def throughput(actions: int, objects: int, seed: int, fine_images: int = 1) -> float:
-    env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed, fine_images=fine_images)
+def throughput(actions: int, objects: int, seed: int, fine_images: int = 1, in_hand_look: bool = False) -> float:
+    env = PickPlaceEnv(num_objects=objects, goal_mode="database", seed=seed, fine_images=fine_images,
+                       in_hand_look=in_hand_look)
     pol = OraclePolicy()
     td = env.reset()
     td = env.step(pol(td))["next"].clone()  # warm-up (first render of the process)
@@ -121,6 +123,9 @@ def main(argv=None):
             fine = throughput(a.actions, a.objects, a.seed, fine_images=a.fine_images)
             print(f"oracle actions/s, one process, fine_images={a.fine_images}: {fine:6.1f} "
                   f"({fine / plain:.2f} x the plain one-process figure above, same run)")
+            look = throughput(a.actions, a.objects, a.seed, fine_images=a.fine_images, in_hand_look=True)
+            print(f"oracle actions/s, one process, fine_images={a.fine_images} and in_hand_look: {look:6.1f} "
+                  f"({look / fine:.2f} x the fine_images figure above; {1 / look - 1 / fine:.3f} s more per action)")
         if not a.no_parallel:
             print(f"oracle actions/s, two independent processes (sum): "
                   f"{throughput_two_processes(a.actions, a.objects, a.seed):6.1f}")

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 
-from torchrl_pp.geometry import CANVAS, PIXEL_SIZE
+from torchrl_pp.geometry import CANVAS, IN_HAND_PLANE, IN_HAND_SPAN, PIXEL_SIZE
 
-__all__ = ["TopDownCamera", "DepthNoise", "CAMERA_HEIGHT"]
+__all__ = ["TopDownCamera", "InHandCamera", "DepthNoise", "CAMERA_HEIGHT"]
 
 CAMERA_HEIGHT = 1.0  # m above the bin floor
 
@@ -77,12 +77,22 @@ class DepthNoise:
         return h
 
 
-def _ortho_camera(scene: sapien.Scene, name: str, pixels: int, span: float):
-    """A square orthographic camera of ``pixels`` side over ``span`` metres, seeing from 5 cm to
-    half a metre below the bin floor."""
-    cam = scene.add_camera(name, pixels, pixels, 1.0, 0.05, 2.0)
-    cam.set_orthographic_parameters(0.05, CAMERA_HEIGHT + 0.5, span / 2)
+def _ortho_camera(scene: sapien.Scene, name: str, pixels: int, span: float, near: float = 0.05,
+                  far: float = CAMERA_HEIGHT + 0.5):
+    """A square orthographic camera of ``pixels`` side over ``span`` metres, seeing from ``near`` to
+    ``far`` ahead (by default from 5 cm to half a metre below the bin floor)."""
+    cam = scene.add_camera(name, pixels, pixels, 1.0, near, far)
+    cam.set_orthographic_parameters(near, far, span / 2)
     return cam
+
+
+def _camera_pose(position, forward, up) -> sapien.Pose:
+    """A camera's pose from where it is and where it looks (SAPIEN: x forward, y left, z up)."""
+    forward, up = np.asarray(forward, np.float64), np.asarray(up, np.float64)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([forward, np.cross(up, forward), up], 1)
+    T[:3, 3] = position
+    return sapien.Pose(T)
 
 
 def _heights(cam) -> np.ndarray:
@@ -130,18 +140,12 @@ class TopDownCamera:
         self.set_jitter(0.0, 0.0, 0.0)
 
     def set_jitter(self, dx: float, dy: float, dyaw: float):
-        # camera axes (SAPIEN): x forward, y left, z up. Look down (-z world); image up = +y world.
-        c, s = math.cos(dyaw), math.sin(dyaw)
-        up = np.array([-s, c, 0.0])
-        fwd = np.array([0.0, 0.0, -1.0])
-        left = np.cross(up, fwd)
-        R = np.stack([fwd, left, up], 1)
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:3, 3] = self.center + np.array([dx, dy, CAMERA_HEIGHT])
-        self.cam.entity.set_pose(sapien.Pose(T))
+        # look down (-z world); image up = +y world
+        pose = _camera_pose(self.center + np.array([dx, dy, CAMERA_HEIGHT]), (0.0, 0.0, -1.0),
+                            (-math.sin(dyaw), math.cos(dyaw), 0.0))
+        self.cam.entity.set_pose(pose)
         if self.fine_camera is not None:
-            self.fine_camera.entity.set_pose(sapien.Pose(T))
+            self.fine_camera.entity.set_pose(pose)
 
     def capture(self, *, noise: DepthNoise, rng: np.random.Generator, update: bool = True,
                 fine_rng: np.random.Generator | None = None) -> np.ndarray:
@@ -166,3 +170,56 @@ class TopDownCamera:
             col = self.cam.get_picture("Color")[..., :3]
             chans.append(np.ascontiguousarray(np.transpose(col, (2, 0, 1))).astype(np.float32))
         return np.concatenate(chans, 0)
+
+
+class InHandCamera:
+    """An orthographic depth camera under the hand, looking up at what it holds (ours: the paper's
+    cell has none; a real cell's would sit at a station between the bins).
+
+    Its picture is the in-hand picture of :data:`torchrl_pp.geometry.IN_HAND_PLANE`: in the hand
+    frame, centred on the TCP, :data:`~torchrl_pp.geometry.IN_HAND_SPAN` wide, each pixel how deep
+    the lowest surface lies below a plane that far above the fingertips (0 where nothing is below
+    it: the palm's underside, or nothing at all), with the depth-noise model of the bins' cameras
+    (its pose jitter in the hand frame). Everything more than ``hang`` below the fingertips is
+    clipped away, so the bin under the hand does not show: lift the hand that far above it first.
+
+    Args:
+        scene: SAPIEN scene with a render system.
+        pixel_size: metres per pixel (the fine pictures', for the place refinement).
+        name: camera name.
+        hang: how far below the fingertips (m) a held object may reach and still be seen.
+
+    Examples:
+        >>> # doctest: +SKIP
+        >>> look = InHandCamera(scene, pixel_size=PIXEL_SIZE / 3)
+        >>> look.capture((0.18, 0.0, 0.25, 0.3), noise=DepthNoise(), rng=np.random.default_rng(0)).shape
+        (1, 132, 132)
+    """
+
+    below = 0.30  # m: the camera sits this far under the TCP (any distance: it is orthographic)
+
+    def __init__(self, scene: sapien.Scene, *, pixel_size: float, name: str = "in_hand", hang: float = 0.08):
+        self.scene = scene
+        self.pixel_size = float(pixel_size)
+        self.size = int(round(IN_HAND_SPAN / self.pixel_size))
+        self.cam = _ortho_camera(scene, name, self.size, self.size * self.pixel_size, near=self.below - hang,
+                                 far=self.below + IN_HAND_PLANE + 0.1)
+
+    def capture(self, tcp, *, noise: DepthNoise, rng: np.random.Generator) -> np.ndarray:
+        """The in-hand picture ``(1, size, size)`` float32 of the hand at world TCP pose ``(x, y, z, yaw)``."""
+        x, y, z, yaw = (float(v) for v in tcp)
+        dx = dy = dyaw = 0.0
+        if noise.enabled and (noise.jitter_xy > 0 or noise.jitter_yaw > 0):
+            j = rng.normal(0.0, 1.0, 3)
+            dx, dy, dyaw = j[0] * noise.jitter_xy, j[1] * noise.jitter_xy, j[2] * noise.jitter_yaw
+        c, s = math.cos(yaw), math.sin(yaw)
+        at = np.array([x + c * dx - s * dy, y + s * dx + c * dy, z - self.below])
+        # look up (+z); image up = the hand's +y. Seen from below the hand's +x is on the image's left:
+        # the columns are flipped so the picture reads as one taken from above
+        self.cam.entity.set_pose(_camera_pose(at, (0.0, 0.0, 1.0), (-math.sin(yaw + dyaw), math.cos(yaw + dyaw), 0.0)))
+        self.scene.update_render()
+        self.cam.take_picture()
+        d = -self.cam.get_picture("Position")[..., 2]  # distance ahead, 0 where nothing was hit
+        depth = np.where(d > 0, self.below + IN_HAND_PLANE - d, 0.0)
+        depth = np.ascontiguousarray(np.clip(depth, 0.0, None)[:, ::-1]).astype(np.float32)
+        return noise.apply(depth, rng)[None]

@@ -18,9 +18,9 @@ import numpy as np
 import sapien
 import sapien.physx as physx
 
-from torchrl_pp.geometry import BIN_HALF_SIZE
+from torchrl_pp.geometry import BIN_HALF_SIZE, PIXEL_SIZE
 
-from .camera import DepthNoise, TopDownCamera
+from .camera import DepthNoise, InHandCamera, TopDownCamera
 from .gripper import ParallelGripper
 from .objects import ObjectSpec
 
@@ -86,6 +86,8 @@ class Cell:
         timestep: physics timestep (s).
         fine_images: every camera also renders its height picture this many times finer
             (:meth:`fine_picture`; 1: not), its noise on a stream of its own seeded by :meth:`build`.
+        in_hand_look: also build a camera under the hand (:meth:`render_in_hand`), its noise on a
+            stream of its own, at the fine pictures' pixel size (ours; the paper's cell has none).
 
     Examples:
         >>> # doctest: +SKIP
@@ -98,8 +100,9 @@ class Cell:
     """
 
     def __init__(self, *, catalogue: list, rgb: bool = False, noise: DepthNoise | None = None, timestep: float = 1 / 250,
-                 fine_images: int = 1):
+                 fine_images: int = 1, in_hand_look: bool = False):
         self.catalogue = list(catalogue)
+        self.in_hand_look = bool(in_hand_look)
         self.fine_images = int(fine_images)
         self.rgb = rgb
         self.noise = noise if noise is not None else DepthNoise()
@@ -142,6 +145,8 @@ class Cell:
         self.cameras = [TopDownCamera(self.scene, center=c, name=f"cam{i}", rgb=self.rgb, fine=self.fine_images)
                         for i, c in enumerate(BIN_CENTERS)]
         self.fine_rng = np.random.default_rng([int(seed), 1])  # the fine pictures' noise: the env's stream stays as it is
+        self.in_hand_camera = InHandCamera(self.scene, pixel_size=PIXEL_SIZE / self.fine_images) if self.in_hand_look else None
+        self.in_hand_rng = np.random.default_rng([int(seed), 2])
         self.gripper = ParallelGripper(self.scene, park=(0.0, 0.55, 0.35))
         self.objects: list[SimObject] = []
         self._ghosts: dict = {}
@@ -322,6 +327,14 @@ class Cell:
     def render_both(self, *, rng: np.random.Generator):
         self.scene.update_render()
         return [cam.capture(noise=self.noise, rng=rng, update=False, fine_rng=self.fine_rng) for cam in self.cameras]
+
+    def render_in_hand(self) -> np.ndarray:
+        """The in-hand picture ``(1, h, h)`` (:class:`~torchrl_pp.envs.camera.InHandCamera`) of the hand
+        where it is now (its joints' positions: the world TCP pose)."""
+        if self.in_hand_camera is None:
+            raise RuntimeError("this cell has no camera under the hand: build it with Cell(in_hand_look=True)")
+        q = self.gripper.qpos()
+        return self.in_hand_camera.capture(q[:4], noise=self.noise, rng=self.in_hand_rng)
 
     def fine_picture(self, bin_index: int) -> np.ndarray | None:
         """The fine height picture ``(1, F H, F W)`` of the bin's last picture (``None`` with ``fine_images=1``)."""

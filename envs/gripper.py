@@ -286,5 +286,10 @@ class ParallelGripper:
         self.move((x, y, z + 0.06, yaw), speed=0.3, settle=0.0)
         return {"contact": bool(stopped)}
 
+    def raise_to(self, z: float):
+        """Move the TCP straight up (or down) to height ``z`` (world), keeping ``x, y`` and yaw."""
+        x, y, _, yaw = self._target
+        self.move((x, y, z, yaw), speed=0.4)
+
     def go_park(self):
         self.teleport(*self.park, 0.0, opening=OPENINGS[-1])

@@ -27,6 +27,7 @@ GOAL_MODES = ("database", "layout", "random", "none")
 OBJECTS_PUT_BACK = "objects_put_back"  # () int64: cumulative count of objects put back into a bin
 GRASP_BIN = "grasp_bin"                # () int64: index of the bin grasped from (diagnostic)
 _MAX_Z = 0.15
+IN_HAND_LOOK_Z = 0.25  # m: the TCP's height for the look under the hand (the bins' contents stay 8 cm below it)
 
 
 def _in_hand(obj_pose, tcp) -> tuple:
@@ -104,6 +105,15 @@ class PickPlaceEnv(EnvBase):
         clear_place_bin: after every action, put the place bin's objects back into the grasp bin
             (dropped at free spots, onto the pile where none is free) and never swap the bins.
         seed: seed; the same seed gives bitwise-identical images and poses.
+        in_hand_look: after the lift, raise the hand to :data:`IN_HAND_LOOK_Z` and take a picture of the
+            held object from under it (:class:`~torchrl_pp.envs.camera.InHandCamera`), and move the
+            place by laying its silhouette onto the goal's object
+            (:func:`~torchrl_pp.in_hand_alignment.refine_place_in_hand`: images only, no ground truth;
+            ours, the paper's cell has no such camera). The refinement reads the fine pictures where
+            there are (``fine_images``). The look's noise has a stream of its own: the env's draws are the
+            same with or without (the place, and so what follows, may differ); the action's
+            diagnostic (``last_diag``) gains ``look_aligned``, ``look_shift_mm``, ``look_turn_deg``,
+            ``look_mismatch`` and ``look_tilt_deg``, and :attr:`last_in_hand_picture` keeps the picture.
         fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
             pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
             place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
@@ -124,7 +134,7 @@ class PickPlaceEnv(EnvBase):
     def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
-                 clear_place_bin: bool = False, fine_images: int = 1):
+                 clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False):
         super().__init__(device=device, batch_size=torch.Size([]))
         if int(fine_images) < 1:
             raise ValueError(f"fine_images must be a factor >= 1 (1: none, 3: 1.04 mm pixels), got {fine_images!r}")
@@ -141,7 +151,10 @@ class PickPlaceEnv(EnvBase):
                        clear_place_bin=clear_place_bin)
         self._apply_config()
         self.goal_db = GoalDatabase(capacity=goal_capacity)
-        self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise, fine_images=self.fine_images)
+        self.in_hand_look = bool(in_hand_look)
+        self.last_in_hand_picture = None  # the last action's in-hand picture (in_hand_look)
+        self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise, fine_images=self.fine_images,
+                         in_hand_look=self.in_hand_look)
         self._make_specs()
         self._seed = 0 if seed is None else int(seed)
         self.rng = np.random.default_rng(self._seed)
@@ -497,9 +510,13 @@ class PickPlaceEnv(EnvBase):
             self._render_bins()
             return None
         held, landing = None, None
+        self._look_diag = {}
+        self.last_in_hand_picture = None
         if res["success"]:
             ent = g.held_entity({o.entity for o in cell.objects})
             held = next((o for o in cell.objects if o.entity is ent), None)
+            if held is not None and self.in_hand_look:
+                pp = self._look_in_hand(pp, opening)
             if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
                 self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin, centre=True), gp)
                 landing = _carry(self.last_in_hand, pp)
@@ -508,7 +525,7 @@ class PickPlaceEnv(EnvBase):
             g.open(opening)
         g.go_park()
         cell.settle(max_time=0.4, min_time=0.02)
-        diag = dict(safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
+        diag = dict(self._look_diag, safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
                     toppled=False, obj=-1 if held is None else held.catalogue_id,
                     plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan,
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
@@ -539,6 +556,29 @@ class PickPlaceEnv(EnvBase):
         self._images_result = result
         self.last_diag = diag
         return diag
+
+    def _look_in_hand(self, pp, opening) -> np.ndarray:
+        """``in_hand_look``: the place moved by the look under the hand (the plan where its fit fails,
+        or where the moved place would put the jaws outside the bin)."""
+        from torchrl_pp.in_hand_alignment import refine_place_in_hand
+
+        g = self.cell.gripper
+        g.raise_to(IN_HAND_LOOK_Z)
+        picture = self.cell.render_in_hand()
+        self.last_in_hand_picture = picture
+        if self.fine_images > 1:
+            goal, place = self._fine_goal_entry()[K.FINE_GOAL_IMAGE].numpy(), self._fine[self.place_bin]
+        else:
+            goal, place = np.asarray(self.goal.image[:1], np.float32), self._images[self.place_bin][:1]
+        pose, info = refine_place_in_hand(torch.from_numpy(picture), torch.from_numpy(goal), torch.from_numpy(place),
+                                          torch.from_numpy(pp), jaw_width=g.width,
+                                          pixel_size=PIXEL_SIZE / self.fine_images)
+        moved = pose.numpy().astype(np.float64)
+        ok = info["aligned"] and jaws_inside(moved[0], moved[1], moved[3], opening, z=moved[2])
+        self._look_diag = dict(look_aligned=bool(ok), look_shift_mm=info["shift_mm"] if ok else 0.0,
+                               look_turn_deg=info["turn_deg"] if ok else 0.0, look_mismatch=info["mismatch"],
+                               look_tilt_deg=info["tilt_deg"])
+        return moved if ok else pp
 
     def _observation(self, *, result, diag, reset) -> TensorDictBase:
         gpose, gprim, ppose, _, forced = self._oracle

@@ -130,6 +130,20 @@ def test_eval_avoid_failed_grasp_reaches_the_models_and_the_report(tiny_model, t
         evaluate_model(tiny_model, quick=True, experiments=["placement"], avoid_failed_grasp_mm=-1, out_dir=tmp_path / "e2")
 
 
+def test_eval_in_hand_look_reaches_the_cell_and_the_report(tiny_model, tmp_path):
+    """``--in-hand-look``: the cell looks at every held object (the oracle's placements report the
+    looks' moves), on the fine pictures even without the place alignment; the report says so."""
+    from torchrl_pp.evaluate import evaluate_model
+
+    report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", clutter=False,
+                            in_hand_look=True, out_dir=tmp_path / "eval", log=None)
+    results = report["results"]
+    assert results["in_hand_look"] and results["in_hand_fine"] == 3 and not results["align_place"]
+    assert "every place refined by a look at the held object from under the hand (ours; 3x finer pictures)" in report["markdown"]
+    oracle = results["placement"]["primitives"]["oracle/isolation"]
+    assert oracle["looks_aligned"] >= 1 and oracle["look_shift_mm"]["n"] == oracle["looks_aligned"]
+
+
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):
     """The untrained model's actions depend on its proposal draws: with one stream through the run,
     selection after another experiment sees other draws than alone; reseeded per scene (the default),

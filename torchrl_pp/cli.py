@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--avoid-failed-grasp", type=float, default=0.0, metavar="MM",
                    help="After a failed grasp, the models' next grasp keeps MM away from it (ours; 0: off, the paper): "
                         "a failed grasp often leaves a pile as it was, and the nets would choose a like grasp again.")
+    e.add_argument("--in-hand-look", action="store_true",
+                   help="After the lift, look at the held object from under the hand and move the place so its "
+                        "silhouette lands on the goal's (ours: the paper's cell has no such camera; on the "
+                        "--align-fine pictures): the object's slide and turn between the closing jaws no longer count.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "

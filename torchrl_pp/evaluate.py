@@ -85,7 +85,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    place_rotations: int | None = None, rerank_top: int | None = None,
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
-                   avoid_failed_grasp_mm: float = 0.0, log=print) -> dict:
+                   avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -119,6 +119,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             alignment's check (1: the chosen one only; default: the recipe's ``policy.align_candidates``).
         avoid_failed_grasp_mm: after a failed grasp the models' next grasp keeps this far (mm) from it
             (0: off, the paper; ``PickPlacePolicy(avoid_failed_grasp=...)``, ours).
+        in_hand_look: every system's place is refined in the cell by a look at the held object from
+            under the hand (``PickPlaceEnv(in_hand_look=True)``, on ``align_fine`` times finer
+            pictures; ours, the paper's cell has no such camera).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -151,14 +154,14 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                          align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
-                         avoid_failed_grasp_mm=avoid_failed_grasp_mm, log=log)
+                         avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
-              align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, log) -> dict:
+              align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -226,13 +229,14 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "align_fine": align_fine if align_place else None,
                "align_candidates": align_candidates if align_place else None,
                "proposal_seed": proposal_seed, "avoid_failed_grasp_mm": avoid_failed_grasp_mm,
+               "in_hand_look": bool(in_hand_look), "in_hand_fine": align_fine if in_hand_look else None,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
 
     env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
-                       fine_images=align_fine if align_place else 1)
+                       fine_images=align_fine if (align_place or in_hand_look) else 1, in_hand_look=bool(in_hand_look))
 
     def timed(name, fn):
         t0 = time.time()
@@ -319,6 +323,7 @@ def evaluate_cli(args) -> None:
                             align_fine=getattr(args, "align_fine", None),
                             align_candidates=getattr(args, "align_candidates", None),
                             proposal_seed=getattr(args, "proposal_seed", "scene"),
-                            avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0))
+                            avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0),
+                            in_hand_look=getattr(args, "in_hand_look", False))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

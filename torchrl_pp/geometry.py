@@ -46,6 +46,12 @@ BIN_HALF_SIZE = 0.12   # m: half the inner side of a bin (0.24 m square)
 OPENINGS = (0.025, 0.050, 0.070, 0.086)  # m: pre-shaped openings, one per grasp primitive
 FINGER_THICKNESS = 0.008  # m: finger extent along the closing direction, outside the opening
 FINGER_WIDTH = 0.020      # m: finger extent across the closing direction
+# The in-hand picture (a look up at the held object from under the hand, ``PickPlaceEnv(in_hand_look=True)``,
+# :mod:`torchrl_pp.in_hand_alignment`): a heightmap in the hand frame (centre = TCP, row 0 = the hand's +y,
+# column 0 = its -x, as a top-down picture of the held object would be), each pixel the depth of the
+# lowest surface below a plane IN_HAND_PLANE above the fingertips (0: nothing below that plane).
+IN_HAND_PLANE = 0.05  # m above the fingertips (the palm's underside is 5.5 cm above them)
+IN_HAND_SPAN = 0.1375  # m: the in-hand picture's side (44 of the nets' pixels)
 
 
 def default_rotations(n: int = 37, margin: float = 0.1) -> torch.Tensor:

@@ -99,6 +99,94 @@ def _costs(grasp, points, heights, weights, origins, turns, shifts, pixel_size):
     return cost, back
 
 
+def _goal_template(goal_image, place_image, place_xy, *, threshold, ring, max_gap, pixel_size):
+    """The goal's object nearest the planned place point and a ring around it, or ``None`` when the
+    goal adds nothing within ``max_gap`` of that point.
+
+    Returns a dict with ``points`` ``(n, 2)`` (metres, place bin), ``heights`` (what the goal adds,
+    0 in the ring), ``added`` (what it adds, the ring's too), ``weights`` (1 where both images read a depth), ``inside`` (the object's points)
+    and ``centroid`` (of those).
+    """
+    import cv2
+
+    added = (goal_image[0] - place_image[0]).clamp_min(0).double().cpu().numpy()
+    row, col = geo.metric_to_pixel(place_xy[0], place_xy[1], size=added.shape[-1], pixel_size=pixel_size)
+    mask = object_mask(added, threshold, near=(row, col))
+    rows, cols = np.nonzero(mask)
+    if len(rows) < 4 or np.hypot(rows - row, cols - col).min() * pixel_size > max_gap:
+        return None
+    around = cv2.dilate(mask.astype(np.uint8), np.ones((2 * ring + 1, 2 * ring + 1), np.uint8)).astype(bool)
+    rr, cc = np.nonzero(around)
+    x, y = geo.pixel_to_metric(torch.from_numpy(rr).double(), torch.from_numpy(cc).double(),
+                               size=added.shape[-1], pixel_size=pixel_size)
+    points = torch.stack([x, y], -1)
+    valid = _valid(goal_image[0]) & _valid(place_image[0])
+    inside = torch.from_numpy(mask[rr, cc])
+    return dict(points=points, heights=torch.from_numpy(np.where(mask, added, 0.0)[rr, cc]),
+                added=torch.from_numpy(added[rr, cc]),
+                weights=torch.from_numpy(valid.cpu().numpy()[rr, cc]).float(), inside=inside,
+                centroid=points[inside].mean(0))
+
+
+def _search(grasp, template, g, place_pose, *, turn_deg, pixel_size, pivot=None, turn_prior=_TURN_PRIOR):
+    """The motion (grasp bin -> place bin) that lays ``grasp`` (``(1, 2, H, W)``: heights and where
+    they are valid) best onto ``template`` (:func:`_goal_template`), searched coarse to fine
+    (:data:`_STAGES`) within ``turn_deg`` of the plan's turn, ``place_pose`` carrying the grasp ``g``.
+    ``pivot``: the grasp-bin point every turn is about (default: the two of the plan, below);
+    ``turn_prior``: cost (m) per radian of turn away from the plan's.
+
+    Returns ``(cost, plan_cost, back, turn, shift, pivot)``: the best fit's mean clipped height
+    difference and the plan's (m), the grasp-bin points it sends the template to, and the motion:
+    it carries the grasp-bin point ``pivot`` to the template's centroid plus ``shift``, turned by ``turn``.
+    """
+    centroid = template["centroid"]
+    xp, yp, tp = float(place_pose[0]), float(place_pose[1]), float(place_pose[3])
+    # The hand-frame point the plan carries to the centroid (P^-1 centroid), and the grasp-bin
+    # point it is (G P^-1 centroid): the pivot of the search's turns. Nets that misjudge a turn
+    # place either the object's centre right (the pivot stays) or the gripper's (the pivot turns
+    # about the grasp with the turn): the first stage searches both.
+    dx, dy = float(centroid[0]) - xp, float(centroid[1]) - yp
+    in_hand = (math.cos(tp) * dx + math.sin(tp) * dy, -math.sin(tp) * dx + math.cos(tp) * dy)
+    phi0 = tp - g[3]
+
+    def pivots(turns, turn_with_grasp):
+        delta = turns - phi0 if turn_with_grasp else torch.zeros_like(turns)
+        hx = torch.cos(delta) * in_hand[0] + torch.sin(delta) * in_hand[1]  # R(-delta) in_hand
+        hy = -torch.sin(delta) * in_hand[0] + torch.cos(delta) * in_hand[1]
+        return torch.stack([g[0] + math.cos(g[3]) * hx - math.sin(g[3]) * hy,
+                            g[1] + math.sin(g[3]) * hx + math.cos(g[3]) * hy], -1).float()
+
+    args = (grasp, (template["points"] - centroid).float(), template["heights"].float(), template["weights"])
+    start = torch.tensor([phi0], dtype=torch.float64)
+    plan_cost, _ = _costs(*args, pivots(start, False), start.float(), torch.zeros(1, 2), pixel_size)
+    best_turn, best_shift, best_pivot = phi0, torch.zeros(2), None
+    for i, (turn_step, shift_step, shifts) in enumerate(_STAGES):
+        steps = int(turn_deg / turn_step) if i == 0 else 3
+        turns = best_turn + torch.arange(-steps, steps + 1, dtype=torch.float64) * math.radians(turn_step)
+        if i == 0 and pivot is None:
+            origins = torch.cat([pivots(turns, False), pivots(turns, True)])
+            turns = torch.cat([turns, turns])
+        elif i == 0:
+            origins = torch.as_tensor(pivot, dtype=torch.float32).expand(len(turns), 2)
+        else:
+            origins = best_pivot.expand(len(turns), 2)
+        b = torch.arange(-shifts, shifts + 1, dtype=torch.float32) * shift_step / 1000
+        grid = best_shift + torch.stack(torch.meshgrid(b, b, indexing="ij"), -1).view(-1, 2)
+        cost, back = _costs(*args, origins, turns.float(), grid, pixel_size)
+        prior = turn_prior * (turns.float() - phi0).abs()[:, None]
+        a, k = divmod(int(torch.argmin(cost + prior)), cost.shape[1])
+        best_turn, best_shift, best_pivot = float(turns[a]), grid[k], origins[a]
+    return float(cost[a, k]), float(plan_cost[0, 0]), back[a, k], best_turn, best_shift, best_pivot.double()
+
+
+def _carried(g, template, turn, shift, pivot) -> tuple[float, float, float]:
+    """Where the motion of :func:`_search` carries the grasp pose ``g``: ``(x, y, theta)``."""
+    ex, ey = g[0] - float(pivot[0]), g[1] - float(pivot[1])
+    c = template["centroid"]
+    return (float(c[0] + shift[0]) + math.cos(turn) * ex - math.sin(turn) * ey,
+            float(c[1] + shift[1]) + math.sin(turn) * ex + math.cos(turn) * ey, turn + g[3])
+
+
 def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor,
                      grasp_pose: torch.Tensor, place_pose: torch.Tensor, *, turn_deg: float = 180.0,
                      threshold: float = 0.003, ring: int = 2, max_gap: float = 0.015, max_cost: float = 0.0025,
@@ -129,74 +217,23 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
         ``cost_mm`` (mean height difference after, in mm), ``plan_cost_mm`` (at the plan),
         ``turn_deg`` and ``shift_mm`` (how far the place moved).
     """
-    import cv2
-
     plan = place_pose.detach().double().cpu()
     g = [float(v) for v in grasp_pose.detach().double().cpu()]
-    xp, yp, tp = float(plan[0]), float(plan[1]), float(plan[3])
-    added = (goal_image[0] - place_image[0]).clamp_min(0).double().cpu().numpy()
-    row, col = geo.metric_to_pixel(xp, yp, size=added.shape[-1], pixel_size=pixel_size)
-    mask = object_mask(added, threshold, near=(row, col))
+    xp, yp = float(plan[0]), float(plan[1])
     unchanged = dict(aligned=False, cost_mm=math.nan, plan_cost_mm=math.nan, turn_deg=0.0, shift_mm=0.0)
-    rows, cols = np.nonzero(mask)
-    if len(rows) < 4 or np.hypot(rows - row, cols - col).min() * pixel_size > max_gap:
+    template = _goal_template(goal_image, place_image, (xp, yp), threshold=threshold, ring=ring, max_gap=max_gap,
+                              pixel_size=pixel_size)
+    if template is None:
         return place_pose.clone(), unchanged
-    around = cv2.dilate(mask.astype(np.uint8), np.ones((2 * ring + 1, 2 * ring + 1), np.uint8)).astype(bool)
-    rr, cc = np.nonzero(around)
-    x, y = geo.pixel_to_metric(torch.from_numpy(rr).double(), torch.from_numpy(cc).double(),
-                               size=added.shape[-1], pixel_size=pixel_size)
-    points = torch.stack([x, y], -1)
-    heights = torch.from_numpy(np.where(mask, added, 0.0)[rr, cc])
-    valid = _valid(goal_image[0]) & _valid(place_image[0])
-    weights = valid.cpu().numpy()[rr, cc]
-    inside = torch.from_numpy(mask[rr, cc])
-    centroid = points[inside].mean(0)
-    # The hand-frame point the plan carries to the centroid (P^-1 centroid), and the grasp-bin
-    # point it is (G P^-1 centroid): the pivot of the search's turns. Nets that misjudge a turn
-    # place either the object's centre right (the pivot stays) or the gripper's (the pivot turns
-    # about the grasp with the turn): the first stage searches both.
-    dx, dy = float(centroid[0]) - xp, float(centroid[1]) - yp
-    in_hand = (math.cos(tp) * dx + math.sin(tp) * dy, -math.sin(tp) * dx + math.cos(tp) * dy)
-
-    def pivots(turns, turn_with_grasp):
-        delta = turns - phi0 if turn_with_grasp else torch.zeros_like(turns)
-        hx = torch.cos(delta) * in_hand[0] + torch.sin(delta) * in_hand[1]  # R(-delta) in_hand
-        hy = -torch.sin(delta) * in_hand[0] + torch.cos(delta) * in_hand[1]
-        return torch.stack([g[0] + math.cos(g[3]) * hx - math.sin(g[3]) * hy,
-                            g[1] + math.sin(g[3]) * hx + math.cos(g[3]) * hy], -1).float()
-
     grasp = grasp_image[:1].float().cpu()
     grasp = torch.cat([grasp, _valid(grasp).float()])[None]  # heights and where they are valid
-    args = (grasp, (points - centroid).float(), heights.float(), torch.from_numpy(weights).float())
-    phi0 = tp - g[3]
-    start = torch.tensor([phi0], dtype=torch.float64)
-    plan_cost, _ = _costs(*args, pivots(start, False), start.float(), torch.zeros(1, 2), pixel_size)
-    best_turn, best_shift, best_pivot = phi0, torch.zeros(2), None
-    for i, (turn_step, shift_step, shifts) in enumerate(_STAGES):
-        steps = int(turn_deg / turn_step) if i == 0 else 3
-        turns = best_turn + torch.arange(-steps, steps + 1, dtype=torch.float64) * math.radians(turn_step)
-        if i == 0:
-            origins = torch.cat([pivots(turns, False), pivots(turns, True)])
-            turns = torch.cat([turns, turns])
-        else:
-            origins = best_pivot.expand(len(turns), 2)
-        b = torch.arange(-shifts, shifts + 1, dtype=torch.float32) * shift_step / 1000
-        grid = best_shift + torch.stack(torch.meshgrid(b, b, indexing="ij"), -1).view(-1, 2)
-        cost, back = _costs(*args, origins, turns.float(), grid, pixel_size)
-        prior = _TURN_PRIOR * (turns.float() - phi0).abs()[:, None]
-        a, k = divmod(int(torch.argmin(cost + prior)), cost.shape[1])
-        best_turn, best_shift, best_pivot = float(turns[a]), grid[k], origins[a]
-    cost, back = cost[a, k], back[a, k]
-    if float(cost) > max_cost:
-        return place_pose.clone(), dict(unchanged, cost_mm=1000 * float(cost),
-                                        plan_cost_mm=1000 * float(plan_cost[0, 0]))
-    origin = best_pivot.double()
-    phi = best_turn
-    # P = M G: the grasp pose carried by M (origin -> centroid + d, turned by phi)
-    ex, ey = g[0] - float(origin[0]), g[1] - float(origin[1])
-    tx = float(centroid[0] + best_shift[0]) + math.cos(phi) * ex - math.sin(phi) * ey
-    ty = float(centroid[1] + best_shift[1]) + math.sin(phi) * ex + math.cos(phi) * ey
-    theta = phi + g[3]
+    cost, plan_cost, back, phi, shift, pivot = _search(grasp, template, g, plan, turn_deg=turn_deg,
+                                                       pixel_size=pixel_size)
+    if cost > max_cost:
+        return place_pose.clone(), dict(unchanged, cost_mm=1000 * cost, plan_cost_mm=1000 * plan_cost)
+    tx, ty, theta = _carried(g, template, phi, shift, pivot)
+    phi0 = float(plan[3]) - g[3]
+    inside, heights = template["inside"], template["heights"]
     if centre_in_jaws:
         # the object's extent along the closing axis (hand x) where the fingers meet it: within their
         # width across that axis and above their tips, seen where M sends the goal's object back
@@ -210,5 +247,5 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
         tx, ty = tx + math.cos(theta) * offset, ty + math.sin(theta) * offset
     pose = place_pose.clone()
     pose[0], pose[1], pose[3] = tx, ty, float(geo.wrap_angle(theta))
-    return pose, dict(aligned=True, cost_mm=1000 * float(cost), plan_cost_mm=1000 * float(plan_cost[0, 0]),
+    return pose, dict(aligned=True, cost_mm=1000 * cost, plan_cost_mm=1000 * plan_cost,
                       turn_deg=math.degrees(phi - phi0), shift_mm=1000 * math.hypot(tx - xp, ty - yp))

@@ -98,7 +98,10 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         pool runs or look at the spread), and the error's two parts: ``plan_translation_mm`` /
         ``plan_rotation_deg``, where the chosen grasp and place put the object if it were released
         rigidly from its measured in-hand pose, and
-        ``release_mm``, how far it then moved on release (ground truth of the simulator).
+        ``release_mm``, how far it then moved on release (ground truth of the simulator); with the
+        env's ``in_hand_look``, ``looks_aligned`` (placements whose place the look moved) and
+        ``look_shift_mm`` / ``look_turn_deg`` (how far it moved them; each placement's record has
+        its ``look_moved``, ``look_shift_mm``, ``look_turn_deg`` and ``look_tilt_deg``).
     """
     from torchrl_pp.envs.metrics import TOPPLE_TILT
     from torchrl_pp.placement_error import image_placement_error
@@ -106,6 +109,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     gt_mm, gt_deg, im_mm, im_deg, grasps, toppled = [], [], [], [], [], []
     plan_mm, plan_deg, release_mm = [], [], []  # the plan's own error, and the release's drift
     grasp_tilt = []  # the placed object's tilt before its grasp (deg): > 25 it lay on its side in the pile
+    looks = []  # with the env's in_hand_look: (moved, shift mm, turn deg, tilt deg) of each scored placement
     steps = 0
     max_steps = max_steps or episodes * 4
     td = env.reset()
@@ -142,6 +146,8 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             plan_deg.append(d.get("plan_deg", math.nan))
             release_mm.append(d.get("release_mm", math.nan))
             grasp_tilt.append(d.get("grasp_tilt_deg", math.nan))
+            if "look_aligned" in d:
+                looks.append((d["look_aligned"], d["look_shift_mm"], d["look_turn_deg"], d["look_tilt_deg"]))
             a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
                                          symmetry=symmetry)
             im_mm.append(a)
@@ -160,6 +166,8 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
     placements = [{"type": n, "translation_mm": m, "rotation_deg": d, "image_translation_mm": a, "image_rotation_deg": b,
                    "toppled": t, "grasp_tilt_deg": g}
                   for n, m, d, a, b, t, g in zip(kinds, gt_mm, gt_deg, im_mm, im_deg, toppled, grasp_tilt)]
+    for record, (moved, shift, turn, tilt) in zip(placements, looks):
+        record.update(look_moved=moved, look_shift_mm=shift, look_turn_deg=turn, look_tilt_deg=tilt)
     upright = [not t for t in toppled]
     return {
         "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
@@ -173,6 +181,10 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         "per_type_mm": per_type(gt_mm), "per_type_deg": per_type(gt_deg),
         "per_type_chance_deg": dict(sorted(chance_deg.items())), "placements": placements,
         "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),
+        **({} if not looks else {
+            "looks_aligned": int(sum(a for a, *_ in looks)),
+            "look_shift_mm": stats([m for a, m, *_ in looks if a]),
+            "look_turn_deg": stats([abs(t) for a, _, t, _ in looks if a])}),
     }
 
 

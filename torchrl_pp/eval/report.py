@@ -193,6 +193,13 @@ def _avoid_note(results: dict) -> str:
     return f", a failed grasp's next grasp kept {mm:g} mm away (ours)" if mm else ""
 
 
+def _look_note(results: dict) -> str:
+    if not results.get("in_hand_look"):
+        return ""
+    fine = results.get("in_hand_fine") or 1
+    return f", every place refined by a look at the held object from under the hand (ours; {fine}x finer pictures)"
+
+
 def _align_note(results: dict) -> str:
     if not results.get("align_place"):
         return ""
@@ -208,7 +215,8 @@ def report_markdown(results: dict) -> str:
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
-             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_avoid_note(results)}; "
+             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_avoid_note(results)}"
+             f"{_look_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
