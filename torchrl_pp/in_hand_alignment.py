@@ -19,7 +19,14 @@ object is in the hand, not which way up. Of fits a noise apart (a wedge's two en
 below, a cylinder's every turn) the one nearest the plan's turn wins: the search adds 2 % of the
 pixels per radian away from it, while an object turned in the jaws (a T-block's 60 deg) differs on
 a fifth of its pixels and more. A fit whose silhouettes still differ on more than ``max_mismatch``
-of the template's pixels keeps the plan (an object held tilted, or another type).
+of the template's pixels keeps the plan (another type, or an object lying on a side), as does an
+underside that tilts more than ``max_tilt_deg`` (an object hanging in the jaws turns back flat as
+it is set down, where the plan expects it).
+
+Measured on the shipped model with the place alignment and its grasp verification (session 25):
+trained clutter 2.38 mm / 4.0 deg over 79 placements against 3.07 mm / 6.7 deg without the look,
+unknown objects in isolation 3.63 mm / 3.8 deg over 54 against 4.38 mm / 10.2 deg, trained
+isolation 1.50 mm / 2.1 deg over 135 against 1.53 mm / 3.2 deg; the peg board's insertion does not move.
 
 It works on recorded pictures too (a real cell's upward-looking camera at a station between the
 bins), at any resolution, the in-hand picture at the goal's ``pixel_size``.
