@@ -110,7 +110,7 @@ class PickPlaceEnv(EnvBase):
             place by laying its silhouette onto the goal's object
             (:func:`~torchrl_pp.in_hand_alignment.refine_place_in_hand`: images only, no ground truth;
             ours, the paper's cell has no such camera). The refinement reads the fine pictures where
-            there are (``fine_images``). The look's noise has a stream of its own: the env's draws are the
+            there are some (``fine_images``). The look's noise has a stream of its own: the env's draws are the
             same with or without (the place, and so what follows, may differ); the action's
             diagnostic (``last_diag``) gains ``look_aligned``, ``look_shift_mm``, ``look_turn_deg``,
             ``look_mismatch`` and ``look_tilt_deg``, and :attr:`last_in_hand_picture` keeps the picture.
@@ -510,13 +510,13 @@ class PickPlaceEnv(EnvBase):
             self._render_bins()
             return None
         held, landing = None, None
-        self._look_diag = {}
+        look = {}  # the look under the hand's diagnostic (in_hand_look)
         self.last_in_hand_picture = None
         if res["success"]:
             ent = g.held_entity({o.entity for o in cell.objects})
             held = next((o for o in cell.objects if o.entity is ent), None)
             if held is not None and self.in_hand_look:
-                pp = self._look_in_hand(pp, opening)
+                pp, look = self._look_in_hand(pp, opening)
             if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
                 self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin, centre=True), gp)
                 landing = _carry(self.last_in_hand, pp)
@@ -525,7 +525,7 @@ class PickPlaceEnv(EnvBase):
             g.open(opening)
         g.go_park()
         cell.settle(max_time=0.4, min_time=0.02)
-        diag = dict(self._look_diag, safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
+        diag = dict(look, safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
                     toppled=False, obj=-1 if held is None else held.catalogue_id,
                     plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan,
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
@@ -557,9 +557,9 @@ class PickPlaceEnv(EnvBase):
         self.last_diag = diag
         return diag
 
-    def _look_in_hand(self, pp, opening) -> np.ndarray:
+    def _look_in_hand(self, pp, opening) -> tuple[np.ndarray, dict]:
         """``in_hand_look``: the place moved by the look under the hand (the plan where its fit fails,
-        or where the moved place would put the jaws outside the bin)."""
+        or where the moved place would put the jaws outside the bin), and the look's diagnostic."""
         from torchrl_pp.in_hand_alignment import refine_place_in_hand
 
         g = self.cell.gripper
@@ -575,10 +575,10 @@ class PickPlaceEnv(EnvBase):
                                           pixel_size=PIXEL_SIZE / self.fine_images)
         moved = pose.numpy().astype(np.float64)
         ok = info["aligned"] and jaws_inside(moved[0], moved[1], moved[3], opening, z=moved[2])
-        self._look_diag = dict(look_aligned=bool(ok), look_shift_mm=info["shift_mm"] if ok else 0.0,
-                               look_turn_deg=info["turn_deg"] if ok else 0.0, look_mismatch=info["mismatch"],
-                               look_tilt_deg=info["tilt_deg"])
-        return moved if ok else pp
+        diag = dict(look_aligned=bool(ok), look_shift_mm=info["shift_mm"] if ok else 0.0,
+                    look_turn_deg=info["turn_deg"] if ok else 0.0, look_mismatch=info["mismatch"],
+                    look_tilt_deg=info["tilt_deg"])
+        return (moved if ok else pp), diag
 
     def _observation(self, *, result, diag, reset) -> TensorDictBase:
         gpose, gprim, ppose, _, forced = self._oracle
