@@ -16,7 +16,11 @@ target ``(x, y, theta)`` to ``z``, stopping when the z drive meets a contact for
 (~15 N) and retracting :attr:`retract` (3 mm); close under force control (~20 N grip); lift to
 the travel height; success = finger width > 5 mm and unchanged within 3 mm during the lift
 (the paper's test). Place primitive (:meth:`ParallelGripper.place`): travel above the target,
-lower to ``z`` stopping on contact, open to the pre-shape, retract.
+lower to ``z`` stopping on contact, open to the pre-shape, retract. A guarded place (ours, for
+tight fits such as the peg board's holes: ``place(..., max_contact_z=Z, search_radius=R)``) lowers
+the last 3 cm slowly and stops at a lighter touch, and where it stops above ``Z`` (the object met a
+rim, not the surface it should rest on) it lifts and lowers again at the points of a spiral around
+the target, out to ``R``, until it goes deeper than ``Z``; none does: it releases at the target.
 """
 from __future__ import annotations
 
@@ -29,11 +33,32 @@ import sapien.physx as physx
 # one jaw model for the simulator and the policy's safety masks
 from torchrl_pp.geometry import FINGER_THICKNESS, FINGER_WIDTH, OPENINGS
 
-__all__ = ["ParallelGripper", "OPENINGS", "FINGER_THICKNESS", "FINGER_WIDTH", "FINGER_LENGTH"]
+__all__ = ["ParallelGripper", "OPENINGS", "FINGER_THICKNESS", "FINGER_WIDTH", "FINGER_LENGTH", "spiral_offsets"]
 
 FINGER_LENGTH = 0.055
 PALM_HALF = (0.055, 0.020, 0.025)
 MAX_OPENING = 0.086
+
+
+def spiral_offsets(radius: float, *, ring_step: float = 0.0007, spacing: float = 0.001) -> list:
+    """The guarded place's search points: ``(dx, dy)`` offsets (m) on rings ``ring_step`` apart out to
+    ``radius``, at most ``spacing`` apart along each ring (6 at least), the innermost first; without
+    ``(0, 0)``, the target itself. Why these steps: a hole with 1 mm of clearance per side takes an
+    object whose centre is within 1 mm of its own, so points 0.7 mm apart miss none.
+
+    Examples:
+        >>> len(spiral_offsets(0.0028)), [round(1000 * v, 1) for v in spiral_offsets(0.0028)[0]]
+        (47, [0.7, 0.0])
+        >>> spiral_offsets(0.0)
+        []
+    """
+    out, k = [], 1
+    while k * ring_step <= radius + 1e-9:
+        r = k * ring_step
+        n = max(6, int(math.ceil(2 * math.pi * r / spacing)))
+        out += [(r * math.cos(2 * math.pi * i / n), r * math.sin(2 * math.pi * i / n)) for i in range(n)]
+        k += 1
+    return out
 
 
 def _quat_axis_to_x(axis: str) -> list:
@@ -70,6 +95,12 @@ class ParallelGripper:
     descent_speed = 0.25   # m/s during approach
     contact_error = 0.0008  # m of z tracking error that means "contact" (~16 N with the default stiffness)
     retract = 0.003        # m retracted after a contact stop
+    # The guarded place (place(..., max_contact_z=...)): a rim met at 8 cm/s and 16 N turns the held
+    # object in the jaws by up to 7 deg (measured on the peg board), after which no hole takes it;
+    # at 2 cm/s and 6 N it turns about 1 deg.
+    guarded_speed = 0.02          # m/s over the last 3 cm
+    guarded_contact_error = 0.0003  # m (~6 N)
+    search_lift = 0.003           # m lifted above the contact before moving to the next search point
 
     def __init__(self, scene: sapien.Scene, *, park=(0.0, 0.5, 0.3), material=None, grip_force: float = 20.0):
         self.scene = scene
@@ -160,12 +191,14 @@ class ParallelGripper:
         for _ in range(n):
             self.scene.step()
 
-    def move(self, goal, *, speed=None, stop_on_contact=False, settle=0.02, retract=None) -> bool:
+    def move(self, goal, *, speed=None, stop_on_contact=False, settle=0.02, retract=None, contact_error=None) -> bool:
         """Drive the TCP along a straight line to ``goal = (x, y, z, yaw)`` (world).
 
-        Returns ``True`` if it stopped on a contact (the z axis meeting a force), else ``False``.
+        Returns ``True`` if it stopped on a contact (the z axis lagging more than ``contact_error``,
+        default :attr:`contact_error`, behind its target going down), else ``False``.
         """
         speed = speed or self.speed
+        contact_error = self.contact_error if contact_error is None else contact_error
         start = self._target.copy()
         goal = np.asarray(goal, dtype=np.float64)
         d = goal - start
@@ -180,7 +213,7 @@ class ParallelGripper:
             self.scene.step()
             if stop_on_contact:
                 q = self.articulation.get_qpos()
-                if tgt[zi] - q[zi] < -self.contact_error:  # the hand lags behind going down: pushed up
+                if tgt[zi] - q[zi] < -contact_error:  # the hand lags behind going down: pushed up
                     self.last_contacts = self.touching()
                     self._hold_at(q, self.retract if retract is None else retract)
                     return True
@@ -275,16 +308,45 @@ class ParallelGripper:
         success = w_lift > 0.005 and abs(w_lift - w_closed) < 0.003
         return {"success": bool(success), "width": w_lift, "collided": False, "contact_z": contact_z}
 
-    def place(self, x, y, z, yaw, opening) -> dict:
-        """Place primitive: travel to above ``(x, y)``, lower to ``z`` (stop on contact), open, retract."""
+    def place(self, x, y, z, yaw, opening, *, max_contact_z: float | None = None, search_radius: float = 0.0) -> dict:
+        """Place primitive: travel to above ``(x, y)``, lower to ``z`` (stop on contact), open, retract.
+
+        Guarded (``max_contact_z`` given; ours): the last 3 cm at :attr:`guarded_speed`, stopping at
+        :attr:`guarded_contact_error`; a stop above ``max_contact_z`` (world TCP height) starts the
+        search over :func:`spiral_offsets` out to ``search_radius``, each point lifted
+        :attr:`search_lift` above the last contact, moved to and lowered at; the first that stops
+        below ``max_contact_z`` (or reaches ``z``) is where it releases, else it goes back to ``(x, y)``.
+
+        Returns a dict with ``contact`` (the last descent stopped on a contact), ``contact_z`` (the
+        first descent's TCP height at its end), ``probes`` (search points tried) and ``found``
+        (``None`` without a search, else whether a point went deeper).
+        """
         q = self._target
         self.move((q[0], q[1], self.travel_z, q[3]))
         self.move((x, y, self.travel_z, yaw))
         self.move((x, y, z + 0.03, yaw), speed=0.3, settle=0.0)
-        stopped = self.move((x, y, z, yaw), speed=0.08, stop_on_contact=True, settle=0.02, retract=0.0)
+        guarded = max_contact_z is not None
+        descend = dict(speed=self.guarded_speed if guarded else 0.08, stop_on_contact=True, settle=0.02, retract=0.0,
+                       contact_error=self.guarded_contact_error if guarded else None)
+        stopped = self.move((x, y, z, yaw), **descend)
+        contact_z, probes, found, at = float(self.qpos()[2]), 0, None, (x, y)
+        if guarded and stopped and contact_z > max_contact_z:
+            found = False
+            for off in spiral_offsets(search_radius) + [None]:  # None: back to the target
+                lift = float(self.qpos()[2]) + self.search_lift
+                self.move((*at, lift, yaw), speed=self.guarded_speed, settle=0.0)
+                at = (x, y) if off is None else (x + off[0], y + off[1])
+                self.move((*at, lift, yaw), speed=self.guarded_speed, settle=0.0)
+                stopped = self.move((*at, z, yaw), **descend)
+                if off is None:
+                    break
+                probes += 1
+                if not stopped or float(self.qpos()[2]) <= max_contact_z:
+                    found = True
+                    break
         self.open(max(opening, self.width + 0.01))
-        self.move((x, y, z + 0.06, yaw), speed=0.3, settle=0.0)
-        return {"contact": bool(stopped)}
+        self.move((*at, z + 0.06, yaw), speed=0.3, settle=0.0)
+        return {"contact": bool(stopped), "contact_z": contact_z, "probes": probes, "found": found}
 
     def raise_to(self, z: float):
         """Move the TCP straight up (or down) to height ``z`` (world), keeping ``x, y`` and yaw."""

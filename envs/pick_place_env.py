@@ -10,7 +10,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_pp import keys as K
-from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE
+from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE, pad_floor_height
 
 from .camera import DepthNoise
 from .cell import BIN_CENTERS, Cell
@@ -28,6 +28,11 @@ OBJECTS_PUT_BACK = "objects_put_back"  # () int64: cumulative count of objects p
 GRASP_BIN = "grasp_bin"                # () int64: index of the bin grasped from (diagnostic)
 _MAX_Z = 0.15
 IN_HAND_LOOK_Z = 0.25  # m: the TCP's height for the look under the hand (the bins' contents stay 8 cm below it)
+# m: a guarded place (place_search) searches where its descent stops this much above the height the
+# images expect (measured on the peg board, 100 tries: stops with the object in its hole within 0.3 mm
+# of it, stops on a rim 2.5 mm or more above it, a triangular prism's least: its fingertips stand
+# 2.5 mm above its base)
+PLACE_SEARCH_MARGIN = 0.0015
 
 
 def _in_hand(obj_pose, tcp) -> tuple:
@@ -114,6 +119,15 @@ class PickPlaceEnv(EnvBase):
             same with or without (the place, and so what follows, may differ); the action's
             diagnostic (``last_diag``) gains ``look_aligned``, ``look_shift_mm``, ``look_turn_deg``,
             ``look_mismatch`` and ``look_tilt_deg``, and :attr:`last_in_hand_picture` keeps the picture.
+        place_search: a guarded place out to this radius (m; 0, the default: the paper's place). Ours,
+            for tight fits such as the peg board's holes: the place's last 3 cm are slower and stop at
+            a lighter touch, and where the action says how much higher the object should rest than it
+            lay (``action.place_rise``, :class:`~torchrl_pp.inference.PickPlacePolicy` with
+            ``align_place``; images only) and the descent stops more than :data:`PLACE_SEARCH_MARGIN`
+            above that, the hand searches a spiral around the place for a point where it goes deeper
+            (:meth:`~torchrl_pp.envs.gripper.ParallelGripper.place`). ``last_diag`` gains
+            ``search_probes``, ``search_found`` and ``contact_above_mm`` (the first stop above the
+            expected height).
         fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
             pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
             place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
@@ -134,8 +148,12 @@ class PickPlaceEnv(EnvBase):
     def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
-                 clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False):
+                 clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False,
+                 place_search: float = 0.0):
         super().__init__(device=device, batch_size=torch.Size([]))
+        if not 0.0 <= float(place_search) <= 0.01:
+            raise ValueError(f"place_search must be a radius in [0, 0.01] m (0: off), got {place_search!r}")
+        self.place_search = float(place_search)
         if int(fine_images) < 1:
             raise ValueError(f"fine_images must be a factor >= 1 (1: none, 3: 1.04 mm pixels), got {fine_images!r}")
         self.fine_images = int(fine_images)
@@ -458,13 +476,15 @@ class PickPlaceEnv(EnvBase):
         gp = tensordict.get(K.GRASP_POSE).detach().cpu().double().numpy().reshape(-1)
         pp = tensordict.get(K.PLACE_POSE).detach().cpu().double().numpy().reshape(-1)
         prim = int(tensordict.get(K.GRASP_PRIMITIVE).reshape(-1)[0])
+        rise = tensordict.get(K.PLACE_RISE, None)
+        rise = math.nan if rise is None else float(rise.reshape(-1)[0])
         if gp.shape != (4,) or pp.shape != (4,):
             raise ValueError(f"grasp_pose and place_pose must have shape (4,), got {gp.shape} and {pp.shape}")
         safe = self._check_action(gp, prim, pp)
         self._unfilled = self._unfilled_goal()
         self.last_diag = None  # ground-truth details of this action (eval only; not in the tensordict)
         self.last_in_hand = None  # the held object's centre (x, y, theta) in the TCP frame after the lift
-        diag = self._execute(gp, prim, pp) if safe else None
+        diag = self._execute(gp, prim, pp, rise) if safe else None
         if diag is None:
             diag = dict(safe=False, grasp=False, place=False, err_mm=math.nan, err_deg=math.nan, toppled=False, obj=-1)
         self.steps += 1
@@ -498,7 +518,7 @@ class PickPlaceEnv(EnvBase):
         td.set("done", torch.tensor([trunc]))
         return td
 
-    def _execute(self, gp, prim, pp) -> dict | None:
+    def _execute(self, gp, prim, pp, rise=math.nan) -> dict | None:
         cell, g = self.cell, self.cell.gripper
         opening = OPENINGS[prim]
         gc, pc = BIN_CENTERS[self.grasp_bin], BIN_CENTERS[self.place_bin]
@@ -510,7 +530,7 @@ class PickPlaceEnv(EnvBase):
             self._render_bins()
             return None
         held, landing = None, None
-        look = {}  # the look under the hand's diagnostic (in_hand_look)
+        look, search = {}, {}  # the look under the hand's and the guarded place's diagnostics
         self.last_in_hand_picture = None
         if res["success"]:
             ent = g.held_entity({o.entity for o in cell.objects})
@@ -520,12 +540,26 @@ class PickPlaceEnv(EnvBase):
             if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
                 self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin, centre=True), gp)
                 landing = _carry(self.last_in_hand, pp)
-            g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening)
+            guard = {}
+            if self.place_search > 0:  # a guarded place; it searches where the object stops well above the goal's height
+                # the TCP's world height with the object at rest as the goal shows it, or with the pads on what
+                # the place image shows under them, whichever is higher (an object sunk into a hole no wider
+                # than itself stops with its pads on the rim)
+                place_image = self._fine[self.place_bin] if self.fine_images > 1 else self._images[self.place_bin][:1]
+                pads = pad_floor_height(torch.from_numpy(np.asarray(place_image)), pp[[0, 1, 3]], g.width,
+                                        pixel_size=PIXEL_SIZE / self.fine_images)
+                expected = max(res["contact_z"] - gc[2] + rise, pads) + pc[2]
+                guard = dict(max_contact_z=expected + PLACE_SEARCH_MARGIN if math.isfinite(rise) else math.inf,
+                             search_radius=self.place_search)
+            placed = g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening, **guard)
+            if guard:
+                search = dict(search_probes=placed["probes"], search_found=placed["found"],
+                              contact_above_mm=1000 * (placed["contact_z"] - expected) if math.isfinite(rise) else math.nan)
         else:
             g.open(opening)
         g.go_park()
         cell.settle(max_time=0.4, min_time=0.02)
-        diag = dict(look, safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
+        diag = dict(look, **search, safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
                     toppled=False, obj=-1 if held is None else held.catalogue_id,
                     plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan,
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)

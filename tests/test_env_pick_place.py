@@ -298,3 +298,68 @@ def test_the_oracle_places_screws_exactly_onto_their_goal():
         assert max(errs) < 0.5, errs
     finally:
         env.close()
+
+
+def test_a_guarded_place_searches_into_a_hole_it_missed():
+    """The oracle's place into the square hole moved 2 mm (the hole's clearance is 1 mm): the paper's
+    place leaves the cube on the board's rim; the guarded place (``place_search``), told the cube
+    rests as high as it lay (``place_rise`` 0), stops 10 mm above that, searches and sets it in.
+    Told nothing (no ``place_rise``), it does not search."""
+    from torchrl_pp.envs.objects import make_object_set
+    from torchrl_pp.envs.peg_board import PegBoard
+
+    cat = make_object_set("primitives")
+    board = PegBoard(cat)
+    hole = board.hole("square")
+
+    def insert(place_search, rise):
+        env = PickPlaceEnv(object_set=cat, num_objects=1, goal_mode="layout", layouts=[board.goal_layout("square")],
+                           noise=False, seed=3, place_search=place_search)
+        try:
+            env.configure(spawn_ids=[[o.name for o in cat].index("cube")])
+            env.cell.fixtures = [board]
+            td = env.reset()
+            place = td[K.ORACLE_PLACE_POSE].clone()
+            place[0] += 0.002
+            action = {K.GRASP_POSE: td[K.ORACLE_GRASP_POSE], K.GRASP_PRIMITIVE: td[K.ORACLE_GRASP_PRIMITIVE],
+                      K.PLACE_POSE: place}
+            if rise is not None:
+                action[K.PLACE_RISE] = torch.tensor([rise])
+            td.update(action)
+            env.step(td)
+            (pose,) = [p[2:] for p in env.object_poses(1) if p[0] == "cube"]
+            return board.in_hole(hole, pose), env.last_diag
+        finally:
+            env.close()
+
+    plain, d = insert(0.0, 0.0)
+    assert not plain and "search_probes" not in d
+    inserted, d = insert(0.0028, 0.0)
+    assert inserted and d["search_found"] and 1 <= d["search_probes"] <= 47, d
+    assert 8.0 < d["contact_above_mm"] < 11.0  # the board's 10 mm
+    blind, d = insert(0.0028, None)
+    assert not blind and d["search_probes"] == 0 and d["search_found"] is None and math.isnan(d["contact_above_mm"])
+    with pytest.raises(ValueError, match="place_search"):
+        PickPlaceEnv(place_search=0.05)
+
+
+def test_the_guarded_places_search_points_and_pad_heights():
+    """The spiral leaves no point of its disc more than 0.7 mm from a probe (the hole's 1 mm clearance
+    takes an object within 1 mm); the pads' height reads the plate beside a hole, not the hole. Both
+    docstrings' examples run."""
+    import doctest
+
+    from torchrl_pp import geometry
+    from torchrl_pp.envs import gripper
+
+    pts = np.array([(0.0, 0.0)] + gripper.spiral_offsets(0.0028))
+    assert np.hypot(*pts.T).max() <= 0.0028 + 1e-9
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.0028, 0.0028, 57)] * 2), -1).reshape(-1, 2)
+    grid = grid[np.hypot(*grid.T) <= 0.0028]
+    nearest = np.hypot(*(grid[:, None] - pts[None]).transpose(2, 0, 1)).min(1)
+    assert nearest.max() < 0.0007
+    for module, f in ((geometry, geometry.pad_floor_height), (gripper, gripper.spiral_offsets)):
+        runner = doctest.DocTestRunner()
+        for t in doctest.DocTestFinder().find(f, module=module, globs=dict(vars(module))):
+            runner.run(t)
+        assert runner.failures == 0 and runner.tries > 0

@@ -144,6 +144,25 @@ def test_eval_in_hand_look_reaches_the_cell_and_the_report(tiny_model, tmp_path)
     assert oracle["looks_aligned"] >= 1 and oracle["look_shift_mm"]["n"] == oracle["looks_aligned"]
 
 
+def test_eval_place_search_reaches_the_cell_and_the_report(tiny_model, tmp_path):
+    """``--place-search MM``: the eval's cell places guarded (the insertion results count the tries that
+    searched) and the report says so; without ``--align-place``, or out of range, a one-line error."""
+    from torchrl_pp.errors import UserError
+    from torchrl_pp.evaluate import evaluate_model
+
+    report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
+                            align_place=True, place_search_mm=2.8, out_dir=tmp_path / "eval", log=None)
+    results = report["results"]
+    assert results["place_search_mm"] == 2.8
+    assert "a guarded place searching out to 2.8 mm where it stops above the expected height (ours)" in report["markdown"]
+    cell = results["insertion"]["default/isolation"]
+    assert 0 <= cell["searched_inserted"] <= cell["searched"] <= cell["success"]["n"]
+    with pytest.raises(UserError, match="--align-place"):
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], align_place=False, place_search_mm=2.8, log=None)
+    with pytest.raises(UserError, match="radius"):
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], align_place=True, place_search_mm=-1, log=None)
+
+
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):
     """The untrained model's actions depend on its proposal draws: with one stream through the run,
     selection after another experiment sees other draws than alone; reseeded per scene (the default),

@@ -107,6 +107,42 @@ def test_alignment_keeps_the_plan_when_the_best_fit_is_poor():
     assert align_place_pose(flat, torch.zeros(1, 110, 110), goal, torch.tensor([0.0, 0, 0.01, 0]), plan)[1]["aligned"]
 
 
+def test_alignment_says_how_much_higher_the_goal_shows_the_object():
+    """``rise``: the goal's heights minus the grasp image's where the fit sends them: 0 for a bar
+    moved floor to floor or into a hole through a plate (its top stands as high as it did), the
+    plate's 10 mm for the bar set on top of it; NaN where the fit fails. The policy hands it on."""
+    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
+    hole = [(x, y) for x in np.arange(-0.012, 0.012, 0.0005) for y in np.arange(-0.032, 0.032, 0.0005)]
+    grasp = _draw(torch.zeros(1, 110, 110), bar, 0.0, 0.0, 0.0, height=0.02)
+    g, plan = torch.tensor([0.0, 0, 0.01, 0]), torch.tensor([0.02, 0.01, 0.01, 0.3])
+    floor = torch.zeros(1, 110, 110)
+    plate = torch.full((1, 110, 110), 0.01)
+    holed = _draw(plate.clone(), hole, 0.02, 0.01, 0.3, height=1e-4)  # a hole's floor (exact 0s read as no depth)
+    for place, top, rise in ((floor, 0.02, 0.0), (holed, 0.02, 0.0), (plate, 0.03, 0.01)):
+        goal = _draw(place.clone(), bar, 0.02, 0.01, 0.3, height=top)
+        _, info = align_place_pose(grasp, place, goal, g, plan)
+        assert info["aligned"] and info["rise"] == pytest.approx(rise, abs=1e-4), (top, info)
+    tall = _draw(torch.zeros(1, 110, 110), bar, 0.0, 0.0, 0.0, height=0.045)
+    assert math.isnan(align_place_pose(tall, floor, _draw(floor.clone(), bar, 0.02, 0.01, 0.3, height=0.012), g, plan)[1]["rise"])
+
+    class FixedPlan(PickPlacePolicy):
+        def _plan(self, grasp_image, place_image, goal_image, avoid=None):
+            one = torch.ones(1)
+            return {"grasp_pose": g.clone(), "place_pose": plan.clone(), "grasp_primitive": torch.tensor(0),
+                    "psi": one, "xi_p": one, "xi": one, "score": one}, None
+
+    from tensordict import TensorDict
+
+    goal = _draw(plate.clone(), bar, 0.02, 0.01, 0.3, height=0.03)
+    td = TensorDict({K.GRASP_IMAGE: grasp, K.PLACE_IMAGE: plate, K.GOAL_IMAGE: goal}, [])
+    out = FixedPlan(PickPlaceNets(NetConfig(width=0.25)), align_place=True)(td)
+    assert out[K.PLACE_RISE].shape == (1,) and float(out[K.PLACE_RISE]) == pytest.approx(0.01, abs=1e-4)
+    assert K.PLACE_RISE not in FixedPlan(PickPlaceNets(NetConfig(width=0.25)))(td.exclude("action")).keys(True)
+
+
 def test_policy_aligns_only_its_greedy_places():
     """``PickPlacePolicy(align_place=True)`` aligns the nets' greedy place and keeps theirs beside it;
     sampled plans (exploration) are left alone. The nets' plan is fixed here (untrained nets place

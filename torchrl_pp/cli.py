@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="After the lift, look at the held object from under the hand and move the place so its "
                         "silhouette lands on the goal's (ours: the paper's cell has no such camera; on the "
                         "--align-fine pictures): the object's slide and turn between the closing jaws no longer count.")
+    e.add_argument("--place-search", type=float, default=0.0, metavar="MM",
+                   help="A guarded place (ours; 0: off, the paper's): the last 3 cm slower, stopping at a lighter touch, "
+                        "and where it stops 1.5 mm above the height the aligned plan expects (a rim, not the goal's "
+                        "surface), a spiral search out to MM for a point where it goes deeper (e.g. 2.8 for the peg board).")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "

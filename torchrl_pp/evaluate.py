@@ -85,7 +85,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    place_rotations: int | None = None, rerank_top: int | None = None,
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
-                   avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, log=print) -> dict:
+                   avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, place_search_mm: float = 0.0,
+                   log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -122,6 +123,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         in_hand_look: every system's place is refined in the cell by a look at the held object from
             under the hand (``PickPlaceEnv(in_hand_look=True)``, on ``align_fine`` times finer
             pictures; ours, the paper's cell has no such camera).
+        place_search_mm: a guarded place in the cell searching out to this radius (mm) where the
+            descent stops well above the height the images expect (``PickPlaceEnv(place_search=...)``;
+            ours; 0: off, the paper's place). Only the models' aligned places say what to expect.
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -154,14 +158,16 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                          align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
-                         avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look, log=log)
+                         avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look,
+                         place_search_mm=place_search_mm, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
 
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
-              align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, log) -> dict:
+              align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
+              log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -201,6 +207,12 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     avoid_failed_grasp_mm = float(avoid_failed_grasp_mm or 0.0)
     if avoid_failed_grasp_mm < 0:
         raise UserError(f"--avoid-failed-grasp {avoid_failed_grasp_mm:g} is negative.", "give 0 (off) or a distance in mm, e.g. 15")
+    place_search_mm = float(place_search_mm or 0.0)
+    if not 0 <= place_search_mm <= 10:
+        raise UserError(f"--place-search {place_search_mm:g} is not a radius in 0..10 mm.", "give 0 (off) or e.g. 2.8")
+    if place_search_mm and not align_place:
+        raise UserError("--place-search without --align-place: only the aligned plan says how high the object should rest.",
+                        "add --align-place")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -230,13 +242,15 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "align_candidates": align_candidates if align_place else None,
                "proposal_seed": proposal_seed, "avoid_failed_grasp_mm": avoid_failed_grasp_mm,
                "in_hand_look": bool(in_hand_look), "in_hand_fine": align_fine if in_hand_look else None,
+               "place_search_mm": float(place_search_mm),
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
 
     env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
-                       fine_images=align_fine if (align_place or in_hand_look) else 1, in_hand_look=bool(in_hand_look))
+                       fine_images=align_fine if (align_place or in_hand_look) else 1, in_hand_look=bool(in_hand_look),
+                       place_search=place_search_mm / 1000)
 
     def timed(name, fn):
         t0 = time.time()
@@ -324,6 +338,7 @@ def evaluate_cli(args) -> None:
                             align_candidates=getattr(args, "align_candidates", None),
                             proposal_seed=getattr(args, "proposal_seed", "scene"),
                             avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0),
-                            in_hand_look=getattr(args, "in_hand_look", False))
+                            in_hand_look=getattr(args, "in_hand_look", False),
+                            place_search_mm=getattr(args, "place_search", 0.0))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

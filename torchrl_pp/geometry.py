@@ -226,6 +226,38 @@ def patch_median_height(images: torch.Tensor, poses: torch.Tensor, *, radius: fl
     return torch.where(valid.any(1), med, torch.zeros_like(med))
 
 
+def pad_floor_height(image: torch.Tensor, pose, width: float, *, pixel_size: float = PIXEL_SIZE,
+                     quantile: float = 0.9) -> float:
+    """How high the closed jaws' pads would stand lowered onto ``image`` at ``pose`` ``(x, y, ..., theta)``
+    with ``width`` between them: the ``quantile`` (a high one, not the maximum: a noisy pixel does not stop
+    a pad) of channel 0 under both pads (:data:`FINGER_THICKNESS` x :data:`FINGER_WIDTH` each, beside the
+    gap), invalid pixels (exactly 0) left out. A guarded place that stops there met the surface with its
+    fingers, not the held object with a rim (e.g. an object sunk into a hole no wider than itself).
+
+    Examples:
+        >>> import torch
+        >>> img = torch.full((1, 110, 110), 0.01)                  # a 10 mm plate ...
+        >>> img[0, 45:65, 45:65] = 1e-4                             # ... with a 62 mm square hole
+        >>> round(pad_floor_height(img, (0.0, 0.0, 0.0, 0.0), 0.04), 4)   # pads beside a 40 mm object: in the hole
+        0.0001
+        >>> round(pad_floor_height(img, (0.0, 0.0, 0.0, 0.0), 0.07), 4)   # 70 mm apart: on the plate
+        0.01
+    """
+    x, y, theta = float(pose[0]), float(pose[1]), float(pose[-1])
+    step = pixel_size / 2
+    along = torch.arange(step / 2, FINGER_THICKNESS, step) + width / 2
+    across = torch.arange(-FINGER_WIDTH / 2 + step / 2, FINGER_WIDTH / 2, step)
+    a, b = torch.meshgrid(torch.cat([along, -along]), across, indexing="ij")
+    c, s = math.cos(theta), math.sin(theta)
+    px, py = x + c * a - s * b, y + s * a + c * b
+    size = image.shape[-1]
+    row, col = metric_to_pixel(px, py, size=size, pixel_size=pixel_size)
+    row, col = row.round().long().clamp(0, size - 1), col.round().long().clamp(0, size - 1)
+    h = image[0][row, col].flatten().double()
+    h = h[h != 0]
+    return float(torch.quantile(h, quantile)) if len(h) else 0.0
+
+
 def grasp_height(images: torch.Tensor, poses: torch.Tensor, *, offset: float = -0.012,
                  patch: float = 0.012, min_height: float = 0.004) -> torch.Tensor:
     """TCP height for a grasp: median height of a ``patch`` (12 mm) centre patch plus ``offset``.

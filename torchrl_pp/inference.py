@@ -54,7 +54,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
 from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE,
-                             GRASP_POSE, GRASP_PRIMITIVE, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE)
+                             GRASP_POSE, GRASP_PRIMITIVE, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE, PLACE_RISE)
 from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
@@ -211,7 +211,9 @@ class PickPlacePolicy(TensorDictModuleBase):
         rerank_merge_weight: ``w`` above (0: xi_w replaces xi for those pairs; 1: both count).
         align_place: greedy selection only: refine the chosen place pose by laying the grasp
             image's heights onto the object the goal adds (:mod:`torchrl_pp.place_alignment`,
-            ours); the nets' own place stays in the plan as ``planned_place_pose``.
+            ours); the nets' own place stays in the plan as ``planned_place_pose``, and
+            ``place_rise_key`` gets how much higher the goal shows the object than the grasp image
+            (NaN where the fit failed), which a guarded place expects (``PickPlaceEnv(place_search=)``).
         align_turn_deg: that search's half width in turn about the nets' (180: every turn).
             Where the tensordict also holds the three ``fine_*_image_key`` images (a camera's picture
             before it is scaled to the nets', e.g. ``PickPlaceEnv(fine_images=3)``), the alignment
@@ -281,6 +283,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         grasp_pose_key=GRASP_POSE,
         grasp_primitive_key=GRASP_PRIMITIVE,
         place_pose_key=PLACE_POSE,
+        place_rise_key=PLACE_RISE,
         psi_key=PSI,
         xi_p_key=XI_P,
         xi_key=XI,
@@ -338,6 +341,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.image_keys = (grasp_image_key, place_image_key, goal_image_key)
         self.fine_image_keys = (fine_grasp_image_key, fine_place_image_key, fine_goal_image_key)
         self.action_keys = (grasp_pose_key, grasp_primitive_key, place_pose_key)
+        self.place_rise_key = place_rise_key
         self.info_keys = (psi_key, xi_p_key, xi_key, score_key)
         self.in_keys = list(self.image_keys)
         self.out_keys = list(self.action_keys) + list(self.info_keys)
@@ -473,7 +477,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         ``place_logits`` (A_p, h, w) (``-inf`` at unsafe cells), ``grasp_proposals`` (n, 4) /
         ``place_proposals`` (n, 3) cells, their ``*_proposal_poses`` (n, 3) and
         ``merge_logits`` (n_g, n_p); with ``align_place`` also ``planned_place_pose`` (the nets' place
-        before the alignment), ``align_turn_deg`` (1,) and ``align_tries`` (1,), the grasps aligned
+        before the alignment), ``align_turn_deg`` (1,), ``place_rise`` (1,) and ``align_tries`` (1,), the grasps aligned
         (``align_candidates``). Runs in eval and inference mode.
         """
         with self._eval():
@@ -630,6 +634,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             pose[2] = geo.place_height(place_image[None].float(), pose[[0, 1, 3]][None])[0]  # the release height there
         plan["planned_place_pose"], plan["place_pose"] = plan["place_pose"], pose
         plan["align_turn_deg"] = torch.tensor([info["turn_deg"]], dtype=torch.float32)
+        plan["place_rise"] = torch.tensor([info["rise"]], dtype=torch.float32)
         plan["align_tries"] = torch.tensor([len(tried)])
         return plan
 
@@ -731,4 +736,6 @@ class PickPlacePolicy(TensorDictModuleBase):
         tensordict.set(ppk, stack("place_pose", (4,)))
         for key, name in zip(self.info_keys, ("psi", "xi_p", "xi", "score")):
             tensordict.set(key, stack(name, (1,)))
+        if all("place_rise" in pl for pl in plans):
+            tensordict.set(self.place_rise_key, stack("place_rise", (1,)))
         return tensordict

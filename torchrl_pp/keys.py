@@ -29,6 +29,10 @@ ACTION = "action"
 GRASP_POSE = (ACTION, "grasp_pose")            # (4,) float32: x, y, z, theta of the grasp
 GRASP_PRIMITIVE = (ACTION, "grasp_primitive")  # () int64: pre-shaped opening index
 PLACE_POSE = (ACTION, "place_pose")            # (4,) float32: x, y, z, theta of the place
+# optional (PickPlacePolicy(align_place=True)): how much higher the goal shows the grasped object than
+# the grasp image does (NaN: not known); a guarded place (PickPlaceEnv(place_search=R)) expects its TCP
+# to stop that much higher than it closed, and searches where it stops well above
+PLACE_RISE = (ACTION, "place_rise")            # (1,) float32
 
 # --- ground truth the simulator offers (observation; used by the oracle and the bootstrap) -----
 ORACLE_GRASP_POSE = "oracle_grasp_pose"            # (4,) float32: the oracle's grasp
@@ -99,6 +103,7 @@ KEY_TABLE = [
     (GRASP_POSE, "(4,)", "float32", "m, m, m, rad", "policy", "env, buffer"),
     (GRASP_PRIMITIVE, "()", "int64", "index", "policy", "env, buffer"),
     (PLACE_POSE, "(4,)", "float32", "m, m, m, rad", "policy", "env, buffer"),
+    (PLACE_RISE, "(1,)", "float32", "m (NaN: unknown)", "policy (align_place)", "env (place_search)"),
     (ORACLE_GRASP_POSE, "(4,)", "float32", "m, m, m, rad", "env (simulator only)", "oracle, bootstrap"),
     (ORACLE_GRASP_PRIMITIVE, "()", "int64", "index", "env (simulator only)", "oracle, bootstrap"),
     (ORACLE_PLACE_POSE, "(4,)", "float32", "m, m, m, rad", "env (simulator only)", "oracle"),

@@ -104,7 +104,7 @@ def _goal_template(goal_image, place_image, place_xy, *, threshold, ring, max_ga
     goal adds nothing within ``max_gap`` of that point.
 
     Returns a dict with ``points`` ``(n, 2)`` (metres, place bin), ``heights`` (what the goal adds,
-    0 in the ring), ``added`` (what it adds, the ring's too), ``weights`` (1 where both images read a depth), ``inside`` (the object's points)
+    0 in the ring), ``added`` (what it adds, the ring's too), ``goal`` (the goal's heights there), ``weights`` (1 where both images read a depth), ``inside`` (the object's points)
     and ``centroid`` (of those).
     """
     import cv2
@@ -123,7 +123,7 @@ def _goal_template(goal_image, place_image, place_xy, *, threshold, ring, max_ga
     valid = _valid(goal_image[0]) & _valid(place_image[0])
     inside = torch.from_numpy(mask[rr, cc])
     return dict(points=points, heights=torch.from_numpy(np.where(mask, added, 0.0)[rr, cc]),
-                added=torch.from_numpy(added[rr, cc]),
+                added=torch.from_numpy(added[rr, cc]), goal=goal_image[0].double().cpu()[torch.from_numpy(rr), torch.from_numpy(cc)],
                 weights=torch.from_numpy(valid.cpu().numpy()[rr, cc]).float(), inside=inside,
                 centroid=points[inside].mean(0))
 
@@ -215,12 +215,13 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
         ``aligned`` (False when the goal adds nothing within ``max_gap`` of the place, or the best fit
         costs more than ``max_cost``: the plan is returned),
         ``cost_mm`` (mean height difference after, in mm), ``plan_cost_mm`` (at the plan),
-        ``turn_deg`` and ``shift_mm`` (how far the place moved).
+        ``turn_deg`` and ``shift_mm`` (how far the place moved) and, aligned, ``rise`` (m: how much
+        higher the goal shows the object than the grasp image, :func:`_rise`).
     """
     plan = place_pose.detach().double().cpu()
     g = [float(v) for v in grasp_pose.detach().double().cpu()]
     xp, yp = float(plan[0]), float(plan[1])
-    unchanged = dict(aligned=False, cost_mm=math.nan, plan_cost_mm=math.nan, turn_deg=0.0, shift_mm=0.0)
+    unchanged = dict(aligned=False, cost_mm=math.nan, plan_cost_mm=math.nan, turn_deg=0.0, shift_mm=0.0, rise=math.nan)
     template = _goal_template(goal_image, place_image, (xp, yp), threshold=threshold, ring=ring, max_gap=max_gap,
                               pixel_size=pixel_size)
     if template is None:
@@ -234,6 +235,7 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
     tx, ty, theta = _carried(g, template, phi, shift, pivot)
     phi0 = float(plan[3]) - g[3]
     inside, heights = template["inside"], template["heights"]
+    rise = _rise(grasp, template, back, pixel_size)
     if centre_in_jaws:
         # the object's extent along the closing axis (hand x) where the fingers meet it: within their
         # width across that axis and above their tips, seen where M sends the goal's object back
@@ -248,4 +250,19 @@ def align_place_pose(grasp_image: torch.Tensor, place_image: torch.Tensor, goal_
     pose = place_pose.clone()
     pose[0], pose[1], pose[3] = tx, ty, float(geo.wrap_angle(theta))
     return pose, dict(aligned=True, cost_mm=1000 * cost, plan_cost_mm=1000 * plan_cost,
-                      turn_deg=math.degrees(phi - phi0), shift_mm=1000 * math.hypot(tx - xp, ty - yp))
+                      turn_deg=math.degrees(phi - phi0), shift_mm=1000 * math.hypot(tx - xp, ty - yp), rise=rise)
+
+
+def _rise(grasp, template, back, pixel_size) -> float:
+    """How much higher the goal shows the object than the grasp image does (m): the median, over the
+    goal's object pixels read in both images, of the goal's height there minus the grasp image's
+    where the fit sends it back. The held object's TCP goes that much higher (or lower) from its
+    grasp to where it rests in the goal: what a guarded place expects (``PickPlaceEnv(place_search=)``)."""
+    use = template["inside"] & (template["weights"] > 0)
+    if not bool(use.any()):
+        return math.nan
+    sampled = geo._sample(grasp, back[use].view(1, 1, -1, 2).float(), pixel_size, "bilinear")[0, :, 0]  # (2, n)
+    read = sampled[1] > 0.5
+    if not bool(read.any()):
+        return math.nan
+    return float((template["goal"][use][read] - sampled[0][read].double()).median())

@@ -48,8 +48,10 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
         clutter_cap: cap on the clutter's object count (``--quick``).
 
     Returns:
-        ``{"system/setting": {"success": stats, "grasp_rate": stats, "per_shape": {shape: stats}}}``
-        plus ``"clearance_mm"``.
+        ``{"system/setting": {"success": stats, "grasp_rate": stats, "per_shape": {shape: stats},
+        "searched": n, "search_found": n, "searched_inserted": n}}`` (the last three count the tries whose
+        guarded place searched, ``PickPlaceEnv(place_search=...)``: all, those that found a point where it
+        went deeper, those inserted) plus ``"clearance_mm"``.
     """
     from torchrl_pp.envs.objects import make_object_set
     from torchrl_pp.envs.peg_board import PegBoard
@@ -95,7 +97,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
     names = [o.name for o in cat]
     out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
     for si, setting in enumerate(settings):
-        res = {s.name: {"all": [], "grasp": [], "shape": {h.shape: [] for h in board.holes}} for s in systems}
+        res = {s.name: {"all": [], "grasp": [], "shape": {h.shape: [] for h in board.holes}, "search": []} for s in systems}
         for hj, hole in enumerate(board.holes):
             for k in range(tries):
                 t_seed = seed + 100_000 * si + 1000 * hj + k
@@ -114,11 +116,17 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                     res[s.name]["all"].append(float(ok))
                     res[s.name]["shape"][hole.shape].append(float(ok))
                     res[s.name]["grasp"].append(float(td["next", K.GRASP_SUCCESS].item()))
+                    found = (env.last_diag or {}).get("search_found")  # a guarded place's search (place_search)
+                    if found is not None:
+                        res[s.name]["search"].append((found, ok))
                     if record is not None and s.name in ("default", "separated"):
                         record(f"insertion/{s.name}/{setting}", s.policy, td)
         for s in systems:
             r = res[s.name]
             out[f"{s.name}/{setting}"] = {"success": stats(r["all"]), "grasp_rate": stats(r["grasp"]),
-                                          "per_shape": {sh: stats(v) for sh, v in r["shape"].items()}}
+                                          "per_shape": {sh: stats(v) for sh, v in r["shape"].items()},
+                                          # tries whose guarded place searched; of them, found a deeper point; inserted
+                                          "searched": len(r["search"]), "search_found": sum(f for f, _ in r["search"]),
+                                          "searched_inserted": sum(ok for _, ok in r["search"])}
             log(f"  insertion {s.name}/{setting}: {100 * stats(r['all'])['mean']:.0f} % (n={len(r['all'])})")
     return out

@@ -200,6 +200,11 @@ def _look_note(results: dict) -> str:
     return f", every place refined by a look at the held object from under the hand (ours; {fine}x finer pictures)"
 
 
+def _search_note(results: dict) -> str:
+    mm = results.get("place_search_mm") or 0
+    return f", a guarded place searching out to {mm:g} mm where it stops above the expected height (ours)" if mm else ""
+
+
 def _align_note(results: dict) -> str:
     if not results.get("align_place"):
         return ""
@@ -216,7 +221,7 @@ def report_markdown(results: dict) -> str:
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
              f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_avoid_note(results)}"
-             f"{_look_note(results)}; "
+             f"{_look_note(results)}{_search_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
