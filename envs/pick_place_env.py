@@ -124,7 +124,8 @@ class PickPlaceEnv(EnvBase):
             a lighter touch, and where the action says how much higher the object should rest than it
             lay (``action.place_rise``, :class:`~torchrl_pp.inference.PickPlacePolicy` with
             ``align_place``; images only) and the descent stops more than :data:`PLACE_SEARCH_MARGIN`
-            above that, the hand searches a spiral around the place for a point where it goes deeper
+            above that (or above where the place image puts the jaws' pads,
+            :func:`~torchrl_pp.geometry.pad_floor_height`, if that is higher), the hand searches a spiral around the place for a point where it goes deeper
             (:meth:`~torchrl_pp.envs.gripper.ParallelGripper.place`). ``last_diag`` gains
             ``search_probes``, ``search_found`` and ``contact_above_mm`` (the first stop above the
             expected height).
