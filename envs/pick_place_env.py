@@ -129,6 +129,13 @@ class PickPlaceEnv(EnvBase):
             (:meth:`~torchrl_pp.envs.gripper.ParallelGripper.place`). ``last_diag`` gains
             ``search_probes``, ``search_found`` and ``contact_above_mm`` (the first stop above the
             expected height).
+        reject_mismatch: with ``in_hand_look``, where the look's best fit still differs from the goal's
+            object on more than this share of the pixels (another object than the goal's: measured on
+            the shipped model's clutter insertion, the goal's objects 0.003-0.035, 14 of 19 others above
+            0.05), the hand sets the object back down where it took it and does not place
+            (``next.grasp_rejected`` true, an observation only with the option on; ``last_diag["rejected"]``;
+            0, the default: never; ours, for evaluation: the grasp's reward stays the grasp's). A look that cannot tell (no fit, a
+            hanging object) rejects nothing.
         fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
             pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
             place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
@@ -150,8 +157,13 @@ class PickPlaceEnv(EnvBase):
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
                  clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False,
-                 place_search: float = 0.0):
+                 place_search: float = 0.0, reject_mismatch: float = 0.0):
         super().__init__(device=device, batch_size=torch.Size([]))
+        if not 0.0 <= float(reject_mismatch) < 1.0:
+            raise ValueError(f"reject_mismatch must be a share in [0, 1) (0: off), got {reject_mismatch!r}")
+        if reject_mismatch and not in_hand_look:
+            raise ValueError("reject_mismatch needs in_hand_look=True: only the look under the hand tells the held object")
+        self.reject_mismatch = float(reject_mismatch)
         if not 0.0 <= float(place_search) <= 0.01:
             raise ValueError(f"place_search must be a radius in [0, 0.01] m (0: off), got {place_search!r}")
         self.place_search = float(place_search)
@@ -287,6 +299,8 @@ class PickPlaceEnv(EnvBase):
             OBJECTS_PUT_BACK: Unbounded((), dtype=torch.int64),
             GRASP_BIN: Unbounded((), dtype=torch.int64),
         }
+        if self.reject_mismatch > 0:  # only then: the buffers of runs without it keep their layout
+            obs[K.GRASP_REJECTED] = Categorical(2, (1,), dtype=torch.bool)
         if self.fine_images > 1:
             fine = (1, self.fine_images * CANVAS, self.fine_images * CANVAS)
             obs.update({k: Unbounded(fine, dtype=f32) for k in (K.FINE_GRASP_IMAGE, K.FINE_PLACE_IMAGE, K.FINE_GOAL_IMAGE)})
@@ -494,7 +508,7 @@ class PickPlaceEnv(EnvBase):
         result = self._images_result if diag["safe"] else self._images[self.place_bin]
         out_grasp_bin = self.grasp_bin
         self.bin_step += 1
-        self.failed_in_row = 0 if diag["grasp"] else self.failed_in_row + 1
+        self.failed_in_row = 0 if diag["grasp"] and not diag.get("rejected") else self.failed_in_row + 1
         if diag["safe"]:
             self.goal_db.add(result, self._bin_objects(self.place_bin))
         if self.clear_place_bin:
@@ -530,7 +544,7 @@ class PickPlaceEnv(EnvBase):
             cell.settle(max_time=0.3)
             self._render_bins()
             return None
-        held, landing = None, None
+        held, landing, rejected = None, None, False
         look, search = {}, {}  # the look under the hand's and the guarded place's diagnostics
         self.last_in_hand_picture = None
         if res["success"]:
@@ -538,29 +552,19 @@ class PickPlaceEnv(EnvBase):
             held = next((o for o in cell.objects if o.entity is ent), None)
             if held is not None and self.in_hand_look:
                 pp, look = self._look_in_hand(pp, opening)
-            if held is not None:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
+            rejected = bool(self.reject_mismatch and look.get("look_mismatch", math.nan) > self.reject_mismatch)
+            if held is not None and not rejected:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
                 self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin, centre=True), gp)
                 landing = _carry(self.last_in_hand, pp)
-            guard = {}
-            if self.place_search > 0:  # a guarded place; it searches where the object stops well above the goal's height
-                # the TCP's world height with the object at rest as the goal shows it, or with the pads on what
-                # the place image shows under them, whichever is higher (an object sunk into a hole no wider
-                # than itself stops with its pads on the rim)
-                place_image = self._fine[self.place_bin] if self.fine_images > 1 else self._images[self.place_bin][:1]
-                pads = pad_floor_height(torch.from_numpy(np.asarray(place_image)), pp[[0, 1, 3]], g.width,
-                                        pixel_size=PIXEL_SIZE / self.fine_images)
-                expected = max(res["contact_z"] - gc[2] + rise, pads) + pc[2]
-                guard = dict(max_contact_z=expected + PLACE_SEARCH_MARGIN if math.isfinite(rise) else math.inf,
-                             search_radius=self.place_search)
-            placed = g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening, **guard)
-            if guard:
-                search = dict(search_probes=placed["probes"], search_found=placed["found"],
-                              contact_above_mm=1000 * (placed["contact_z"] - expected) if math.isfinite(rise) else math.nan)
+            if rejected:  # another object than the goal's: set it down where it lay, place nothing
+                g.place(gc[0] + gp[0], gc[1] + gp[1], gc[2] + gp[2], gp[3], opening)
+            else:
+                search = self._place(pp, opening, rise, res["contact_z"])
         else:
             g.open(opening)
         g.go_park()
         cell.settle(max_time=0.4, min_time=0.02)
-        diag = dict(look, **search, safe=True, grasp=bool(res["success"]), place=False, err_mm=math.nan, err_deg=math.nan,
+        diag = dict(look, **search, safe=True, grasp=bool(res["success"]), rejected=rejected, place=False, err_mm=math.nan, err_deg=math.nan,
                     toppled=False, obj=-1 if held is None else held.catalogue_id,
                     plan_mm=math.nan, plan_deg=math.nan, release_mm=math.nan,
                     grasp_tilt_deg=math.degrees(tilts.get(id(held), math.nan)) if held is not None else math.nan)
@@ -591,6 +595,27 @@ class PickPlaceEnv(EnvBase):
         self._images_result = result
         self.last_diag = diag
         return diag
+
+    def _place(self, pp, opening, rise, grasp_contact_z) -> dict:
+        """Place the held object at ``pp`` (the place bin's frame); guarded where ``place_search`` is on.
+        Returns the guarded place's diagnostic (empty for the paper's place)."""
+        g, gc, pc = self.cell.gripper, BIN_CENTERS[self.grasp_bin], BIN_CENTERS[self.place_bin]
+        if self.place_search <= 0:
+            g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening)
+            return {}
+        # a guarded place; it searches where the object stops well above the goal's height: the TCP's world
+        # height with the object at rest as the goal shows it, or with the pads on what the place image shows
+        # under them, whichever is higher (an object sunk into a hole no wider than itself stops with its pads
+        # on the rim)
+        place_image = self._fine[self.place_bin] if self.fine_images > 1 else self._images[self.place_bin][:1]
+        pads = pad_floor_height(torch.from_numpy(np.asarray(place_image)), pp[[0, 1, 3]], g.width,
+                                pixel_size=PIXEL_SIZE / self.fine_images)
+        expected = max(grasp_contact_z - gc[2] + rise, pads) + pc[2]
+        placed = g.place(pc[0] + pp[0], pc[1] + pp[1], pc[2] + pp[2], pp[3], opening,
+                         max_contact_z=expected + PLACE_SEARCH_MARGIN if math.isfinite(rise) else math.inf,
+                         search_radius=self.place_search)
+        return dict(search_probes=placed["probes"], search_found=placed["found"],
+                    contact_above_mm=1000 * (placed["contact_z"] - expected) if math.isfinite(rise) else math.nan)
 
     def _look_in_hand(self, pp, opening) -> tuple[np.ndarray, dict]:
         """``in_hand_look``: the place moved by the look under the hand (the plan where its fit fails,
@@ -645,6 +670,8 @@ class PickPlaceEnv(EnvBase):
                 K.FINE_PLACE_IMAGE: t(np.ascontiguousarray(self._fine[self.place_bin]))}),
             GRASP_BIN: torch.tensor(self.grasp_bin, dtype=torch.int64),
         }, batch_size=[], device=self.device)
+        if self.reject_mismatch > 0:
+            td.set(K.GRASP_REJECTED, torch.tensor([bool(d.get("rejected", False))]))
         if reset:
             td.set("done", torch.zeros(1, dtype=torch.bool))
             td.set("terminated", torch.zeros(1, dtype=torch.bool))

@@ -343,6 +343,45 @@ def test_a_guarded_place_searches_into_a_hole_it_missed():
         PickPlaceEnv(place_search=0.05)
 
 
+def test_the_look_under_the_hand_sets_back_another_object_than_the_goals():
+    """``reject_mismatch``: the goal shows a cross; a grasped cylinder's silhouette from below is not the
+    cross's, so the hand sets it back into the grasp bin and places nothing (``grasp_rejected``), while a
+    grasped cross is placed on its goal. Without the look it is a ValueError."""
+    from torchrl_pp.envs.objects import make_object_set
+
+    cat = make_object_set("primitives")
+    names = [o.name for o in cat]
+    env = PickPlaceEnv(object_set=cat, num_objects=1, goal_mode="layout", layouts=[[GoalObject("cross", 0.0, 0.0, 0.3)]],
+                       noise=False, seed=3, fine_images=3, in_hand_look=True, reject_mismatch=0.04)
+    try:
+        for held, rejected in (("cylinder", True), ("cross", False)):
+            env.configure(spawn_ids=[names.index(held)])
+            td = env.reset()
+            grasp_bin, place_bin = env.grasp_bin, 1 - env.grasp_bin
+            td = OraclePolicy()(td)
+            td[K.PLACE_POSE][:2] = 0.0  # onto the goal's cross (the oracle puts a cylinder at a free spot)
+            out = env.step(td)["next"]
+            assert out[K.GRASP_SUCCESS].item() and out[K.OBJECT_ID].item() == names.index(held)
+            assert out[K.GRASP_REJECTED].item() is rejected, env.last_diag
+            assert env.last_diag["rejected"] is rejected
+            assert [p[0] for p in env.object_poses(grasp_bin if rejected else place_bin)] == [held]
+            if rejected:
+                assert env.last_diag["look_mismatch"] > 0.04 and not out[K.PLACE_SUCCESS].item()
+                assert not env.object_poses(place_bin)
+            else:
+                assert env.last_diag["look_mismatch"] < 0.04 and out[K.PLACE_ERROR_MM].item() < 2.0
+        check_env_specs(env, seed=0)  # the key is in the specs with the option on (and only then)
+    finally:
+        env.close()
+    plain = make_env(num_objects=1)
+    assert K.GRASP_REJECTED not in plain.observation_spec.keys()
+    plain.close()
+    with pytest.raises(ValueError, match="in_hand_look"):
+        PickPlaceEnv(reject_mismatch=0.04)
+    with pytest.raises(ValueError, match="reject_mismatch"):
+        PickPlaceEnv(in_hand_look=True, reject_mismatch=1.5)
+
+
 def test_the_guarded_places_search_points_and_pad_heights():
     """The spiral leaves no point of its disc more than 0.7 mm from a probe (the hole's 1 mm clearance
     takes an object within 1 mm); the pads' height reads the plate beside a hole, not the hole. Both

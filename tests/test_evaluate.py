@@ -163,6 +163,56 @@ def test_eval_place_search_reaches_the_cell_and_the_report(tiny_model, tmp_path)
         evaluate_model(tiny_model, quick=True, experiments=["insertion"], align_place=True, place_search_mm=-1, log=None)
 
 
+def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path):
+    """``grasp_retries``: a try whose grasp closes on nothing acts again on the new images (real SAPIEN):
+    an oracle that misses its first grasp of every scene fills no hole in one action and every hole with
+    a retry, in two actions per try; the plain oracle still takes one. The eval option reaches the report,
+    and a negative count is a one-line error."""
+    from torchrl_pp import keys as K
+    from torchrl_pp.envs import OraclePolicy
+    from torchrl_pp.eval.common import System
+    from torchrl_pp.eval.insertion import insertion_experiment
+    from torchrl_pp.evaluate import evaluate_model
+
+    class MissFirst(OraclePolicy):
+        """The oracle, but each scene's first grasp goes to the bin's opposite quarter, where nothing lies."""
+
+        def __init__(self):
+            super().__init__()
+            self.missed = False
+
+        def forget(self):  # the experiments call this at every new scene
+            self.missed = False
+
+        def forward(self, td):
+            td = super().forward(td)
+            if not self.missed:
+                self.missed = True
+                g = td.get(K.GRASP_POSE).clone()
+                g[0], g[1] = (-0.06 if g[0] > 0 else 0.06), (-0.06 if g[1] > 0 else 0.06)
+                td.set(K.GRASP_POSE, g)
+            return td
+
+    one = insertion_experiment([System("miss", MissFirst())], tries=1, seed=10_000, settings=("isolation",), log=None)
+    assert one["miss/isolation"]["success"]["mean"] == 0.0 and one["miss/isolation"]["actions"]["mean"] == 1.0
+    two = insertion_experiment([System("miss", MissFirst()), System("oracle", OraclePolicy())], tries=1, seed=10_000,
+                               settings=("isolation",), grasp_retries=2, log=None)
+    miss, oracle = two["miss/isolation"], two["oracle/isolation"]
+    assert miss["success"]["mean"] >= 0.8 and miss["actions"]["mean"] == 2.0
+    assert miss["grasp_rate"]["n"] == 10 and miss["grasp_rate"]["mean"] == 0.5  # per action
+    assert oracle["actions"]["mean"] == 1.0 and oracle["grasp_rate"]["n"] == 5
+    with pytest.raises(ValueError, match="grasp_retries"):
+        insertion_experiment([System("oracle", OraclePolicy())], tries=1, seed=0, grasp_retries=-1, log=None)
+    report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
+                            grasp_retries=2, out_dir=tmp_path / "eval", log=None)
+    cell = report["results"]["insertion"]["default/isolation"]
+    assert report["results"]["grasp_retries"] == 2 and 1.0 <= cell["actions"]["mean"] <= 3.0
+    assert "acted again, up to 2 more times (ours)" in report["markdown"]
+    assert "| actions per try |" in report["markdown"]
+    with pytest.raises(UserError, match="--grasp-retries"):
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], grasp_retries=-1, log=None)
+
+
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):
     """The untrained model's actions depend on its proposal draws: with one stream through the run,
     selection after another experiment sees other draws than alone; reseeded per scene (the default),

@@ -436,7 +436,8 @@ def test_rerank_scores_the_best_pairs_on_the_windows_of_their_poses():
 
 
 def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
-    """avoid_failed_grasp: a failed grasp's spot is left out of the next choice; a success, or forget(), avoids nothing."""
+    """avoid_failed_grasp: a failed grasp's spot is left out of the next choice, and so is one the cell set back
+    (``grasp_rejected``); a success, or forget(), avoids nothing."""
     import torch
     from tensordict import TensorDict
 
@@ -449,8 +450,10 @@ def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
     policy = PickPlacePolicy(nets, rotations=3, num_proposals=1, avoid_failed_grasp=0.02)  # separated: the best cell
     images = {k: torch.rand(1, 110, 110) * 0.02 for k in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)}
 
-    def grasp(success):
+    def grasp(success, rejected=None):
         td = TensorDict(dict(images, **({} if success is None else {K.GRASP_SUCCESS: torch.tensor([success])})), [])
+        if rejected is not None:
+            td.set(K.GRASP_REJECTED, torch.tensor([rejected]))
         return policy(td).get(K.GRASP_POSE)[:2].clone()
 
     first = grasp(None)
@@ -459,5 +462,15 @@ def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
     assert torch.linalg.norm(away - first) >= 0.02
     policy.forget()
     assert torch.equal(grasp(False), first)  # a new scene: nothing remembered to avoid
+    policy.forget()
+    assert torch.equal(grasp(True, rejected=False), first)
+    assert torch.linalg.norm(grasp(True, rejected=True) - first) >= 0.02  # grasped, but another object: set back
+    # avoid_memory: the failed grasps since the last success, not only the last one, are kept away from
+    policy = PickPlacePolicy(nets, rotations=3, num_proposals=1, avoid_failed_grasp=0.02, avoid_memory=3)
+    spots = [grasp(None)] + [grasp(False) for _ in range(3)]
+    assert all(torch.linalg.norm(spots[i] - spots[j]) >= 0.02 for i in range(4) for j in range(i))
+    assert torch.equal(grasp(True), spots[0])  # after a success: nothing avoided, the best cell again
+    with pytest.raises(ValueError, match="avoid_memory"):
+        PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=0.02, avoid_memory=0)
     with pytest.raises(ValueError, match="avoid_failed_grasp"):
         PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=-1.0)

@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--avoid-failed-grasp", type=float, default=0.0, metavar="MM",
                    help="After a failed grasp, the models' next grasp keeps MM away from it (ours; 0: off, the paper): "
                         "a failed grasp often leaves a pile as it was, and the nets would choose a like grasp again.")
+    e.add_argument("--avoid-memory", type=int, default=1, metavar="N",
+                   help="With --avoid-failed-grasp: keep away from each of the last N failed grasps since a successful "
+                        "one (1: the last only), so a try that sets several wrong objects back does not return to the first.")
     e.add_argument("--in-hand-look", action="store_true",
                    help="After the lift, look at the held object from under the hand and move the place so its "
                         "silhouette lands on the goal's (ours: the paper's cell has no such camera; on the "
@@ -79,6 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="A guarded place (ours; 0: off, the paper's): the last 3 cm slower, stopping at a lighter touch, "
                         "and where it stops 1.5 mm above the height the aligned plan expects (a rim, not the goal's "
                         "surface), a spiral search out to MM for a point where it goes deeper (e.g. 2.8 for the peg board).")
+    e.add_argument("--grasp-retries", type=int, default=0, metavar="N",
+                   help="Insertion: a try whose grasp closes on nothing, or whose object the cell set back "
+                        "(--reject-mismatch), acts again on the new images, up to N times (ours; 0: one action per try). "
+                        "A wrong object placed stays a failure, as the paper counts it.")
+    e.add_argument("--reject-mismatch", type=float, default=0.0, metavar="SHARE",
+                   help="With --in-hand-look: where the held object's silhouette still differs from the goal's object on "
+                        "more than SHARE of its pixels (another object), set it back where it lay (ours; 0: off; e.g. "
+                        "0.04); with --grasp-retries the insertion then acts again.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "

@@ -86,6 +86,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
                    avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, place_search_mm: float = 0.0,
+                   grasp_retries: int = 0, reject_mismatch: float = 0.0, avoid_memory: int = 1,
                    log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
@@ -120,12 +121,20 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             alignment's check (1: the chosen one only; default: the recipe's ``policy.align_candidates``).
         avoid_failed_grasp_mm: after a failed grasp the models' next grasp keeps this far (mm) from it
             (0: off, the paper; ``PickPlacePolicy(avoid_failed_grasp=...)``, ours).
+        avoid_memory: with it, from each of the last this many failed grasps since a successful one
+            (1: the last only; ``PickPlacePolicy(avoid_memory=...)``).
         in_hand_look: every system's place is refined in the cell by a look at the held object from
             under the hand (``PickPlaceEnv(in_hand_look=True)``, on ``align_fine`` times finer
             pictures; ours, the paper's cell has no such camera).
         place_search_mm: a guarded place in the cell searching out to this radius (mm) where the
             descent stops well above the height the images expect (``PickPlaceEnv(place_search=...)``;
             ours; 0: off, the paper's place). Only the models' aligned places say what to expect.
+        grasp_retries: in the insertion experiment, a try whose grasp closes on nothing, or whose object
+            the cell set back (``reject_mismatch``), acts again on the new images, at most this many times
+            (ours; 0: one action per try). A wrong object placed stays a failure, as the paper counts it.
+        reject_mismatch: with ``in_hand_look``, the cell sets an object back where the look's fit differs
+            from the goal's object on more than this share of the pixels (``PickPlaceEnv(reject_mismatch=...)``;
+            ours; 0: off); with ``grasp_retries`` the insertion then acts again.
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -159,7 +168,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                          align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
                          avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look,
-                         place_search_mm=place_search_mm, log=log)
+                         place_search_mm=place_search_mm, grasp_retries=grasp_retries,
+                         reject_mismatch=reject_mismatch, avoid_memory=avoid_memory, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -167,7 +177,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
               align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
-              log) -> dict:
+              grasp_retries, reject_mismatch, avoid_memory, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -213,6 +223,18 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     if place_search_mm and not align_place:
         raise UserError("--place-search without --align-place: only the aligned plan says how high the object should rest.",
                         "add --align-place")
+    grasp_retries = int(grasp_retries or 0)
+    if grasp_retries < 0:
+        raise UserError(f"--grasp-retries {grasp_retries} is negative.", "give 0 (one action per try) or a count, e.g. 2")
+    avoid_memory = int(avoid_memory or 1)
+    if avoid_memory < 1:
+        raise UserError(f"--avoid-memory {avoid_memory} is not a count >= 1.", "give 1 (the last failed grasp) or e.g. 4")
+    reject_mismatch = float(reject_mismatch or 0.0)
+    if not 0 <= reject_mismatch < 1:
+        raise UserError(f"--reject-mismatch {reject_mismatch:g} is not a share in 0..1.", "give 0 (off) or e.g. 0.04")
+    if reject_mismatch and not in_hand_look:
+        raise UserError("--reject-mismatch without --in-hand-look: only the look under the hand sees which object is held.",
+                        "add --in-hand-look")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -228,6 +250,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                            place_rotations=place_rotations, rerank_top=rerank_top,
                            rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                            align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp_mm / 1000,
+                           avoid_memory=avoid_memory,
                            scene_seeded=proposal_seed == "scene")
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
@@ -242,7 +265,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "align_candidates": align_candidates if align_place else None,
                "proposal_seed": proposal_seed, "avoid_failed_grasp_mm": avoid_failed_grasp_mm,
                "in_hand_look": bool(in_hand_look), "in_hand_fine": align_fine if in_hand_look else None,
-               "place_search_mm": float(place_search_mm),
+               "place_search_mm": float(place_search_mm), "grasp_retries": grasp_retries,
+               "reject_mismatch": reject_mismatch, "avoid_memory": avoid_memory,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
@@ -250,7 +274,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
 
     env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
                        fine_images=align_fine if (align_place or in_hand_look) else 1, in_hand_look=bool(in_hand_look),
-                       place_search=place_search_mm / 1000)
+                       place_search=place_search_mm / 1000, reject_mismatch=reject_mismatch)
 
     def timed(name, fn):
         t0 = time.time()
@@ -274,7 +298,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     if "insertion" in experiments:
         timed("insertion", lambda: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000, noise=noise,
                                                         rgb=rgb, settings=settings, record=record, log=log,
-                                                        clutter_cap=opt["clutter_cap"], env=env))
+                                                        clutter_cap=opt["clutter_cap"], grasp_retries=grasp_retries,
+                                                        env=env))
     if "tolerance" in experiments:  # the oracle's place perturbed: what the holes ask (quick: two perturbations)
         grid = {"shifts_mm": (0.0, 3.0), "turns_deg": ()} if quick else {}
         timed("tolerance", lambda: insertion_tolerance(tries=n["tolerance"], seed=seed + 20_000, noise=noise, log=log,
@@ -338,6 +363,9 @@ def evaluate_cli(args) -> None:
                             align_candidates=getattr(args, "align_candidates", None),
                             proposal_seed=getattr(args, "proposal_seed", "scene"),
                             avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0),
+                            grasp_retries=getattr(args, "grasp_retries", 0),
+                            reject_mismatch=getattr(args, "reject_mismatch", 0.0),
+                            avoid_memory=getattr(args, "avoid_memory", 1),
                             in_hand_look=getattr(args, "in_hand_look", False),
                             place_search_mm=getattr(args, "place_search", 0.0))
     print(report["markdown"])

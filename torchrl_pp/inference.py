@@ -54,7 +54,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
 from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE,
-                             GRASP_POSE, GRASP_PRIMITIVE, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE, PLACE_RISE)
+                             GRASP_POSE, GRASP_PRIMITIVE, GRASP_REJECTED, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE, PLACE_RISE)
 from torchrl_pp.nets import fold_batchnorm
 
 __all__ = [
@@ -222,13 +222,18 @@ class PickPlacePolicy(TensorDictModuleBase):
             fails the alignment's check, the next grasps in the ranking (each with its best place,
             ``ALIGN_CANDIDATE_SPACING`` apart) are aligned in turn and the first that fits is taken
             (1: the chosen pair always, aligned or not; ours).
-        avoid_failed_grasp: after a failed grasp (the observation's ``grasp_success_key`` false), no
+        avoid_failed_grasp: after a failed grasp (the observation's ``grasp_success_key`` false, or its
+            ``grasp_rejected_key`` true where it has one: the cell set another object back,
+            ``PickPlaceEnv(reject_mismatch=...)``), no
             grasp is chosen within this distance (m) of the last one (0: off, the paper; ours). Why: a
             failed grasp often leaves a pile as it was, so the next picture is nearly the same and the
             nets choose a like grasp again. The policy remembers each batch entry's last grasp until
             :meth:`forget` (call it at a new scene; the evaluation does; after a swap of the bins that
             follows the env's ``max_failed_grasps`` failures in a row, one spot of the new grasp bin is
             avoided once).
+        avoid_memory: with ``avoid_failed_grasp``, how many of the failed grasps since the last
+            successful one are kept away from (1: the last one only; more: a try that sets several
+            wrong objects back does not return to the first).
         *_key: tensordict keys read and written.
 
     Examples:
@@ -274,6 +279,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         align_turn_deg: float = 180.0,
         align_candidates: int = 1,
         avoid_failed_grasp: float = 0.0,
+        avoid_memory: int = 1,
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
@@ -289,6 +295,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         xi_key=XI,
         score_key=PICK_PLACE_SCORE,
         grasp_success_key=GRASP_SUCCESS,
+        grasp_rejected_key=GRASP_REJECTED,
     ):
         super().__init__()
         self.nets = nets
@@ -332,8 +339,13 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.avoid_failed_grasp = float(avoid_failed_grasp)
         if self.avoid_failed_grasp < 0:
             raise ValueError(f"avoid_failed_grasp must be >= 0 (0: off), got {avoid_failed_grasp}")
+        if int(avoid_memory) < 1:
+            raise ValueError(f"avoid_memory must be >= 1 (the failed grasps kept away from), got {avoid_memory}")
+        self.avoid_memory = int(avoid_memory)
         self._last_grasps: list | None = None  # (x, y) of each batch entry's last grasp, for avoid_failed_grasp
+        self._failed_grasps: list | None = None  # each entry's failed grasps since its last success
         self.grasp_success_key = grasp_success_key
+        self.grasp_rejected_key = grasp_rejected_key
         if self.rerank_top and getattr(nets, "match", None) is None:
             raise ValueError("rerank_top needs nets with a Window Match NN (NetConfig(window_match=True))")
         self.last: list[dict] | None = None
@@ -469,7 +481,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         """Plan one action from unbatched ``(C, H, W)`` images; returns a dict of tensors.
 
         ``fine_images``: the three images' fine pictures ``(1, F H, F W)``, for ``align_place`` only.
-        ``avoid``: an ``(x, y)`` (m) no grasp may lie within ``avoid_failed_grasp`` of.
+        ``avoid``: ``(x, y)`` spots (m) no grasp may lie within ``avoid_failed_grasp`` of.
 
         Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
         ``xi_p``, ``xi``, ``score`` (1,), ``grasp_cell`` (a, p, r, c), ``place_cell``
@@ -497,8 +509,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         gen = self.generator
         size = grasp_image.shape[-1]
         gmask, pmask = self.masks(size)
-        if avoid is not None and self.avoid_failed_grasp > 0:
-            gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, avoid)[:, None]
+        for xy in (avoid or ()) if self.avoid_failed_grasp > 0 else ():
+            gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, xy)[:, None]
         A, P, hg, wg = gmask.shape
         Ap, hp, wp = pmask.shape
         gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge
@@ -702,15 +714,23 @@ class PickPlacePolicy(TensorDictModuleBase):
     def forget(self) -> None:
         """Forget the last grasps (``avoid_failed_grasp``): the next call avoids nothing."""
         self._last_grasps = None
+        self._failed_grasps = None
 
     def _avoided_grasps(self, tensordict: TensorDictBase, n: int) -> list:
-        """Per batch entry, the last grasp's ``(x, y)`` where it failed (``avoid_failed_grasp``), else ``None``."""
+        """Per batch entry, the ``(x, y)`` of the last ``avoid_memory`` failed grasps since its last successful
+        one (``avoid_failed_grasp``): ``[]`` after a success."""
         last = self._last_grasps
         if (self.avoid_failed_grasp <= 0 or last is None or len(last) != n
                 or self.grasp_success_key not in tensordict.keys(include_nested=True)):
-            return [None] * n
-        ok = tensordict.get(self.grasp_success_key).reshape(n)
-        return [None if bool(ok[b]) else last[b] for b in range(n)]
+            self._failed_grasps = None
+            return [[] for _ in range(n)]
+        ok = tensordict.get(self.grasp_success_key).reshape(n).clone()
+        if self.grasp_rejected_key in tensordict.keys(include_nested=True):  # set back: as good as failed
+            ok &= ~tensordict.get(self.grasp_rejected_key).reshape(n)
+        failed = self._failed_grasps if self._failed_grasps is not None and len(self._failed_grasps) == n else [[] for _ in range(n)]
+        failed = [[] if bool(ok[b]) else (failed[b] + [last[b]])[-self.avoid_memory:] for b in range(n)]
+        self._failed_grasps = failed
+        return failed
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         gk, pk, ok = self.image_keys

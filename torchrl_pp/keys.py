@@ -51,6 +51,7 @@ PLACE_ERROR_MM = "place_error_mm"    # (1,) float32: ground-truth translation er
 PLACE_ERROR_DEG = "place_error_deg"  # (1,) float32: ground-truth, symmetry-aware rotation error
 TOPPLED = "toppled"              # (1,) bool: placed object not resting flat
 OBJECT_ID = "object_id"          # () int64: catalogue index of the grasped object (-1: none)
+GRASP_REJECTED = "grasp_rejected"  # (1,) bool: the look under the hand saw another object than the goal's; set back
 
 # --- training samples (made by the sample-type transforms at sample time) -------------------
 GRASP_WINDOW = "grasp_window"    # (C, 32, 32) float32: grasp image around the grasp pose
@@ -118,6 +119,7 @@ KEY_TABLE = [
     (("next", PLACE_ERROR_DEG), "(1,)", "float32", "deg", "env", "eval, logs"),
     (("next", TOPPLED), "(1,)", "bool", "", "env", "eval, logs"),
     (("next", OBJECT_ID), "()", "int64", "index", "env", "eval"),
+    (("next", GRASP_REJECTED), "(1,)", "bool", "", "env (reject_mismatch)", "policy (avoid_failed_grasp), eval"),
     (GRASP_WINDOW, "(C,32,32)", "float32", "m", "sample transforms", "Grasp NN"),
     (PLACE_WINDOW, "(C,32,32)", "float32", "m", "sample transforms", "Place NN"),
     (TARGET_WINDOW, "(C,32,32)", "float32", "m", "sample transforms", "Place NN"),

@@ -96,7 +96,8 @@ def seed_scene(env, system: System, seed: int) -> None:
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
                  names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
                  rerank_top: int = 0, rerank_merge_weight: float = 0.0, align_place: bool = False,
-                 align_candidates: int = 1, avoid_failed_grasp: float = 0.0, scene_seeded: bool = True) -> list:
+                 align_candidates: int = 1, avoid_failed_grasp: float = 0.0, avoid_memory: int = 1,
+                 scene_seeded: bool = True) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
@@ -108,6 +109,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         align_place: the models' greedy places are refined by :mod:`torchrl_pp.place_alignment`.
         align_candidates: with it, the grasps tried until one fits (:class:`~torchrl_pp.inference.PickPlacePolicy`).
         avoid_failed_grasp: the models' next grasp keeps this far (m) from a failed one (0: off; the same).
+        avoid_memory: from the last this many failed ones since a success (:class:`~torchrl_pp.inference.PickPlacePolicy`).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
@@ -128,6 +130,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
                                selection="greedy", keep_maps=True, rerank_top=rerank_top,
                                rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                                align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp,
+                               avoid_memory=avoid_memory,
                                generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),

@@ -5,6 +5,11 @@ triangle, square, oval and cross at ``clearance`` per side, 1 mm by default). Th
 demonstrated by setting the object in its hole (the env renders it and restores the bin);
 a try succeeds when, after one action, an object of that type rests inside that hole
 (:meth:`PegBoard.in_hole`: down on the bin floor, upright, centred within clearance + 2 mm).
+With ``grasp_retries`` (ours; 0 by default, one action per try) a grasp that closes on nothing
+is followed by another action on the new images, up to that many times, as a cell that sees
+its empty jaws would do, and so is one the cell set back (``PickPlaceEnv(reject_mismatch=...)``:
+the look under the hand saw another object than the goal's); a wrong object placed stays a
+failure (the paper's rule).
 Isolation: only that object in the grasp bin; clutter: it among
 ``CLUTTER_OBJECTS["primitives"] - 1`` others drawn at random. Each try is a fresh scene
 (seeded); every system sees the same scenes. The objects are always the ``primitives``.
@@ -21,6 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 
 from torchrl_pp import keys as K
 
@@ -35,7 +41,7 @@ TOLERANCE_TURNS_DEG = (1.0, 2.0, 4.0, 8.0)            # ... or turned by these (
 
 def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation", "clutter"), noise=True,
                          rgb: bool = False, clearance: float = 0.001, record=None, log=print,
-                         clutter_cap: int | None = None, env=None) -> dict:
+                         clutter_cap: int | None = None, grasp_retries: int = 0, env=None) -> dict:
     """Insertion success per system, setting and shape.
 
     Args:
@@ -46,9 +52,13 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
         noise, rgb: camera options.
         clearance: hole clearance per side (m).
         clutter_cap: cap on the clutter's object count (``--quick``).
+        grasp_retries: after a failed grasp (the step's ``grasp_success`` false) or one set back (its
+            ``grasp_rejected`` true), act again on the new images, at most this many times per try
+            (0: one action per try, the paper's count).
 
     Returns:
-        ``{"system/setting": {"success": stats, "grasp_rate": stats, "per_shape": {shape: stats},
+        ``{"system/setting": {"success": stats, "grasp_rate": stats (per action), "actions": stats (per try),
+        "rejected": n (actions set back), "per_shape": {shape: stats},
         "searched": n, "search_found": n, "searched_inserted": n}}`` (the last three count the tries whose
         guarded place searched, ``PickPlaceEnv(place_search=...)``: all, those that found a point where it
         went deeper, those inserted) plus ``"clearance_mm"``.
@@ -56,12 +66,15 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
     from torchrl_pp.envs.objects import make_object_set
     from torchrl_pp.envs.peg_board import PegBoard
 
+    log = log or (lambda *a, **k: None)
+    if int(grasp_retries) < 0:
+        raise ValueError(f"grasp_retries must be >= 0 (0: one action per try), got {grasp_retries}")
     cat = make_object_set("primitives")
     board = PegBoard(cat, clearance=clearance)
     with scene_env(env, object_set=cat, goal_mode="layout", layouts=[board.goal_layout(board.holes[0].shape)],
                    noise=noise, rgb=rgb, seed=seed, fixtures=[board]) as e:
         return _insertion(e, systems, board, cat, tries=tries, seed=seed, settings=settings, clearance=clearance,
-                          record=record, log=log, clutter_cap=clutter_cap)
+                          record=record, log=log, clutter_cap=clutter_cap, grasp_retries=int(grasp_retries))
 
 
 def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLERANCE_TURNS_DEG,
@@ -93,11 +106,21 @@ def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM,
     return out
 
 
-def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap) -> dict:
+def _grasped(td) -> bool:
+    return bool(td["next", K.GRASP_SUCCESS].item())
+
+
+def _rejected(td) -> bool:
+    return bool(td["next"].get(K.GRASP_REJECTED, torch.zeros(1, dtype=torch.bool)).item())
+
+
+def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap,
+               grasp_retries=0) -> dict:
     names = [o.name for o in cat]
     out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
     for si, setting in enumerate(settings):
-        res = {s.name: {"all": [], "grasp": [], "shape": {h.shape: [] for h in board.holes}, "search": []} for s in systems}
+        res = {s.name: {"all": [], "grasp": [], "shape": {h.shape: [] for h in board.holes}, "search": [],
+                       "actions": [], "rejected": 0} for s in systems}
         for hj, hole in enumerate(board.holes):
             for k in range(tries):
                 t_seed = seed + 100_000 * si + 1000 * hj + k
@@ -111,11 +134,20 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                     seed_scene(env, s, t_seed)
                     td = env.reset()
                     td = act(env, s.policy, td)
+                    res[s.name]["grasp"].append(float(_grasped(td)))
+                    res[s.name]["rejected"] += _rejected(td)
+                    actions = 1
+                    # empty jaws, or another object set back: look again, act again
+                    while (not _grasped(td) or _rejected(td)) and actions <= grasp_retries:
+                        td = act(env, s.policy, env.step_mdp(td))
+                        res[s.name]["grasp"].append(float(_grasped(td)))
+                        res[s.name]["rejected"] += _rejected(td)
+                        actions += 1
+                    res[s.name]["actions"].append(float(actions))
                     poses = [p for p in env.object_poses(board.bin_index) if p[0] == hole.object_name]
                     ok = any(board.in_hole(hole, p[2:]) for p in poses)
                     res[s.name]["all"].append(float(ok))
                     res[s.name]["shape"][hole.shape].append(float(ok))
-                    res[s.name]["grasp"].append(float(td["next", K.GRASP_SUCCESS].item()))
                     found = (env.last_diag or {}).get("search_found")  # a guarded place's search (place_search)
                     if found is not None:
                         res[s.name]["search"].append((found, ok))
@@ -124,6 +156,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
         for s in systems:
             r = res[s.name]
             out[f"{s.name}/{setting}"] = {"success": stats(r["all"]), "grasp_rate": stats(r["grasp"]),
+                                          "actions": stats(r["actions"]), "rejected": r["rejected"],
                                           "per_shape": {sh: stats(v) for sh, v in r["shape"].items()},
                                           # tries whose guarded place searched; of them, found a deeper point; inserted
                                           "searched": len(r["search"]), "search_found": sum(f for f, _ in r["search"]),

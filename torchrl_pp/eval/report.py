@@ -121,17 +121,22 @@ def _insertion_md(ins: dict) -> list:
     shapes = ins.get("shapes", [])
     lines = ["", "## Peg insertion (§IV-C, Table I)", "",
              f"A peg board in the place bin, holes at {ins.get('clearance_mm', 1):.1f} mm clearance per side; "
-             "success = the object rests inside its hole after one action.", "",
-             "| system | setting | success | " + " | ".join(shapes) + " | grasp rate | paper |",
-             "|---|---|---|" + "---|" * len(shapes) + "---|---|"]
+             "success = the object rests inside its hole after the try's action (after a grasp that closed on "
+             "nothing, the next one's where retries are on); grasp rate per action.", "",
+             "| system | setting | success | " + " | ".join(shapes) + " | grasp rate | actions per try | paper |",
+             "|---|---|---|" + "---|" * len(shapes) + "---|---|---|"]
     for key, r in ins.items():
         if not isinstance(r, dict) or "success" not in r:
             continue
         system, setting = key.split("/")
         per = " | ".join(f"{100 * r['per_shape'][s]['mean']:.0f} %" if r["per_shape"][s]["n"] else "–" for s in shapes)
         p = PAPER_INSERTION.get((system, setting))
+        acts = r.get("actions") or {}
+        acts = f"{acts['mean']:.2f}" if acts.get("n") else "1"
+        if r.get("rejected"):
+            acts += f" ({r['rejected']} set back)"
         lines.append(f"| {system} | {setting} | {fmt_rate(r['success'])} | {per} | {fmt_rate(r['grasp_rate'])} | "
-                     f"{f'{p} %' if p is not None else '–'} |")
+                     f"{acts} | {f'{p} %' if p is not None else '–'} |")
     return lines
 
 
@@ -190,7 +195,22 @@ def _draws_note(results: dict) -> str:
 
 def _avoid_note(results: dict) -> str:
     mm = results.get("avoid_failed_grasp_mm") or 0
-    return f", a failed grasp's next grasp kept {mm:g} mm away (ours)" if mm else ""
+    n = results.get("avoid_memory") or 1
+    if not mm:
+        return ""
+    return (f", a failed grasp's next grasp kept {mm:g} mm away (ours)" if n == 1 else
+            f", the next grasp kept {mm:g} mm away from each of the last {n} failed ones since a success (ours)")
+
+
+def _retry_note(results: dict) -> str:
+    n = results.get("grasp_retries") or 0
+    return f", an insertion try whose grasp closed on nothing or was set back acted again, up to {n} more times (ours)" if n else ""
+
+
+def _reject_note(results: dict) -> str:
+    share = results.get("reject_mismatch") or 0
+    return (f", a held object whose silhouette differs from the goal's on more than {100 * share:g} % of its pixels "
+            "set back (ours)") if share else ""
 
 
 def _look_note(results: dict) -> str:
@@ -221,7 +241,7 @@ def report_markdown(results: dict) -> str:
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
              f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_avoid_note(results)}"
-             f"{_look_note(results)}{_search_note(results)}; "
+             f"{_look_note(results)}{_search_note(results)}{_reject_note(results)}{_retry_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
