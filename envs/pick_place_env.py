@@ -134,8 +134,8 @@ class PickPlaceEnv(EnvBase):
             the shipped model's clutter insertion, the goal's objects 0.003-0.035, 14 of 19 others above
             0.05), the hand sets the object back down where it took it and does not place
             (``next.grasp_rejected`` true, an observation only with the option on; ``last_diag["rejected"]``;
-            0, the default: never; ours, for evaluation: the grasp's reward stays the grasp's). A look that cannot tell (no fit, a
-            hanging object) rejects nothing.
+            0, the default: never; ours, for evaluation: the grasp's reward stays the grasp's). A look that
+            cannot tell (no fit, a hanging object) rejects nothing.
         fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
             pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
             place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other

@@ -509,8 +509,9 @@ class PickPlacePolicy(TensorDictModuleBase):
         gen = self.generator
         size = grasp_image.shape[-1]
         gmask, pmask = self.masks(size)
-        for xy in (avoid or ()) if self.avoid_failed_grasp > 0 else ():
-            gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, xy)[:, None]
+        if self.avoid_failed_grasp > 0:
+            for xy in avoid or ():
+                gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, xy)[:, None]
         A, P, hg, wg = gmask.shape
         Ap, hp, wp = pmask.shape
         gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge

@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
 
 from torchrl_pp import keys as K
 
@@ -110,12 +109,12 @@ def _grasped(td) -> bool:
     return bool(td["next", K.GRASP_SUCCESS].item())
 
 
-def _rejected(td) -> bool:
-    return bool(td["next"].get(K.GRASP_REJECTED, torch.zeros(1, dtype=torch.bool)).item())
+def _rejected(td) -> bool:  # the key is there only where the env sets objects back (reject_mismatch)
+    return K.GRASP_REJECTED in td["next"].keys() and bool(td["next", K.GRASP_REJECTED].item())
 
 
 def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap,
-               grasp_retries=0) -> dict:
+               grasp_retries) -> dict:
     names = [o.name for o in cat]
     out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
     for si, setting in enumerate(settings):

@@ -121,8 +121,8 @@ def _insertion_md(ins: dict) -> list:
     shapes = ins.get("shapes", [])
     lines = ["", "## Peg insertion (§IV-C, Table I)", "",
              f"A peg board in the place bin, holes at {ins.get('clearance_mm', 1):.1f} mm clearance per side; "
-             "success = the object rests inside its hole after the try's action (after a grasp that closed on "
-             "nothing, the next one's where retries are on); grasp rate per action.", "",
+             "success = the object rests inside its hole after the try's action (where retries are on, the last "
+             "one's, after grasps that closed on nothing or were set back); grasp rate per action.", "",
              "| system | setting | success | " + " | ".join(shapes) + " | grasp rate | actions per try | paper |",
              "|---|---|---|" + "---|" * len(shapes) + "---|---|---|"]
     for key, r in ins.items():
