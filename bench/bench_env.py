@@ -5,7 +5,9 @@ two workers), images rendered every action, and in one process with the fine pic
 place alignment (``PickPlaceEnv(fine_images=3)``) beside the same run without them, and with the
 look under the hand as well (``in_hand_look=True``); (2) oracle placement error over isolated
 placements of each primitive (median / 90th percentile, mm and deg); (3) oracle grasp success
-in clutter.
+in clutter; (4) the first picture of a fresh process (its env made and reset), with the unlit
+depth shader pack that height-only cameras use beside the lit pack of colour cameras (``rgb=True``),
+which every camera used before session 28.
 
 Examples::
 
@@ -73,6 +75,27 @@ def throughput_two_processes(actions: int, objects: int, seed: int) -> float:
     return float(sum(rates))
 
 
+_FIRST_PICTURE = """
+import time
+t = time.perf_counter()
+from torchrl_pp.envs import PickPlaceEnv
+env = PickPlaceEnv(num_objects=1, seed=0, rgb={rgb})
+t_import = time.perf_counter()
+env.reset()
+print(t_import - t, time.perf_counter() - t_import)
+"""
+
+
+def first_picture(rgb: bool) -> tuple[float, float]:
+    """Seconds a fresh process takes to import the env and make it, then to reset it (its first picture)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _FIRST_PICTURE.format(rgb=rgb)], capture_output=True, text=True, check=True)
+    made, reset = (float(v) for v in out.stdout.split()[-2:])
+    return made, reset
+
+
 def placement_errors(n: int, seed: int, noise: bool):
     rows = []
     for spec in make_object_set("primitives"):
@@ -108,6 +131,8 @@ def main(argv=None):
     p.add_argument("--clutter-actions", type=int, default=200)
     p.add_argument("--clutter-objects", type=int, default=20)
     p.add_argument("--no-parallel", action="store_true", help="skip the two-process figure")
+    p.add_argument("--first-picture", type=int, default=2, metavar="N",
+                   help="fresh processes timed per shader pack for the first picture (0: skip)")
     p.add_argument("--fine-images", type=int, default=3,
                    help="also time one process rendering the place alignment's fine pictures this many times finer (1: skip)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
@@ -142,6 +167,16 @@ def main(argv=None):
         mm, deg = np.concatenate(allmm), np.concatenate(alldeg)
         print(f"{'all':18s} {len(mm):4d} {'':6s} {np.median(mm):7.3f} {np.percentile(mm, 90):7.3f} "
               f"{np.median(deg):8.3f} {np.percentile(deg, 90):8.3f}")
+    if a.first_picture > 0:
+        print(f"\nfirst picture of a fresh process (env reset), {a.first_picture} processes each, alternating:")
+        times = {False: [], True: []}
+        for _ in range(a.first_picture):
+            for rgb in (False, True):
+                times[rgb].append(first_picture(rgb)[1])
+        depth, colour = (float(np.median(times[k])) for k in (False, True))
+        print(f"  depth pack ('trivial', height cameras): median {depth:6.2f} s")
+        print(f"  lit pack ('default', rgb=True; every camera before session 28): median {colour:6.2f} s "
+              f"({colour / depth:.1f} x the depth pack's, same run)")
     if a.clutter_actions > 0:
         n, rate, nc, rate_c, pb = clutter(a.clutter_actions, a.clutter_objects, a.seed)
         print(f"\noracle grasp success in clutter ({a.clutter_objects} objects, {a.clutter_actions} actions): "

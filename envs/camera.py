@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import sapien
@@ -77,11 +78,26 @@ class DepthNoise:
         return h
 
 
+# SAPIEN's shader packs: "trivial" is one unlit pass that writes the camera-space position as floats;
+# the "default" pack lights the colours, and its first picture in a process builds a BRDF lookup
+# table, which on a CPU (lavapipe) takes 5-20 s. Heights read the same from both, to 4 micrometres
+# (the default's position passes through a second, compositing pass); only colour pictures need light.
+DEPTH_SHADER, COLOUR_SHADER = "trivial", "default"
+
+
 def _ortho_camera(scene: sapien.Scene, name: str, pixels: int, span: float, near: float = 0.05,
-                  far: float = CAMERA_HEIGHT + 0.5):
+                  far: float = CAMERA_HEIGHT + 0.5, *, colour: bool = False):
     """A square orthographic camera of ``pixels`` side over ``span`` metres, seeing from ``near`` to
-    ``far`` ahead (by default from 5 cm to half a metre below the bin floor)."""
-    cam = scene.add_camera(name, pixels, pixels, 1.0, near, far)
+    ``far`` ahead (by default from 5 cm to half a metre below the bin floor); ``colour``: lit colour
+    pictures too (the slower shader pack)."""
+    shaders = Path(sapien.__file__).parent / "vulkan_shader"  # the packs SAPIEN ships
+    cam = sapien.render.RenderCameraComponent(pixels, pixels, str(shaders / (COLOUR_SHADER if colour else DEPTH_SHADER)))
+    cam.set_fovy(1.0, compute_x=True)
+    cam.near, cam.far = near, far
+    mount = sapien.Entity()
+    mount.add_component(cam)
+    scene.add_entity(mount)
+    mount.name = cam.name = name
     cam.set_orthographic_parameters(near, far, span / 2)
     return cam
 
@@ -131,7 +147,7 @@ class TopDownCamera:
         self.size = size
         self.pixel_size = pixel_size
         self.rgb = rgb
-        self.cam = _ortho_camera(scene, name, size, size * pixel_size)
+        self.cam = _ortho_camera(scene, name, size, size * pixel_size, colour=rgb)
         self.fine = int(fine)
         self.fine_camera = None
         self.fine_picture: np.ndarray | None = None  # (1, fine * size, fine * size) heights of the last capture

@@ -118,7 +118,9 @@ class PickPlaceEnv(EnvBase):
             there are some (``fine_images``). The look's noise has a stream of its own: the env's draws are the
             same with or without (the place, and so what follows, may differ); the action's
             diagnostic (``last_diag``) gains ``look_aligned``, ``look_shift_mm``, ``look_turn_deg``,
-            ``look_mismatch`` and ``look_tilt_deg``, and :attr:`last_in_hand_picture` keeps the picture.
+            ``look_mismatch``, ``look_tilt_deg``, ``look_height_mm`` and ``goal_height_mm`` (the held
+            object's height and the goal's object's, for ``reject_height``), and
+            :attr:`last_in_hand_picture` keeps the picture.
         place_search: a guarded place out to this radius (m; 0, the default: the paper's place). Ours,
             for tight fits such as the peg board's holes: the place's last 3 cm are slower and stop at
             a lighter touch, and where the action says how much higher the object should rest than it
@@ -136,6 +138,13 @@ class PickPlaceEnv(EnvBase):
             (``next.grasp_rejected`` true, an observation only with the option on; ``last_diag["rejected"]``;
             0, the default: never; ours, for evaluation: the grasp's reward stays the grasp's). A look that
             cannot tell (no fit, a hanging object) rejects nothing.
+        reject_height: with ``in_hand_look``, also set back an object whose height differs from the
+            goal's object's by more than this (m; 0, the default: not): the look's silhouette does not
+            tell undersides alike (a triangular prism on its side and a cube, a hexagon and a cylinder),
+            their heights do (:func:`~torchrl_pp.in_hand_alignment.held_height`, images and the TCP's
+            height only; measured on the shipped model's clutter insertion, the goal's objects within
+            1.8 mm, 4 of the 5 others the silhouette passes 4.8 mm or more off); ours, for evaluation,
+            as ``reject_mismatch``.
         fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
             pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
             place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
@@ -157,13 +166,18 @@ class PickPlaceEnv(EnvBase):
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
                  clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False,
-                 place_search: float = 0.0, reject_mismatch: float = 0.0):
+                 place_search: float = 0.0, reject_mismatch: float = 0.0, reject_height: float = 0.0):
         super().__init__(device=device, batch_size=torch.Size([]))
         if not 0.0 <= float(reject_mismatch) < 1.0:
             raise ValueError(f"reject_mismatch must be a share in [0, 1) (0: off), got {reject_mismatch!r}")
         if reject_mismatch and not in_hand_look:
             raise ValueError("reject_mismatch needs in_hand_look=True: only the look under the hand tells the held object")
         self.reject_mismatch = float(reject_mismatch)
+        if not 0.0 <= float(reject_height) <= 0.1:
+            raise ValueError(f"reject_height must be a height in [0, 0.1] m (0: off), got {reject_height!r}")
+        if reject_height and not in_hand_look:
+            raise ValueError("reject_height needs in_hand_look=True: only the look under the hand sees the held object's underside")
+        self.reject_height = float(reject_height)
         if not 0.0 <= float(place_search) <= 0.01:
             raise ValueError(f"place_search must be a radius in [0, 0.01] m (0: off), got {place_search!r}")
         self.place_search = float(place_search)
@@ -299,7 +313,7 @@ class PickPlaceEnv(EnvBase):
             OBJECTS_PUT_BACK: Unbounded((), dtype=torch.int64),
             GRASP_BIN: Unbounded((), dtype=torch.int64),
         }
-        if self.reject_mismatch > 0:  # only then: the buffers of runs without it keep their layout
+        if self.sets_back:  # only then: the buffers of runs without it keep their layout
             obs[K.GRASP_REJECTED] = Categorical(2, (1,), dtype=torch.bool)
         if self.fine_images > 1:
             fine = (1, self.fine_images * CANVAS, self.fine_images * CANVAS)
@@ -551,8 +565,8 @@ class PickPlaceEnv(EnvBase):
             ent = g.held_entity({o.entity for o in cell.objects})
             held = next((o for o in cell.objects if o.entity is ent), None)
             if held is not None and self.in_hand_look:
-                pp, look = self._look_in_hand(pp, opening)
-            rejected = bool(self.reject_mismatch and look.get("look_mismatch", math.nan) > self.reject_mismatch)
+                pp, look = self._look_in_hand(pp, opening, gp, res["contact_z"] - gc[2])
+            rejected = self._another_object(look)
             if held is not None and not rejected:  # where the plan puts the object: the lifted in-hand pose, carried rigidly
                 self.last_in_hand = _in_hand(cell.bin_pose(held, self.grasp_bin, centre=True), gp)
                 landing = _carry(self.last_in_hand, pp)
@@ -617,19 +631,34 @@ class PickPlaceEnv(EnvBase):
         return dict(search_probes=placed["probes"], search_found=placed["found"],
                     contact_above_mm=1000 * (placed["contact_z"] - expected) if math.isfinite(rise) else math.nan)
 
-    def _look_in_hand(self, pp, opening) -> tuple[np.ndarray, dict]:
+    @property
+    def sets_back(self) -> bool:
+        """Whether the cell sets back an object the look tells is not the goal's (``reject_mismatch``, ``reject_height``)."""
+        return self.reject_mismatch > 0 or self.reject_height > 0
+
+    def _another_object(self, look: dict) -> bool:
+        """Whether the look's diagnostic says the held object is not the goal's (NaN: it cannot tell)."""
+        mismatch = look.get("look_mismatch", math.nan)
+        off_mm = abs(look.get("look_height_mm", math.nan) - look.get("goal_height_mm", math.nan))
+        return bool((self.reject_mismatch and mismatch > self.reject_mismatch)
+                    or (self.reject_height and off_mm > 1000 * self.reject_height))
+
+    def _look_in_hand(self, pp, opening, gp, contact_height) -> tuple[np.ndarray, dict]:
         """``in_hand_look``: the place moved by the look under the hand (the plan where its fit fails,
-        or where the moved place would put the jaws outside the bin), and the look's diagnostic."""
-        from torchrl_pp.in_hand_alignment import refine_place_in_hand
+        or where the moved place would put the jaws outside the bin), and the look's diagnostic
+        (``contact_height``: the TCP's height in the grasp bin's frame when the jaws closed)."""
+        from torchrl_pp.in_hand_alignment import held_height, refine_place_in_hand
 
         g = self.cell.gripper
         g.raise_to(IN_HAND_LOOK_Z)
         picture = self.cell.render_in_hand()
         self.last_in_hand_picture = picture
-        if self.fine_images > 1:
+        if self.fine_images > 1:  # the grasp bin's pictures are still those before the grasp
             goal, place = self._fine_goal_entry()[K.FINE_GOAL_IMAGE].numpy(), self._fine[self.place_bin]
+            grasp = self._fine[self.grasp_bin]
         else:
             goal, place = np.asarray(self.goal.image[:1], np.float32), self._images[self.place_bin][:1]
+            grasp = self._images[self.grasp_bin][:1]
         pose, info = refine_place_in_hand(torch.from_numpy(picture), torch.from_numpy(goal), torch.from_numpy(place),
                                           torch.from_numpy(pp), jaw_width=g.width,
                                           pixel_size=PIXEL_SIZE / self.fine_images)
@@ -637,7 +666,10 @@ class PickPlaceEnv(EnvBase):
         ok = info["aligned"] and jaws_inside(moved[0], moved[1], moved[3], opening, z=moved[2])
         diag = dict(look_aligned=bool(ok), look_shift_mm=info["shift_mm"] if ok else 0.0,
                     look_turn_deg=info["turn_deg"] if ok else 0.0, look_mismatch=info["mismatch"],
-                    look_tilt_deg=info["tilt_deg"])
+                    look_tilt_deg=info["tilt_deg"], goal_height_mm=1000 * info["goal_height"],
+                    look_height_mm=1000 * held_height(torch.from_numpy(picture), torch.from_numpy(np.asarray(grasp)), gp,
+                                                      contact_height=contact_height, jaw_width=g.width,
+                                                      pixel_size=PIXEL_SIZE / self.fine_images))
         return (moved if ok else pp), diag
 
     def _observation(self, *, result, diag, reset) -> TensorDictBase:
@@ -670,7 +702,7 @@ class PickPlaceEnv(EnvBase):
                 K.FINE_PLACE_IMAGE: t(np.ascontiguousarray(self._fine[self.place_bin]))}),
             GRASP_BIN: torch.tensor(self.grasp_bin, dtype=torch.int64),
         }, batch_size=[], device=self.device)
-        if self.reject_mismatch > 0:
+        if self.sets_back:
             td.set(K.GRASP_REJECTED, torch.tensor([bool(d.get("rejected", False))]))
         if reset:
             td.set("done", torch.zeros(1, dtype=torch.bool))

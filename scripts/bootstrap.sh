@@ -87,7 +87,12 @@ case "$JOB" in
          if [ -n "$MEM_KB" ]; then BY_MEM=$(( MEM_KB / 3145728 )); [ "$BY_MEM" -lt 1 ] && BY_MEM=1
                                    [ "$WORKERS" -gt "$BY_MEM" ] && WORKERS=$BY_MEM; fi
          WORKERS="${TORCHRL_PP_TEST_WORKERS:-$WORKERS}"
-         say "running the test suite in $WORKERS pytest worker processes (TORCHRL_PP_TEST_WORKERS=N to change)"
-         exec "$VPY" -m pytest -q -n "$WORKERS" tests "$@" ;;
+         # the cores shared out among the workers: torch's default of one thread per core in every worker (and in
+         # the training runs the tests start) oversubscribes them, several times slower on 2 busy cores
+         CORES="$(nproc 2>/dev/null || echo 1)"; THREADS=$(( CORES / WORKERS )); [ "$THREADS" -lt 1 ] && THREADS=1
+         export OMP_NUM_THREADS="${OMP_NUM_THREADS:-$THREADS}" MKL_NUM_THREADS="${MKL_NUM_THREADS:-$THREADS}"
+         say "running the test suite in $WORKERS pytest worker processes of $OMP_NUM_THREADS torch thread(s) each (TORCHRL_PP_TEST_WORKERS=N to change)"
+         # worksteal: a worker that runs out of tests takes some of another's queue (the slow ones run to the end)
+         exec "$VPY" -m pytest -q -n "$WORKERS" --dist worksteal tests "$@" ;;
   *) echo "bootstrap.sh: unknown job '$JOB': use one of setup, main, test" >&2; exit 2 ;;
 esac

@@ -45,6 +45,26 @@ def test_heightmap_of_known_box(cell):
     assert cell.render(1, rng=np.random.default_rng(0))[0, 20:90, 20:90].max() < 1e-6
 
 
+def test_colour_pictures_are_lit_and_the_heights_are_the_depth_shaders(cell):
+    """Height-only cameras render with SAPIEN's unlit "trivial" pack (no BRDF table to build, which
+    takes seconds on a CPU); a colour camera keeps the lit "default" pack. The same scene reads the
+    same heights through both, to a few micrometres, and its colours are shaded (they differ from
+    the cube's flat base colour)."""
+    _fresh(cell)
+    cell.add_object(0, sapien.Pose([BIN_CENTERS[0][0] + 0.05, BIN_CENTERS[0][1] + 0.03, 0.0]))
+    cell.settle(max_time=0.2)
+    depth = cell.render(0, rng=np.random.default_rng(0))
+    lit = Cell(catalogue=make_object_set("primitives"), noise=DepthNoise(enabled=False), rgb=True)
+    lit.build(seed=0)
+    cube = lit.add_object(0, sapien.Pose([BIN_CENTERS[0][0] + 0.05, BIN_CENTERS[0][1] + 0.03, 0.0]))
+    lit.settle(max_time=0.2)
+    colour = lit.render(0, rng=np.random.default_rng(0))
+    assert colour.shape == (4, 110, 110) and np.abs(colour[0] - depth[0]).max() < 1e-5
+    r, c = (int(round(v)) for v in metric_to_pixel(0.05, 0.03))
+    base = np.array(cube.spec.color[:3])
+    assert np.abs(colour[1:, r, c] - base).max() > 0.02 and 0.0 <= colour[1:].min() and colour[1:].max() <= 1.0
+
+
 def test_bin_pose_centre_is_where_the_object_lies_whatever_face_it_rests_on(cell):
     """The placement error is measured at an object's centre: a 40 mm cube standing at (0.05, 0.03)
     and one rolled onto a side over the same footprint have the same centre, while their origins

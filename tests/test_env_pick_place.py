@@ -344,42 +344,52 @@ def test_a_guarded_place_searches_into_a_hole_it_missed():
 
 
 def test_the_look_under_the_hand_sets_back_another_object_than_the_goals():
-    """``reject_mismatch``: the goal shows a cross; a grasped cylinder's silhouette from below is not the
-    cross's, so the hand sets it back into the grasp bin and places nothing (``grasp_rejected``), while a
-    grasped cross is placed on its goal. Without the look it is a ValueError."""
+    """``reject_mismatch`` and ``reject_height``: the goal shows a cube. A grasped cylinder's silhouette
+    from below is not the cube's; a triangular prism lying on its side has the cube's 40 x 40 mm
+    underside, but stands 35 mm at its ridge, not 40: both are set back into the grasp bin and nothing
+    is placed (``grasp_rejected``), while a grasped cube is placed on its goal. Without the look it
+    is a ValueError."""
     from torchrl_pp.envs.objects import make_object_set
 
     cat = make_object_set("primitives")
     names = [o.name for o in cat]
-    env = PickPlaceEnv(object_set=cat, num_objects=1, goal_mode="layout", layouts=[[GoalObject("cross", 0.0, 0.0, 0.3)]],
-                       noise=False, seed=3, fine_images=3, in_hand_look=True, reject_mismatch=0.04)
+    env = PickPlaceEnv(object_set=cat, num_objects=1, goal_mode="layout", layouts=[[GoalObject("cube", 0.0, 0.0, 0.3)]],
+                       noise=False, seed=3, fine_images=3, in_hand_look=True, reject_mismatch=0.04, reject_height=0.003)
     try:
-        for held, rejected in (("cylinder", True), ("cross", False)):
+        for held, by in (("cylinder", "silhouette"), ("triangular_prism", "height"), ("cube", None)):
             env.configure(spawn_ids=[names.index(held)])
             td = env.reset()
             grasp_bin, place_bin = env.grasp_bin, 1 - env.grasp_bin
             td = OraclePolicy()(td)
-            td[K.PLACE_POSE][:2] = 0.0  # onto the goal's cross (the oracle puts a cylinder at a free spot)
+            td[K.PLACE_POSE][:2] = 0.0  # onto the goal's cube (the oracle puts another object at a free spot)
             out = env.step(td)["next"]
+            d, rejected = env.last_diag, by is not None
             assert out[K.GRASP_SUCCESS].item() and out[K.OBJECT_ID].item() == names.index(held)
-            assert out[K.GRASP_REJECTED].item() is rejected, env.last_diag
-            assert env.last_diag["rejected"] is rejected
+            assert out[K.GRASP_REJECTED].item() is rejected and d["rejected"] is rejected, d
             assert [p[0] for p in env.object_poses(grasp_bin if rejected else place_bin)] == [held]
-            if rejected:
-                assert env.last_diag["look_mismatch"] > 0.04 and not out[K.PLACE_SUCCESS].item()
-                assert not env.object_poses(place_bin)
+            assert d["goal_height_mm"] == pytest.approx(40.0, abs=1.0)
+            height_off = abs(d["look_height_mm"] - d["goal_height_mm"])
+            if by == "silhouette":
+                assert d["look_mismatch"] > 0.04
+            elif by == "height":  # the silhouette alone would have let it through
+                assert d["look_mismatch"] < 0.04 and height_off > 3.0
             else:
-                assert env.last_diag["look_mismatch"] < 0.04 and out[K.PLACE_ERROR_MM].item() < 2.0
+                assert d["look_mismatch"] < 0.04 and height_off < 1.5 and out[K.PLACE_ERROR_MM].item() < 2.0
+            if rejected:
+                assert not out[K.PLACE_SUCCESS].item() and not env.object_poses(place_bin)
         check_env_specs(env, seed=0)  # the key is in the specs with the option on (and only then)
     finally:
         env.close()
     plain = make_env(num_objects=1)
     assert K.GRASP_REJECTED not in plain.observation_spec.keys()
     plain.close()
-    with pytest.raises(ValueError, match="in_hand_look"):
-        PickPlaceEnv(reject_mismatch=0.04)
+    for option in (dict(reject_mismatch=0.04), dict(reject_height=0.003)):
+        with pytest.raises(ValueError, match="in_hand_look"):
+            PickPlaceEnv(**option)
     with pytest.raises(ValueError, match="reject_mismatch"):
         PickPlaceEnv(in_hand_look=True, reject_mismatch=1.5)
+    with pytest.raises(ValueError, match="reject_height"):
+        PickPlaceEnv(in_hand_look=True, reject_height=-0.001)
 
 
 def test_the_guarded_places_search_points_and_pad_heights():

@@ -144,6 +144,28 @@ def test_eval_in_hand_look_reaches_the_cell_and_the_report(tiny_model, tmp_path)
     assert oracle["looks_aligned"] >= 1 and oracle["look_shift_mm"]["n"] == oracle["looks_aligned"]
 
 
+def test_eval_set_back_options_reach_the_cell_and_the_report(tiny_model, tmp_path):
+    """``--reject-mismatch`` and ``--reject-height``: the eval's cell sets back a held object the look
+    tells is another (the insertion cell counts them) and the report says by what; without
+    ``--in-hand-look``, or out of range, a one-line error."""
+    from torchrl_pp.errors import UserError
+    from torchrl_pp.evaluate import evaluate_model
+
+    report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
+                            in_hand_look=True, reject_mismatch=0.04, reject_height_mm=3, grasp_retries=1,
+                            out_dir=tmp_path / "eval", log=None)
+    results = report["results"]
+    assert results["reject_mismatch"] == 0.04 and results["reject_height_mm"] == 3
+    assert ("a held object whose silhouette differs from the goal's on more than 4 % of its pixels or whose height "
+            "differs from the goal's by more than 3 mm set back (ours)") in report["markdown"]
+    cell = results["insertion"]["default/isolation"]
+    assert 0 <= cell["rejected"] <= cell["actions"]["mean"] * cell["actions"]["n"]
+    for option, needle in ((dict(reject_height_mm=3), "--in-hand-look"), (dict(reject_mismatch=0.04), "--in-hand-look"),
+                           (dict(in_hand_look=True, reject_height_mm=-1), "0..100 mm")):
+        with pytest.raises(UserError, match=needle):
+            evaluate_model(tiny_model, quick=True, experiments=["insertion"], log=None, **option)
+
+
 def test_eval_place_search_reaches_the_cell_and_the_report(tiny_model, tmp_path):
     """``--place-search MM``: the eval's cell places guarded (the insertion results count the tries that
     searched) and the report says so; without ``--align-place``, or out of range, a one-line error."""

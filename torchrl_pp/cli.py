@@ -84,12 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "surface), a spiral search out to MM for a point where it goes deeper (e.g. 2.8 for the peg board).")
     e.add_argument("--grasp-retries", type=int, default=0, metavar="N",
                    help="Insertion: a try whose grasp closes on nothing, or whose object the cell set back "
-                        "(--reject-mismatch), acts again on the new images, up to N times (ours; 0: one action per try). "
+                        "(--reject-mismatch, --reject-height), acts again on the new images, up to N times (ours; 0: one action per try). "
                         "A wrong object placed stays a failure, as the paper counts it.")
     e.add_argument("--reject-mismatch", type=float, default=0.0, metavar="SHARE",
                    help="With --in-hand-look: where the held object's silhouette still differs from the goal's object on "
                         "more than SHARE of its pixels (another object), set it back where it lay (ours; 0: off; e.g. "
                         "0.04); with --grasp-retries the insertion then acts again.")
+    e.add_argument("--reject-height", type=float, default=0.0, metavar="MM",
+                   help="With --in-hand-look: also set back a held object whose height (its top before the grasp above "
+                        "the underside the look sees) differs from the goal's object's by more than MM (ours; 0: off; "
+                        "e.g. 3): undersides alike, such as a prism's and a cube's, differ in height.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "

@@ -86,8 +86,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
                    avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, place_search_mm: float = 0.0,
-                   grasp_retries: int = 0, reject_mismatch: float = 0.0, avoid_memory: int = 1,
-                   log=print) -> dict:
+                   grasp_retries: int = 0, reject_mismatch: float = 0.0, reject_height_mm: float = 0.0,
+                   avoid_memory: int = 1, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -135,6 +135,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         reject_mismatch: with ``in_hand_look``, the cell sets an object back where the look's fit differs
             from the goal's object on more than this share of the pixels (``PickPlaceEnv(reject_mismatch=...)``;
             ours; 0: off); with ``grasp_retries`` the insertion then acts again.
+        reject_height_mm: with ``in_hand_look``, the cell also sets an object back whose height differs from
+            the goal's object's by more than this (mm; ``PickPlaceEnv(reject_height=...)``; ours; 0: off).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -169,7 +171,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
                          avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look,
                          place_search_mm=place_search_mm, grasp_retries=grasp_retries,
-                         reject_mismatch=reject_mismatch, avoid_memory=avoid_memory, log=log)
+                         reject_mismatch=reject_mismatch, reject_height_mm=reject_height_mm, avoid_memory=avoid_memory,
+                         log=log)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -177,7 +180,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
               align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
-              grasp_retries, reject_mismatch, avoid_memory, log) -> dict:
+              grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -232,9 +235,13 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     reject_mismatch = float(reject_mismatch or 0.0)
     if not 0 <= reject_mismatch < 1:
         raise UserError(f"--reject-mismatch {reject_mismatch:g} is not a share in 0..1.", "give 0 (off) or e.g. 0.04")
-    if reject_mismatch and not in_hand_look:
-        raise UserError("--reject-mismatch without --in-hand-look: only the look under the hand sees which object is held.",
-                        "add --in-hand-look")
+    reject_height_mm = float(reject_height_mm or 0.0)
+    if not 0 <= reject_height_mm <= 100:
+        raise UserError(f"--reject-height {reject_height_mm:g} is not a height in 0..100 mm.", "give 0 (off) or e.g. 3")
+    for flag, on in (("--reject-mismatch", reject_mismatch), ("--reject-height", reject_height_mm)):
+        if on and not in_hand_look:
+            raise UserError(f"{flag} without --in-hand-look: only the look under the hand sees which object is held.",
+                            "add --in-hand-look")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -266,7 +273,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "proposal_seed": proposal_seed, "avoid_failed_grasp_mm": avoid_failed_grasp_mm,
                "in_hand_look": bool(in_hand_look), "in_hand_fine": align_fine if in_hand_look else None,
                "place_search_mm": float(place_search_mm), "grasp_retries": grasp_retries,
-               "reject_mismatch": reject_mismatch, "avoid_memory": avoid_memory,
+               "reject_mismatch": reject_mismatch, "reject_height_mm": reject_height_mm, "avoid_memory": avoid_memory,
                "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
@@ -274,7 +281,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
 
     env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
                        fine_images=align_fine if (align_place or in_hand_look) else 1, in_hand_look=bool(in_hand_look),
-                       place_search=place_search_mm / 1000, reject_mismatch=reject_mismatch)
+                       place_search=place_search_mm / 1000, reject_mismatch=reject_mismatch,
+                       reject_height=reject_height_mm / 1000)
 
     def timed(name, fn):
         t0 = time.time()
@@ -365,6 +373,7 @@ def evaluate_cli(args) -> None:
                             avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0),
                             grasp_retries=getattr(args, "grasp_retries", 0),
                             reject_mismatch=getattr(args, "reject_mismatch", 0.0),
+                            reject_height_mm=getattr(args, "reject_height", 0.0),
                             avoid_memory=getattr(args, "avoid_memory", 1),
                             in_hand_look=getattr(args, "in_hand_look", False),
                             place_search_mm=getattr(args, "place_search", 0.0))

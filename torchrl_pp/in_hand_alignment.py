@@ -23,6 +23,12 @@ of the template's pixels keeps the plan (another type, or an object lying on a s
 underside that tilts more than ``max_tilt_deg`` (an object hanging in the jaws turns back flat as
 it is set down, where the plan expects it).
 
+Undersides alike (a triangular prism lying on its side has a cube's square underside; a hexagon's is
+nearly a cylinder's disc) are told apart by height: :func:`held_height` reads the held object's top
+from the grasp image, over the silhouette carried back to where the jaws closed, above the
+underside the look sees, for a cell that sets back another object than the goal's
+(``PickPlaceEnv(reject_height=...)``).
+
 Measured on the shipped model with the place alignment and its grasp verification (session 25):
 trained clutter 2.38 mm / 4.0 deg over 79 placements against 3.07 mm / 6.7 deg without the look,
 unknown objects in isolation 3.63 mm / 3.8 deg over 54 against 4.38 mm / 10.2 deg, trained
@@ -57,7 +63,7 @@ import torch
 from torchrl_pp import geometry as geo
 from torchrl_pp.place_alignment import _carried, _goal_template, _search, _valid
 
-__all__ = ["refine_place_in_hand", "fingers_mask"]
+__all__ = ["refine_place_in_hand", "held_height", "fingers_mask"]
 
 # m: the heights the silhouettes are compared at (the cost's clip): a cost of SEEN is every pixel wrong
 _SEEN = 0.01
@@ -118,19 +124,22 @@ def refine_place_in_hand(in_hand_image: torch.Tensor, goal_image: torch.Tensor, 
         ``(pose, info)``: the refined place pose ``(4,)`` (its ``z`` is the plan's) and a dict with
         ``aligned`` (False: the plan is returned), ``mismatch`` and ``plan_mismatch`` (the share of
         the template's pixels that differ, after and at the plan), ``turn_deg`` and ``shift_mm``,
-        ``tilt_deg`` (the underside's tilt).
+        ``tilt_deg`` (the underside's tilt), ``goal_height`` (m: the goal's object's median height
+        above what the place image shows under it, for :func:`held_height`; NaN without a goal object).
     """
     if in_hand_image.dim() != 3 or in_hand_image.shape[-1] != in_hand_image.shape[-2]:
         raise ValueError(f"in_hand_image must be (1, h, h), got {tuple(in_hand_image.shape)}")
     plan = place_pose.detach().double().cpu()
     xp, yp = float(plan[0]), float(plan[1])
     unchanged = dict(aligned=False, mismatch=math.nan, plan_mismatch=math.nan, turn_deg=0.0, shift_mm=0.0,
-                     tilt_deg=math.nan)
+                     tilt_deg=math.nan, goal_height=math.nan)
     template = _goal_template(goal_image, place_image, (xp, yp), threshold=threshold, ring=ring, max_gap=max_gap,
                               pixel_size=pixel_size)
     if template is None:
         return place_pose.clone(), unchanged
     inside = template["inside"]
+    # the goal's object's height above what it stands on, for held_height to be checked against
+    unchanged["goal_height"] = float(template["goal"][inside].median() - (template["goal"] - template["added"])[inside].median())
     template["heights"] = _SEEN * inside.double()  # silhouettes, not heights: the look sees the underside
     # the goal's rim where it adds a little (a wedge's thin end, a frustum's foot) is the object's
     # outline as the look sees it, but below the threshold: it is neither inside nor empty
@@ -161,6 +170,64 @@ def refine_place_in_hand(in_hand_image: torch.Tensor, goal_image: torch.Tensor, 
     tx, ty, theta = _carried(hand, template, turn, shift, pivot)
     pose = place_pose.clone()
     pose[0], pose[1], pose[3] = tx, ty, float(geo.wrap_angle(theta))
-    return pose, dict(aligned=True, mismatch=cost / _SEEN, plan_mismatch=plan_cost / _SEEN, tilt_deg=tilt,
+    return pose, dict(unchanged, aligned=True, mismatch=cost / _SEEN, plan_mismatch=plan_cost / _SEEN, tilt_deg=tilt,
                       turn_deg=math.degrees(geo.wrap_angle(theta - float(plan[3]))),
                       shift_mm=1000 * math.hypot(tx - xp, ty - yp))
+
+
+def held_height(in_hand_image: torch.Tensor, grasp_image: torch.Tensor, grasp_pose, *, contact_height: float,
+                jaw_width: float, seen_below: float = 0.01, pixel_size: float = geo.PIXEL_SIZE) -> float:
+    """The held object's height (m): its top before the grasp above its underside as the look sees it.
+
+    A silhouette from below does not tell objects whose undersides are alike (a triangular prism
+    lying on its side and a cube, a hexagon and a cylinder); their heights differ. The top is the
+    grasp image's median over the look's silhouette carried back to the grasp pose (a median: an
+    object that lay partly on the held one does not count); the underside's height at the grasp is
+    the TCP's height when the jaws closed less how far below the fingertips the look sees the
+    underside's core. Compare it with ``goal_height`` of :func:`refine_place_in_hand` (measured on
+    the shipped model's clutter insertion, 20 grasps of the goal's object: within 1.8 mm).
+
+    Args:
+        in_hand_image: ``(1, h, w)`` the in-hand picture (:data:`~torchrl_pp.geometry.IN_HAND_PLANE`)
+            at ``pixel_size``.
+        grasp_image: ``(C, H, W)`` the grasp bin's heightmap before the grasp (channel 0, metres).
+        grasp_pose: the grasp ``(x, y, z, theta)`` (or ``(x, y, theta)`` with any third entry) in the grasp bin's frame.
+        contact_height: the TCP's height (m, the grasp bin's frame) when the jaws closed.
+        jaw_width: the jaws' width now (m): the fingers' pixels are not the object's.
+        seen_below: an in-hand pixel is the object's where it reads deeper than this (m).
+        pixel_size: metres per pixel of both pictures.
+
+    Returns:
+        The height (m), NaN where the look sees fewer than 4 of the object's pixels.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_pp import geometry as geo
+        >>> ps = geo.PIXEL_SIZE / 3
+        >>> size = round(geo.IN_HAND_SPAN / ps)
+        >>> look = torch.zeros(1, size, size); look[0, 56:76, 56:76] = 0.06   # a 21 mm square 1 cm below the fingertips
+        >>> grasp = torch.zeros(1, 330, 330); grasp[0, 155:175, 155:175] = 0.025  # its top before: 25 mm up, mid-bin
+        >>> round(1000 * held_height(look, grasp, (0.0, 0.0, 0.01, 0.0), contact_height=0.01, jaw_width=0.021,
+        ...                          pixel_size=ps), 1)
+        25.0
+
+    The jaws closed with the TCP 1 cm above the floor and the underside hangs 1 cm below the
+    fingertips: it stood on the floor, 25 mm tall.
+    """
+    look = in_hand_image[0].double().cpu()
+    n = look.shape[-1]
+    seen = (look > seen_below) & _valid(look) & ~fingers_mask(n, jaw_width=jaw_width, pixel_size=pixel_size)
+    if int(seen.sum()) < 4:
+        return math.nan
+    core = seen & ~fingers_mask(n, jaw_width=jaw_width, pixel_size=pixel_size, margin=3)
+    core = torch.from_numpy(cv2.erode(core.numpy().astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool))
+    underside = look[core] if int(core.sum()) >= 4 else look[seen]
+    bottom = float(contact_height) - (float(underside.median()) - geo.IN_HAND_PLANE)
+    rows, cols = torch.nonzero(seen, as_tuple=True)
+    x, y = geo.pixel_to_metric(rows.double(), cols.double(), size=n, pixel_size=pixel_size)
+    gx, gy, theta = float(grasp_pose[0]), float(grasp_pose[1]), float(grasp_pose[-1])
+    c, s = math.cos(theta), math.sin(theta)
+    size = grasp_image.shape[-1]
+    r, q = geo.metric_to_pixel(gx + c * x - s * y, gy + s * x + c * y, size=size, pixel_size=pixel_size)
+    r, q = r.round().long().clamp(0, size - 1), q.round().long().clamp(0, size - 1)
+    return float(grasp_image[0].double().cpu()[r, q].median()) - bottom

@@ -224,7 +224,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             (1: the chosen pair always, aligned or not; ours).
         avoid_failed_grasp: after a failed grasp (the observation's ``grasp_success_key`` false, or its
             ``grasp_rejected_key`` true where it has one: the cell set another object back,
-            ``PickPlaceEnv(reject_mismatch=...)``), no
+            ``PickPlaceEnv(reject_mismatch=...)`` or ``reject_height``), no
             grasp is chosen within this distance (m) of the last one (0: off, the paper; ours). Why: a
             failed grasp often leaves a pile as it was, so the next picture is nearly the same and the
             nets choose a like grasp again. The policy remembers each batch entry's last grasp until

@@ -119,7 +119,7 @@ KEY_TABLE = [
     (("next", PLACE_ERROR_DEG), "(1,)", "float32", "deg", "env", "eval, logs"),
     (("next", TOPPLED), "(1,)", "bool", "", "env", "eval, logs"),
     (("next", OBJECT_ID), "()", "int64", "index", "env", "eval"),
-    (("next", GRASP_REJECTED), "(1,)", "bool", "", "env (reject_mismatch)", "policy (avoid_failed_grasp), eval"),
+    (("next", GRASP_REJECTED), "(1,)", "bool", "", "env (reject_mismatch, reject_height)", "policy (avoid_failed_grasp), eval"),
     (GRASP_WINDOW, "(C,32,32)", "float32", "m", "sample transforms", "Grasp NN"),
     (PLACE_WINDOW, "(C,32,32)", "float32", "m", "sample transforms", "Place NN"),
     (TARGET_WINDOW, "(C,32,32)", "float32", "m", "sample transforms", "Place NN"),

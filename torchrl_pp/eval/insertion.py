@@ -7,7 +7,7 @@ a try succeeds when, after one action, an object of that type rests inside that 
 (:meth:`PegBoard.in_hole`: down on the bin floor, upright, centred within clearance + 2 mm).
 With ``grasp_retries`` (ours; 0 by default, one action per try) a grasp that closes on nothing
 is followed by another action on the new images, up to that many times, as a cell that sees
-its empty jaws would do, and so is one the cell set back (``PickPlaceEnv(reject_mismatch=...)``:
+its empty jaws would do, and so is one the cell set back (``PickPlaceEnv(reject_mismatch=..., reject_height=...)``:
 the look under the hand saw another object than the goal's); a wrong object placed stays a
 failure (the paper's rule).
 Isolation: only that object in the grasp bin; clutter: it among
@@ -109,7 +109,7 @@ def _grasped(td) -> bool:
     return bool(td["next", K.GRASP_SUCCESS].item())
 
 
-def _rejected(td) -> bool:  # the key is there only where the env sets objects back (reject_mismatch)
+def _rejected(td) -> bool:  # the key is there only where the env sets objects back (reject_mismatch, reject_height)
     return K.GRASP_REJECTED in td["next"].keys() and bool(td["next", K.GRASP_REJECTED].item())
 
 

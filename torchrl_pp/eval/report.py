@@ -208,9 +208,10 @@ def _retry_note(results: dict) -> str:
 
 
 def _reject_note(results: dict) -> str:
-    share = results.get("reject_mismatch") or 0
-    return (f", a held object whose silhouette differs from the goal's on more than {100 * share:g} % of its pixels "
-            "set back (ours)") if share else ""
+    share, mm = results.get("reject_mismatch") or 0, results.get("reject_height_mm") or 0
+    tells = ([f"silhouette differs from the goal's on more than {100 * share:g} % of its pixels"] if share else []) + \
+            ([f"height differs from the goal's by more than {mm:g} mm"] if mm else [])
+    return f", a held object whose {' or whose '.join(tells)} set back (ours)" if tells else ""
 
 
 def _look_note(results: dict) -> str:
