@@ -191,7 +191,7 @@ def held_height(in_hand_image: torch.Tensor, grasp_image: torch.Tensor, grasp_po
         in_hand_image: ``(1, h, w)`` the in-hand picture (:data:`~torchrl_pp.geometry.IN_HAND_PLANE`)
             at ``pixel_size``.
         grasp_image: ``(C, H, W)`` the grasp bin's heightmap before the grasp (channel 0, metres).
-        grasp_pose: the grasp ``(x, y, z, theta)`` (or ``(x, y, theta)`` with any third entry) in the grasp bin's frame.
+        grasp_pose: the grasp ``(x, y, z, theta)`` in the grasp bin's frame (``z`` is not read).
         contact_height: the TCP's height (m, the grasp bin's frame) when the jaws closed.
         jaw_width: the jaws' width now (m): the fingers' pixels are not the object's.
         seen_below: an in-hand pixel is the object's where it reads deeper than this (m).
@@ -225,7 +225,7 @@ def held_height(in_hand_image: torch.Tensor, grasp_image: torch.Tensor, grasp_po
     bottom = float(contact_height) - (float(underside.median()) - geo.IN_HAND_PLANE)
     rows, cols = torch.nonzero(seen, as_tuple=True)
     x, y = geo.pixel_to_metric(rows.double(), cols.double(), size=n, pixel_size=pixel_size)
-    gx, gy, theta = float(grasp_pose[0]), float(grasp_pose[1]), float(grasp_pose[-1])
+    gx, gy, theta = float(grasp_pose[0]), float(grasp_pose[1]), float(grasp_pose[3])
     c, s = math.cos(theta), math.sin(theta)
     size = grasp_image.shape[-1]
     r, q = geo.metric_to_pixel(gx + c * x - s * y, gy + s * x + c * y, size=size, pixel_size=pixel_size)
