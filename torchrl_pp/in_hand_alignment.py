@@ -83,6 +83,18 @@ def fingers_mask(size: int, *, jaw_width: float, pixel_size: float, margin: int 
     return (x.abs() >= inner) & (x.abs() <= outer) & (y.abs() <= geo.FINGER_WIDTH / 2 + pad)
 
 
+def _underside(look: torch.Tensor, *, jaw_width: float, seen_below: float, pixel_size: float):
+    """The in-hand picture's pixels that read a depth and are not the fingers' (``valid``), those of
+    them that are the held object's (``seen``), and its underside's ``core``: off its rim (edge
+    pixels mix depths) and 3 pixels off the pads."""
+    size = look.shape[-1]
+    valid = _valid(look) & ~fingers_mask(size, jaw_width=jaw_width, pixel_size=pixel_size)
+    seen = (look > seen_below) & valid
+    core = seen & ~fingers_mask(size, jaw_width=jaw_width, pixel_size=pixel_size, margin=3)
+    core = torch.from_numpy(cv2.erode(core.numpy().astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool))
+    return valid, seen, core
+
+
 def _underside_tilt(x: torch.Tensor, y: torch.Tensor, depth: torch.Tensor) -> float:
     """Degrees the plane fitted (least squares) to the underside's depths at ``(x, y)`` tilts from level."""
     if len(x) < 3:
@@ -145,15 +157,12 @@ def refine_place_in_hand(in_hand_image: torch.Tensor, goal_image: torch.Tensor, 
     # outline as the look sees it, but below the threshold: it is neither inside nor empty
     template["weights"] = template["weights"] * ~(~inside & (template["added"] > threshold / 3))
     look = in_hand_image[0].float().cpu()
-    valid = _valid(look) & ~fingers_mask(look.shape[-1], jaw_width=jaw_width, pixel_size=pixel_size)
-    seen = (look > seen_below) & valid
+    valid, seen, core = _underside(look, jaw_width=jaw_width, seen_below=seen_below, pixel_size=pixel_size)
     if int(seen.sum()) < 4:
         return place_pose.clone(), unchanged
     rows, cols = torch.nonzero(seen, as_tuple=True)
     x, y = geo.pixel_to_metric(rows.double(), cols.double(), size=look.shape[-1], pixel_size=pixel_size)
-    # the tilt from the underside's core: off its rim (edge pixels mix depths) and off the pads (3 pixels around)
-    core = seen & ~fingers_mask(look.shape[-1], jaw_width=jaw_width, pixel_size=pixel_size, margin=3)
-    core = torch.from_numpy(cv2.erode(core.numpy().astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool))
+    # the tilt from the underside's core
     r2, c2 = torch.nonzero(core, as_tuple=True)
     x2, y2 = geo.pixel_to_metric(r2.double(), c2.double(), size=look.shape[-1], pixel_size=pixel_size)
     tilt = _underside_tilt(x2, y2, look[r2, c2].double())
@@ -216,11 +225,9 @@ def held_height(in_hand_image: torch.Tensor, grasp_image: torch.Tensor, grasp_po
     """
     look = in_hand_image[0].double().cpu()
     n = look.shape[-1]
-    seen = (look > seen_below) & _valid(look) & ~fingers_mask(n, jaw_width=jaw_width, pixel_size=pixel_size)
+    _, seen, core = _underside(look, jaw_width=jaw_width, seen_below=seen_below, pixel_size=pixel_size)
     if int(seen.sum()) < 4:
         return math.nan
-    core = seen & ~fingers_mask(n, jaw_width=jaw_width, pixel_size=pixel_size, margin=3)
-    core = torch.from_numpy(cv2.erode(core.numpy().astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool))
     underside = look[core] if int(core.sum()) >= 4 else look[seen]
     bottom = float(contact_height) - (float(underside.median()) - geo.IN_HAND_PLANE)
     rows, cols = torch.nonzero(seen, as_tuple=True)
