@@ -218,15 +218,20 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
           "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(good)], "expected (1, F*110, F*110)"),
         (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good),
           "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(fine)], "add --align-place"),
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--goal-prior", "-5"],
+         "--goal-prior -5 is not a distance"),
     ]
     ok = ["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png")]
     ok_fine = ok[:-1] + [str(tmp_path / "f.png"), "--align-place", "--fine-grasp", str(fine), "--fine-place", str(fine),
                          "--fine-goal", str(fine)]
-    *runs, r, r_fine = _cli_batch([args for args, _ in cases] + [ok, ok_fine])
+    ok_prior = ok[:-1] + [str(tmp_path / "p.png"), "--goal-prior", "20", "--fine-grasp", str(fine), "--fine-place",
+                          str(fine), "--fine-goal", str(fine)]  # the prior reads the fine pictures without the alignment
+    *runs, r, r_fine, r_prior = _cli_batch([args for args, _ in cases] + [ok, ok_fine, ok_prior])
     for r_case, (_, needle) in zip(runs, cases):
         _assert_one_line_error(r_case, needle, fix=False)
     assert r.returncode == 0 and (tmp_path / "i.png").exists() and '"grasp"' in r.stdout
     assert r_fine.returncode == 0 and (tmp_path / "f.png").exists() and '"place"' in r_fine.stdout
+    assert r_prior.returncode == 0 and '"goal_match": null' in r_prior.stdout  # the goal adds nothing: no match
 
 
 def test_a_run_folder_has_one_writer(tmp_path):

@@ -115,17 +115,23 @@ def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path):
 
 
 def test_eval_avoid_failed_grasp_reaches_the_models_and_the_report(tiny_model, tmp_path):
-    """``--avoid-failed-grasp MM``: the model systems get it in metres, the report says so; negative is a one-line error."""
+    """``--avoid-failed-grasp MM`` and ``--goal-prior MM``: the model systems get them in metres, the report says
+    so; out of range is a one-line error."""
     from torchrl_pp.eval.common import make_systems
     from torchrl_pp.evaluate import evaluate_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
 
-    systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0, avoid_failed_grasp=0.015)
+    systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0, avoid_failed_grasp=0.015,
+                           goal_prior=0.02)
     assert [s.policy.avoid_failed_grasp for s in systems[:2]] == [0.015, 0.015]
+    assert [s.policy.goal_prior for s in systems[:2]] == [0.02, 0.02]
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
-                            avoid_failed_grasp_mm=15, out_dir=tmp_path / "eval", log=None)
-    assert report["results"]["avoid_failed_grasp_mm"] == 15.0
+                            avoid_failed_grasp_mm=15, goal_prior_mm=20, out_dir=tmp_path / "eval", log=None)
+    assert report["results"]["avoid_failed_grasp_mm"] == 15.0 and report["results"]["goal_prior_mm"] == 20.0
     assert "a failed grasp's next grasp kept 15 mm away (ours)" in report["markdown"]
+    assert "grasps kept within 20 mm of the goal's object's best match in the grasp image (ours)" in report["markdown"]
+    with pytest.raises(UserError, match="--goal-prior -1 is not a distance"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], goal_prior_mm=-1, out_dir=tmp_path / "e3")
     with pytest.raises(UserError, match="--avoid-failed-grasp -1 is negative"):
         evaluate_model(tiny_model, quick=True, experiments=["placement"], avoid_failed_grasp_mm=-1, out_dir=tmp_path / "e2")
 
@@ -390,3 +396,24 @@ def test_multistep_measures_a_goal_object_at_its_centre():
         assert 19.0 < far < 21.0
     finally:
         env.close()
+
+
+def test_goal_matches_count_the_objects_pixels_not_its_neighbours():
+    """goal_matches (the goal prior's) matches the goal's object's own pixels: a lookalike touched by a taller
+    neighbour beats a lower block standing alone, which the paper's whole-template match prefers."""
+    from torchrl_pp.goal_match import goal_matches, goal_template, match_template
+
+    L = [(-7, -7), (7, -7), (7, -2), (-2, -2), (-2, 7), (-7, 7)]  # an L block, pixels
+    before = np.zeros((110, 110), np.float32)
+    goal = before.copy()
+    _poly(goal, _rot(L, 0, 60, 50), 0.025)
+    grasp = np.zeros((110, 110), np.float32)
+    _poly(grasp, _rot([(-12, -12), (12, -12), (12, 12), (-12, 12)], 0, 30, 75), 0.045)  # a taller neighbour ...
+    _poly(grasp, _rot(L, 30, 30, 75), 0.025)                                 # ... around the target, turned 30 deg
+    _poly(grasp, _rot(L, 0, 80, 30), 0.015)                                 # a lower lookalike on the floor
+    r, c, _, _ = match_template(grasp, goal_template(before, goal))
+    assert abs(r - 30) <= 2 and abs(c - 80) <= 2, (r, c)  # the whole template: the lone lookalike
+    (x, y, _), (x2, y2, _) = goal_matches(grasp, before, goal, count=2, spacing=0.02)
+    assert math.hypot(x - geo.pixel_to_metric(75, 30)[0], y - geo.pixel_to_metric(75, 30)[1]) < 0.007
+    assert math.hypot(x2 - x, y2 - y) >= 0.02
+    assert goal_matches(grasp, before, before) == []

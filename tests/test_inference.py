@@ -474,3 +474,39 @@ def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
         PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=0.02, avoid_memory=0)
     with pytest.raises(ValueError, match="avoid_failed_grasp"):
         PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=-1.0)
+
+
+def test_goal_prior_keeps_the_grasps_near_the_goals_object_and_gives_way_after_a_failure():
+    """goal_prior: the grasps lie near the best match of the goal's object in the grasp image; after a failed
+    grasp there (avoid_failed_grasp remembers it) near the next match; never in exploration."""
+    from torchrl_pp import keys as K
+
+    torch.manual_seed(0)
+    nets = PickPlaceNets(NetConfig(width=0.25)).eval()
+    g, p = torch.zeros(1, 110, 110), torch.zeros(1, 110, 110)
+    goal = p.clone()
+    goal[0, 50:60, 50:62] = 0.03                      # the goal adds a 30 mm block, 10 x 12 px
+    g[0, 20:30, 70:82] = 0.03                         # the same block in the grasp bin, top right ...
+    g[0, 78:90, 15:25] = 0.03                         # ... a second one, turned, bottom left
+    g[0, 70:95, 60:90] = 0.05                         # and a taller object elsewhere
+    spots = [geo.pixel_to_metric(24.5, 75.5), geo.pixel_to_metric(83.5, 19.5)]
+    images = {K.GRASP_IMAGE: g, K.PLACE_IMAGE: p, K.GOAL_IMAGE: goal}
+    policy = PickPlacePolicy(nets, rotations=3, num_proposals=8, goal_prior=0.02, avoid_failed_grasp=0.015,
+                             keep_maps=True)
+
+    def grasp(success=None):
+        td = TensorDict(dict(images, **({} if success is None else {K.GRASP_SUCCESS: torch.tensor([success])})), [])
+        return policy(td).get(K.GRASP_POSE)[:2], policy.last[0]["goal_match"]
+
+    def dist(a, b):
+        return math.hypot(float(a[0]) - float(b[0]), float(a[1]) - float(b[1]))
+
+    xy, match = grasp()
+    assert min(dist(match, s) for s in spots) < 0.005 and dist(xy, match) < 0.02
+    first = min(range(2), key=lambda i: dist(match, spots[i]))
+    xy2, match2 = grasp(False)  # it failed there: the other block
+    assert dist(match2, spots[1 - first]) < 0.005 and dist(xy2, match2) < 0.02
+    policy.exploration = "random_grasp"  # exploration draws its grasps without the prior
+    assert "goal_match" not in policy(TensorDict(images, [])) and policy.last[0].get("goal_match") is None
+    with pytest.raises(ValueError, match="goal_prior"):
+        PickPlacePolicy(nets, rotations=3, goal_prior=-0.01)

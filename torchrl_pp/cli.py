@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--avoid-memory", type=int, default=1, metavar="N",
                    help="With --avoid-failed-grasp: keep away from each of the last N failed grasps since a successful "
                         "one (1: the last only), so a try that sets several wrong objects back does not return to the first.")
+    e.add_argument("--goal-prior", type=float, default=0.0, metavar="MM",
+                   help="Keep the models' grasps within MM of where the goal's object's heights match best in the grasp "
+                        "image (ours; 0: off, the paper; e.g. 20); with --avoid-failed-grasp, a match near a remembered "
+                        "failed grasp gives way to the next: in a pile the nets often choose another object.")
     e.add_argument("--in-hand-look", action="store_true",
                    help="After the lift, look at the held object from under the hand and move the place so its "
                         "silhouette lands on the goal's (ours: the paper's cell has no such camera; on the "
@@ -121,9 +125,12 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--align-candidates", type=int, default=None, metavar="K",
                    help="With --align-place, try up to K grasps until one's fit passes the alignment's check (1: off); "
                         "default: the recipe's policy.align_candidates.")
+    i.add_argument("--goal-prior", type=float, default=0.0, metavar="MM",
+                   help="Keep the grasp within MM of where the goal's object's heights match best in the grasp image "
+                        "(ours; 0: off, the paper; e.g. 20).")
     for k in ("grasp", "place", "goal"):
         i.add_argument(f"--fine-{k}", default=None, metavar="FILE",
-                       help=f"With --align-place: the {k} image's heights at F times the resolution (1 x F*110 x F*110, "
+                       help=f"With --align-place or --goal-prior: the {k} image's heights at F times the resolution (1 x F*110 x F*110, "
                             "e.g. the camera's picture before it is scaled), read by the alignment instead.")
 
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")

@@ -87,7 +87,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
                    avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, place_search_mm: float = 0.0,
                    grasp_retries: int = 0, reject_mismatch: float = 0.0, reject_height_mm: float = 0.0,
-                   avoid_memory: int = 1, log=print) -> dict:
+                   avoid_memory: int = 1, goal_prior_mm: float = 0.0, log=print) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -123,6 +123,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             (0: off, the paper; ``PickPlacePolicy(avoid_failed_grasp=...)``, ours).
         avoid_memory: with it, from each of the last this many failed grasps since a successful one
             (1: the last only; ``PickPlacePolicy(avoid_memory=...)``).
+        goal_prior_mm: the models' grasps are kept this close (mm) to where the goal's object's heights
+            match best in the grasp image (``PickPlacePolicy(goal_prior=...)``, on ``align_fine`` times finer
+            pictures; ours; 0: off, the paper's nets alone choose the object).
         in_hand_look: every system's place is refined in the cell by a look at the held object from
             under the hand (``PickPlaceEnv(in_hand_look=True)``, on ``align_fine`` times finer
             pictures; ours, the paper's cell has no such camera).
@@ -172,7 +175,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look,
                          place_search_mm=place_search_mm, grasp_retries=grasp_retries,
                          reject_mismatch=reject_mismatch, reject_height_mm=reject_height_mm, avoid_memory=avoid_memory,
-                         log=log)
+                         goal_prior_mm=goal_prior_mm, log=log)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -180,7 +183,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
 def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
               align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
-              grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, log) -> dict:
+              grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, goal_prior_mm, log) -> dict:
     from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -229,6 +232,9 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     grasp_retries = int(grasp_retries or 0)
     if grasp_retries < 0:
         raise UserError(f"--grasp-retries {grasp_retries} is negative.", "give 0 (one action per try) or a count, e.g. 2")
+    goal_prior_mm = float(goal_prior_mm or 0.0)
+    if not 0 <= goal_prior_mm <= 100:
+        raise UserError(f"--goal-prior {goal_prior_mm:g} is not a distance in 0..100 mm.", "give 0 (off) or e.g. 20")
     avoid_memory = int(avoid_memory or 1)
     if avoid_memory < 1:
         raise UserError(f"--avoid-memory {avoid_memory} is not a count >= 1.", "give 1 (the last failed grasp) or e.g. 4")
@@ -257,7 +263,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                            place_rotations=place_rotations, rerank_top=rerank_top,
                            rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                            align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp_mm / 1000,
-                           avoid_memory=avoid_memory,
+                           avoid_memory=avoid_memory, goal_prior=goal_prior_mm / 1000,
                            scene_seeded=proposal_seed == "scene")
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
@@ -274,13 +280,13 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "in_hand_look": bool(in_hand_look), "in_hand_fine": align_fine if in_hand_look else None,
                "place_search_mm": float(place_search_mm), "grasp_retries": grasp_retries,
                "reject_mismatch": reject_mismatch, "reject_height_mm": reject_height_mm, "avoid_memory": avoid_memory,
-               "proposals": proposals, "counts": n, "episodes": n["placement"],
+               "goal_prior_mm": goal_prior_mm, "proposals": proposals, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
 
     env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
-                       fine_images=align_fine if (align_place or in_hand_look) else 1, in_hand_look=bool(in_hand_look),
+                       fine_images=align_fine if (align_place or in_hand_look or goal_prior_mm) else 1, in_hand_look=bool(in_hand_look),
                        place_search=place_search_mm / 1000, reject_mismatch=reject_mismatch,
                        reject_height=reject_height_mm / 1000)
 
@@ -375,6 +381,7 @@ def evaluate_cli(args) -> None:
                             reject_mismatch=getattr(args, "reject_mismatch", 0.0),
                             reject_height_mm=getattr(args, "reject_height", 0.0),
                             avoid_memory=getattr(args, "avoid_memory", 1),
+                            goal_prior_mm=getattr(args, "goal_prior", 0.0),
                             in_hand_look=getattr(args, "in_hand_look", False),
                             place_search_mm=getattr(args, "place_search", 0.0))
     print(report["markdown"])

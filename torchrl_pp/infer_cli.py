@@ -23,6 +23,9 @@ def infer_cli(args) -> None:
         raise UserError(f"--rerank-top {rerank}: needs a count >= 0 and, above 0, a model with a Window Match NN.",
                         "drop --rerank-top, or use a model trained with policy.window_match=true")
     tries = align_candidates_option(getattr(args, "align_candidates", None), pol_cfg)
+    prior_mm = float(getattr(args, "goal_prior", 0.0) or 0.0)
+    if not 0 <= prior_mm <= 100:
+        raise UserError(f"--goal-prior {prior_mm:g} is not a distance in 0..100 mm.", "give 0 (off) or e.g. 20")
     imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
     policy = PickPlacePolicy(model.nets, rotations=int(pol_cfg.get("rotations", 37)),
                              place_rotations=args.place_rotations if args.place_rotations is not None
@@ -32,22 +35,30 @@ def infer_cli(args) -> None:
                              rerank_top=rerank, rerank_merge_weight=float(pol_cfg.get("rerank_merge_weight", 0.0)),
                              align_place=args.align_place if getattr(args, "align_place", None) is not None
                              else bool(pol_cfg.get("align_place", False)),
-                             align_candidates=tries,
+                             align_candidates=tries, goal_prior=prior_mm / 1000,
                              generator=torch.Generator().manual_seed(0))
-    fine = _fine_pictures(args, policy.align_place)
+    fine = _fine_pictures(args, policy.align_place or policy.goal_prior > 0)
     plan = policy.plan(*imgs, fine_images=fine)
     save_png(args.out, inference_picture(plan, *imgs, policy=policy))
     g, p = plan["grasp_pose"].tolist(), plan["place_pose"].tolist()
     print(json.dumps({
         "grasp": {"x": g[0], "y": g[1], "z": g[2], "theta": g[3], "primitive": int(plan["grasp_primitive"])},
         "place": {"x": p[0], "y": p[1], "z": p[2], "theta": p[3]},
+        **({"goal_match": _goal_match(plan["goal_match"])} if "goal_match" in plan else {}),
         "psi": float(plan["psi"][0]), "xi": float(plan["xi"][0]), "score": float(plan["score"][0]),
         "units": "metres and radians in each bin's frame (torchrl_pp.geometry)", "picture": str(args.out),
     }, indent=2))
 
 
-def _fine_pictures(args, align_place: bool):
-    """``--fine-grasp/--fine-place/--fine-goal``: the three fine pictures for the place alignment, or ``None``."""
+def _goal_match(xy):
+    """``--goal-prior``'s match the grasp was kept near, ``None`` where there was none (NaN)."""
+    x, y = (float(v) for v in xy)
+    return None if x != x else {"x": x, "y": y}
+
+
+def _fine_pictures(args, read: bool):
+    """``--fine-grasp/--fine-place/--fine-goal``: the three fine pictures for the place alignment and the goal
+    prior, or ``None``."""
     names = ("grasp", "place", "goal")
     paths = [getattr(args, f"fine_{k}", None) for k in names]
     if not any(paths):
@@ -56,8 +67,9 @@ def _fine_pictures(args, align_place: bool):
         missing = ", ".join(f"--fine-{k}" for k, p in zip(names, paths) if not p)
         raise UserError(f"--fine-grasp, --fine-place and --fine-goal go together: {missing} is missing.",
                         "give all three fine pictures, or none")
-    if not align_place:
-        raise UserError("the fine pictures are read by the place alignment only, which is off.", "add --align-place")
+    if not read:
+        raise UserError("the fine pictures are read by the place alignment and the goal prior only, both off.",
+                        "add --align-place or --goal-prior MM")
     fine = tuple(load_heightmap(p, size=None, what=f"--fine-{k}") for k, p in zip(names, paths))
     if len({f.shape for f in fine}) != 1:
         raise UserError(f"the fine pictures differ in size ({', '.join(str(tuple(f.shape)) for f in fine)}).",

@@ -234,6 +234,16 @@ class PickPlacePolicy(TensorDictModuleBase):
         avoid_memory: with ``avoid_failed_grasp``, how many of the failed grasps since the last
             successful one are kept away from (1: the last one only; more: a try that sets several
             wrong objects back does not return to the first).
+        goal_prior: the grasps are kept within this distance (m) of where the goal's object lies in the grasp
+            image by its heights (0: off, the paper; ours): the goal minus the place image matched over
+            rotations, its object's pixels only (:func:`torchrl_pp.goal_match.goal_matches`, on the fine
+            pictures where the tensordict holds them), and the nets choose among the grasps there. Of the
+            ``goal_prior_matches`` best matches the first is taken that no failed grasp remembered by
+            ``avoid_failed_grasp`` lies within this distance of and that leaves a safe grasp; none: no prior.
+            Not in exploration. Why: in a pile the nets often choose another object than the goal's, above
+            all for a goal set into a board that they never trained on, while the goal's object's heights
+            pick it out (the module's figures).
+        goal_prior_matches: the matches tried in turn (each at least ``goal_prior`` from the others).
         *_key: tensordict keys read and written.
 
     Examples:
@@ -280,6 +290,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         align_candidates: int = 1,
         avoid_failed_grasp: float = 0.0,
         avoid_memory: int = 1,
+        goal_prior: float = 0.0,
+        goal_prior_matches: int = 3,
         grasp_image_key=GRASP_IMAGE,
         place_image_key=PLACE_IMAGE,
         goal_image_key=GOAL_IMAGE,
@@ -342,6 +354,12 @@ class PickPlacePolicy(TensorDictModuleBase):
         if int(avoid_memory) < 1:
             raise ValueError(f"avoid_memory must be >= 1 (the failed grasps kept away from), got {avoid_memory}")
         self.avoid_memory = int(avoid_memory)
+        self.goal_prior = float(goal_prior)
+        if self.goal_prior < 0:
+            raise ValueError(f"goal_prior must be >= 0 (0: off), got {goal_prior}")
+        if int(goal_prior_matches) < 1:
+            raise ValueError(f"goal_prior_matches must be >= 1, got {goal_prior_matches}")
+        self.goal_prior_matches = int(goal_prior_matches)
         self._last_grasps: list | None = None  # (x, y) of each batch entry's last grasp, for avoid_failed_grasp
         self._failed_grasps: list | None = None  # each entry's failed grasps since its last success
         self.grasp_success_key = grasp_success_key
@@ -480,7 +498,7 @@ class PickPlacePolicy(TensorDictModuleBase):
              fine_images: tuple | None = None, avoid: tuple | None = None) -> dict:
         """Plan one action from unbatched ``(C, H, W)`` images; returns a dict of tensors.
 
-        ``fine_images``: the three images' fine pictures ``(1, F H, F W)``, for ``align_place`` only.
+        ``fine_images``: the three images' fine pictures ``(1, F H, F W)``, for ``align_place`` and ``goal_prior``.
         ``avoid``: ``(x, y)`` spots (m) no grasp may lie within ``avoid_failed_grasp`` of.
 
         Keys: ``grasp_pose`` (4,), ``grasp_primitive`` (), ``place_pose`` (4,), ``psi``,
@@ -490,18 +508,36 @@ class PickPlacePolicy(TensorDictModuleBase):
         ``place_proposals`` (n, 3) cells, their ``*_proposal_poses`` (n, 3) and
         ``merge_logits`` (n_g, n_p); with ``align_place`` also ``planned_place_pose`` (the nets' place
         before the alignment), ``align_turn_deg`` (1,), ``place_rise`` (1,) and ``align_tries`` (1,), the grasps aligned
-        (``align_candidates``). Runs in eval and inference mode.
+        (``align_candidates``); with ``goal_prior`` also ``goal_match`` (2,), the match the grasps were kept
+        near (NaN: none). Runs in eval and inference mode.
         """
+        matches = None
+        if self.goal_prior > 0 and self.exploration is None:
+            matches = self._goal_matches(grasp_image, place_image, goal_image, fine_images, avoid)
         with self._eval():
-            plan, ranking = self._plan(grasp_image, place_image, goal_image, avoid=avoid)
+            plan, ranking = self._plan(grasp_image, place_image, goal_image, avoid=avoid, matches=matches)
             if self.align_place and self.selection == "greedy" and self.exploration is None:
                 plan = self._align(plan, ranking, grasp_image, place_image, goal_image, fine_images)
         return plan
 
-    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor, avoid=None):
+    def _goal_matches(self, grasp_image, place_image, goal_image, fine_images, avoid) -> list:
+        """``goal_prior``: the ``(x, y)`` of the goal's object's best matches in the grasp image, best first,
+        without those a remembered failed grasp lies within ``goal_prior`` of."""
+        from torchrl_pp.goal_match import goal_matches
+
+        images, pixel = (grasp_image, place_image, goal_image), self.pixel_size
+        if fine_images is not None:
+            images, pixel = fine_images, self.pixel_size * grasp_image.shape[-1] / fine_images[0].shape[-1]
+        found = goal_matches(*(i.detach().cpu().numpy() for i in images), count=self.goal_prior_matches,
+                             spacing=self.goal_prior, pixel_size=pixel)
+        return [(x, y) for x, y, _ in found
+                if all(math.hypot(x - ax, y - ay) >= self.goal_prior for ax, ay in (avoid or ()))]
+
+    def _plan(self, grasp_image: torch.Tensor, place_image: torch.Tensor, goal_image: torch.Tensor, avoid=None,
+              matches=None):
         """The chosen pair's plan and, for greedy selection with ``align_candidates`` > 1 (else ``None``),
         ``(plan_of, ranked)``: a function from a flat pair index to its plan, and each grasp proposal's
-        best pair's flat index, best first."""
+        best pair's flat index, best first. ``matches``: ``goal_prior``'s spots, tried in turn."""
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
         if self.exploration not in EXPLORATIONS:
@@ -511,11 +547,18 @@ class PickPlacePolicy(TensorDictModuleBase):
         gmask, pmask = self.masks(size)
         if self.avoid_failed_grasp > 0:
             for xy in avoid or ():
-                gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, xy)[:, None]
+                gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, xy, self.avoid_failed_grasp)[:, None]
+        N, out = self.num_proposals, {}
+        if matches is not None:
+            out["goal_match"] = torch.full((2,), math.nan)
+            for xy in matches:  # the first match with a safe grasp near it
+                near = gmask & self._grasp_cells_near(size, gmask.shape, xy, self.goal_prior)[:, None]
+                if near.any():
+                    gmask, out["goal_match"] = near, torch.tensor(xy, dtype=torch.float32)
+                    break
         A, P, hg, wg = gmask.shape
         Ap, hp, wp = pmask.shape
         gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge
-        N, out = self.num_proposals, {}
 
         if self.exploration == "random":  # the paper's initial random data collection: no nets
             gi = gumbel_topk(torch.where(gmask.flatten(), 0.0, -math.inf), 1, generator=gen)
@@ -672,8 +715,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         out["xi_w"] = torch.sigmoid(match[ranked[0]]).view(1)
         return top[ranked]
 
-    def _grasp_cells_near(self, size: int, shape, xy) -> torch.Tensor:
-        """``(A, h, w)`` bool: the grasp cells whose TCP lies within ``avoid_failed_grasp`` of ``xy``."""
+    def _grasp_cells_near(self, size: int, shape, xy, radius: float) -> torch.Tensor:
+        """``(A, h, w)`` bool: the grasp cells whose TCP lies within ``radius`` (m) of ``xy``."""
         A, _, h, w = shape
         key = ("grasp_xy", size, A, h, w)
         if key not in self._mask_cache:  # every cell's TCP position, computed once per image size
@@ -681,7 +724,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             cells = torch.stack([a.flatten(), torch.zeros_like(a.flatten()), r.flatten(), c.flatten()], 1)
             self._mask_cache[key] = self.cell_poses(cells, grasp=True, size=size)[:, :2].reshape(A, h, w, 2)
         d2 = ((self._mask_cache[key] - torch.tensor(xy, dtype=torch.float32)) ** 2).sum(-1)
-        return d2 < self.avoid_failed_grasp ** 2
+        return d2 < radius ** 2
 
     def cell_poses(self, cells: torch.Tensor, *, grasp: bool, size: int) -> torch.Tensor:
         """``(n, 4)`` grasp cells (a, p, r, c) or ``(n, 3)`` place cells (a, r, c) -> ``(n, 3)`` x, y, theta."""
@@ -739,7 +782,8 @@ class PickPlacePolicy(TensorDictModuleBase):
         lead = tensordict.batch_size
         flat = [t.reshape(-1, *t.shape[-3:]) for t in (g, p, o)]
         fine = None
-        if self.align_place and all(k in tensordict.keys(include_nested=True) for k in self.fine_image_keys):
+        if ((self.align_place or self.goal_prior > 0)
+                and all(k in tensordict.keys(include_nested=True) for k in self.fine_image_keys)):
             fine = [t.reshape(-1, *t.shape[-3:]) for t in (tensordict.get(k) for k in self.fine_image_keys)]
         avoid = self._avoided_grasps(tensordict, flat[0].shape[0])
         plans = [self.plan(flat[0][b], flat[1][b], flat[2][b], fine_images=None if fine is None else tuple(f[b] for f in fine),

@@ -178,7 +178,8 @@ def _label(pic: np.ndarray, text: str) -> np.ndarray:
 
 def inference_picture(plan: dict, grasp_image: torch.Tensor, place_image: torch.Tensor,
                       goal_image: torch.Tensor, *, policy, scale: int = 4) -> np.ndarray:
-    """Grasp heatmap | place heatmap | goal, proposals dotted, chosen grasp and place drawn.
+    """Grasp heatmap | place heatmap | goal, proposals dotted, chosen grasp and place drawn (and, with the
+    policy's ``goal_prior``, its disc around the goal's object's match, cyan).
 
     Args:
         plan: :meth:`PickPlacePolicy.plan`'s dict from a policy with ``keep_maps=True``
@@ -199,6 +200,11 @@ def inference_picture(plan: dict, grasp_image: torch.Tensor, place_image: torch.
         g = draw_poses(grasp_image, [], openings=[], scale=scale)
         p = draw_poses(place_image, [], openings=[], scale=scale)
     draw_gripper(g, plan["grasp_pose"], opening=policy.openings[prim], size=size, pixel_size=ps, color=(0, 255, 0))
+    match = plan.get("goal_match")
+    if match is not None and bool(torch.isfinite(match).all()):  # goal_prior: the disc the grasps were kept in
+        r, c = geo.metric_to_pixel(float(match[0]), float(match[1]), size=size, pixel_size=ps)
+        cv2.circle(g, (int(round((c + 0.5) * scale)), int(round((r + 0.5) * scale))),
+                   int(round(policy.goal_prior / ps * scale)), (0, 255, 255), 2)
     draw_gripper(p, plan["place_pose"], opening=policy.openings[prim], size=size, pixel_size=ps, color=(255, 0, 255))
     goal = draw_poses(goal_image, [plan["place_pose"]], openings=[policy.openings[prim]], scale=scale,
                       colors=[(255, 0, 255)], pixel_size=ps)

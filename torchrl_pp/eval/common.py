@@ -97,7 +97,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
                  names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
                  rerank_top: int = 0, rerank_merge_weight: float = 0.0, align_place: bool = False,
                  align_candidates: int = 1, avoid_failed_grasp: float = 0.0, avoid_memory: int = 1,
-                 scene_seeded: bool = True) -> list:
+                 goal_prior: float = 0.0, scene_seeded: bool = True) -> list:
     """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
 
     Args:
@@ -110,6 +110,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         align_candidates: with it, the grasps tried until one fits (:class:`~torchrl_pp.inference.PickPlacePolicy`).
         avoid_failed_grasp: the models' next grasp keeps this far (m) from a failed one (0: off; the same).
         avoid_memory: from the last this many failed ones since a success (:class:`~torchrl_pp.inference.PickPlacePolicy`).
+        goal_prior: the models' grasps kept this close (m) to the goal's object's best match (0: off; the same).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
@@ -130,7 +131,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
                                selection="greedy", keep_maps=True, rerank_top=rerank_top,
                                rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                                align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp,
-                               avoid_memory=avoid_memory,
+                               avoid_memory=avoid_memory, goal_prior=goal_prior,
                                generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),

@@ -202,6 +202,11 @@ def _avoid_note(results: dict) -> str:
             f", the next grasp kept {mm:g} mm away from each of the last {n} failed ones since a success (ours)")
 
 
+def _prior_note(results: dict) -> str:
+    mm = results.get("goal_prior_mm") or 0
+    return f", the models' grasps kept within {mm:g} mm of the goal's object's best match in the grasp image (ours)" if mm else ""
+
+
 def _retry_note(results: dict) -> str:
     n = results.get("grasp_retries") or 0
     return f", an insertion try whose grasp closed on nothing or was set back acted again, up to {n} more times (ours)" if n else ""
@@ -241,7 +246,7 @@ def report_markdown(results: dict) -> str:
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
-             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_avoid_note(results)}"
+             f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_prior_note(results)}{_avoid_note(results)}"
              f"{_look_note(results)}{_search_note(results)}{_reject_note(results)}{_retry_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
     if results.get("placement"):

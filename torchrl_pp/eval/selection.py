@@ -8,21 +8,19 @@ every system:
 * the model (``default``, and ``separated`` N = 1), the ground-truth ``oracle`` (upper bound)
   and ``random`` actions (the paper quotes chance, 20 %: also reported);
 * **template matching**, the paper's baseline: the goal minus the place-bin image before the
-  action gives the target's template (:func:`goal_template`), matched in the grasp image over
-  rotations with ``cv2.matchTemplate`` (:func:`match_template`); the grasp goes to the
-  grasp-bin object nearest the best match (ground truth picks the object; the grasp itself
-  is assumed to succeed, so this is the baseline's selection rate, an upper bound on its
+  action gives the target's template (:func:`~torchrl_pp.goal_match.goal_template`), matched in the
+  grasp image over rotations with ``cv2.matchTemplate`` (:func:`~torchrl_pp.goal_match.match_template`);
+  the grasp goes to the grasp-bin object nearest the best match (ground truth picks the object; the
+  grasp itself is assumed to succeed, so this is the baseline's selection rate, an upper bound on its
   success).
 
 Examples:
     >>> import numpy as np
     >>> before = np.zeros((110, 110), np.float32)
     >>> goal = before.copy(); goal[50:60, 50:70] = 0.03
-    >>> tmpl = goal_template(before, goal)
-    >>> grasp = np.zeros((110, 110), np.float32); grasp[20:30, 70:90] = 0.03
-    >>> r, c, _, _ = match_template(grasp, tmpl)
-    >>> abs(r - 24.5) <= 1 and abs(c - 79.5) <= 1
-    True
+    >>> grasp = np.zeros((110, 110), np.float32); grasp[20:30, 70:90] = 0.03; grasp[80:95, 20:35] = 0.02
+    >>> template_choice(grasp, before, goal, [(4, 0.078, 0.094), (7, -0.078, -0.08)])  # catalogue ids, bin x, y
+    4
 """
 from __future__ import annotations
 
@@ -31,6 +29,7 @@ import math
 import numpy as np
 
 from torchrl_pp import geometry as geo
+from torchrl_pp.goal_match import _height, goal_template, match_template
 from torchrl_pp import keys as K
 
 from .common import act, scene_env, seed_scene, stats
@@ -39,73 +38,6 @@ __all__ = ["goal_template", "match_template", "template_choice", "selection_expe
            "SELECTION_OBJECTS"]
 
 SELECTION_OBJECTS = 5
-
-
-def _height(a) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float32)
-    return a[0] if a.ndim == 3 else a
-
-
-def goal_template(before, goal, *, threshold: float = 0.003, pad: int = 2) -> np.ndarray | None:
-    """The target's template: the goal's heights where the goal adds an object to ``before``.
-
-    Args:
-        before: place-bin heightmap before the action, ``(H, W)`` or ``(C, H, W)``.
-        goal: the goal heightmap.
-        threshold: height (m) an object must add.
-        pad: pixels of background kept around the object.
-
-    Returns:
-        a square ``float32`` template (side = the object's diagonal + padding, so that every
-        rotation fits) with the object centred and zero around it, or ``None`` when the goal
-        adds nothing.
-    """
-    from torchrl_pp.placement_error import object_mask
-
-    before, goal = _height(before), _height(goal)
-    mask = object_mask(np.clip(goal - before, 0, None), threshold)
-    if mask.sum() < 4:
-        return None
-    rows, cols = np.nonzero(mask)
-    cr, cc = (rows.min() + rows.max()) / 2, (cols.min() + cols.max()) / 2
-    half = int(math.ceil(math.hypot(rows.max() - rows.min() + 1, cols.max() - cols.min() + 1) / 2)) + pad
-    obj = np.where(mask, goal, 0).astype(np.float32)
-    size = 2 * half + 1
-    M = np.float32([[1, 0, half - cc], [0, 1, half - cr]])
-    import cv2
-
-    return cv2.warpAffine(obj, M, (size, size), flags=cv2.INTER_NEAREST, borderValue=0)
-
-
-def match_template(image, template, *, angles: int = 36) -> tuple[float, float, float, float]:
-    """Best match of ``template`` in a heightmap over ``angles`` rotations (``cv2.matchTemplate``, squared difference).
-
-    Args:
-        image: grasp-bin heightmap ``(H, W)`` or ``(C, H, W)``.
-        template: from :func:`goal_template`.
-        angles: rotations tried over 360 degrees.
-
-    Returns:
-        ``(row, col, angle_rad, score)``: the template centre's pixel in ``image``, its rotation,
-        and the mean squared height difference there (lower is better).
-    """
-    import cv2
-
-    img = _height(image)
-    t = np.asarray(template, np.float32)
-    h = t.shape[0]
-    c = (h - 1) / 2
-    best = (np.inf, 0, 0, 0.0)
-    for k in range(angles):
-        a = 360.0 * k / angles
-        M = cv2.getRotationMatrix2D((c, c), a, 1.0)
-        rt = cv2.warpAffine(t, M, (h, h), flags=cv2.INTER_LINEAR, borderValue=0)
-        res = cv2.matchTemplate(img, rt, cv2.TM_SQDIFF)
-        mn, _, loc, _ = cv2.minMaxLoc(res)
-        if mn < best[0]:
-            best = (mn, loc[1], loc[0], a)
-    score, r0, c0, a = best
-    return float(r0 + c), float(c0 + c), math.radians(a), float(score / t.size)
 
 
 def template_choice(grasp_image, place_image, goal_image, grasp_objects, *, angles: int = 36):
