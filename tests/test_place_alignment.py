@@ -129,7 +129,7 @@ def test_alignment_says_how_much_higher_the_goal_shows_the_object():
     assert math.isnan(align_place_pose(tall, floor, _draw(floor.clone(), bar, 0.02, 0.01, 0.3, height=0.012), g, plan)[1]["rise"])
 
     class FixedPlan(PickPlacePolicy):
-        def _plan(self, grasp_image, place_image, goal_image, avoid=None):
+        def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
             one = torch.ones(1)
             return {"grasp_pose": g.clone(), "place_pose": plan.clone(), "grasp_primitive": torch.tensor(0),
                     "psi": one, "xi_p": one, "xi": one, "score": one}, None
@@ -151,7 +151,7 @@ def test_policy_aligns_only_its_greedy_places():
     from torchrl_pp.nets import NetConfig, PickPlaceNets
 
     class FixedPlan(PickPlacePolicy):
-        def _plan(self, grasp_image, place_image, goal_image, avoid=None):
+        def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
             return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.2])}, None
 
     grasp = _draw(torch.zeros(1, 110, 110), _l_block(), 0.0, 0.0, 0.0)
@@ -194,7 +194,7 @@ def test_policy_tries_the_next_grasps_where_the_chosen_one_does_not_fit():
                 "grasp_primitive": torch.tensor(0), "psi": one, "xi_p": one, "xi": one * 0.5 ** k, "score": one}
 
     class RankedPlan(PickPlacePolicy):
-        def _plan(self, grasp_image, place_image, goal_image, avoid=None):
+        def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
             return plan_of(0), (plan_of, torch.tensor([0, 1, 2]))
 
     nets = PickPlaceNets(NetConfig(width=0.25))
@@ -224,7 +224,7 @@ def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
     from torchrl_pp.nets import NetConfig, PickPlaceNets
 
     class FixedPlan(PickPlacePolicy):
-        def _plan(self, grasp_image, place_image, goal_image, avoid=None):
+        def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
             one = torch.ones(1)
             return {"grasp_pose": torch.tensor([0.0, 0.0, 0.01, 0.0]), "place_pose": torch.tensor([0.02, 0.01, 0.01, 0.3]),
                     "grasp_primitive": torch.tensor(0), "psi": one, "xi_p": one, "xi": one, "score": one}, None
