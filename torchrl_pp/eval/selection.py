@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.goal_match import _height, goal_template, match_template
+from torchrl_pp.goal_match import goal_template, match_template
 from torchrl_pp import keys as K
 
 from .common import act, scene_env, seed_scene, stats
@@ -54,7 +54,7 @@ def template_choice(grasp_image, place_image, goal_image, grasp_objects, *, angl
     if tmpl is None or not grasp_objects:
         return -1
     r, c, _, _ = match_template(grasp_image, tmpl, angles=angles)
-    x, y = geo.pixel_to_metric(r, c, size=_height(grasp_image).shape[-1])
+    x, y = geo.pixel_to_metric(r, c, size=np.shape(grasp_image)[-1])
     d = [math.hypot(float(x) - ox, float(y) - oy) for _, ox, oy in grasp_objects]
     return int(grasp_objects[int(np.argmin(d))][0])
 
