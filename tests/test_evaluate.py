@@ -194,7 +194,8 @@ def test_eval_place_search_reaches_the_cell_and_the_report(tiny_model, tmp_path)
 def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path):
     """``grasp_retries``: a try whose grasp closes on nothing acts again on the new images (real SAPIEN):
     an oracle that misses its first grasp of every scene fills no hole in one action and every hole with
-    a retry, in two actions per try; the plain oracle still takes one. The eval option reaches the report,
+    a retry, in two actions per try; the plain oracle still takes one; the cell counts what each action
+    did. The eval option reaches the report,
     and a negative count is a one-line error."""
     from torchrl_pp import keys as K
     from torchrl_pp.envs import OraclePolicy
@@ -229,6 +230,10 @@ def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path
     assert miss["success"]["mean"] >= 0.8 and miss["actions"]["mean"] == 2.0
     assert miss["grasp_rate"]["n"] == 10 and miss["grasp_rate"]["mean"] == 0.5  # per action
     assert oracle["actions"]["mean"] == 1.0 and oracle["grasp_rate"]["n"] == 5
+    # what the actions did: five empty first grasps, then the goal's objects placed
+    assert miss["outcomes"] == {"empty": 5, "other_set_back": 0, "other_placed": 0, "goal_set_back": 0, "goal_placed": 5}
+    assert oracle["outcomes"]["goal_placed"] == 5 and sum(oracle["outcomes"].values()) == 5
+    assert miss["success_no_other"] == miss["success"]  # no other object in isolation: the paper's count agrees
     with pytest.raises(ValueError, match="grasp_retries"):
         insertion_experiment([System("oracle", OraclePolicy())], tries=1, seed=0, grasp_retries=-1, log=None)
     report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
@@ -237,8 +242,59 @@ def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path
     assert report["results"]["grasp_retries"] == 2 and 1.0 <= cell["actions"]["mean"] <= 3.0
     assert "acted again, up to 2 more times (ours)" in report["markdown"]
     assert "| actions per try |" in report["markdown"]
+    assert "| default | isolation | " in report["markdown"].split("What the actions did")[1]
     with pytest.raises(UserError, match="--grasp-retries"):
         evaluate_model(tiny_model, quick=True, experiments=["insertion"], grasp_retries=-1, log=None)
+
+
+def test_insertion_counts_each_actions_outcome_and_the_papers_success():
+    """Each action is counted as empty, the goal's type or another object, set back or placed; a try that
+    grasped another object on the way is not a success by the paper's count, even where it ends inserted."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_pp import keys as K
+    from torchrl_pp.eval.insertion import OUTCOMES, _count
+    from torchrl_pp.eval.report import _insertion_md
+
+    def step(grasped, obj, rejected):
+        return TensorDict({"next": TensorDict({K.GRASP_SUCCESS: torch.tensor([grasped]), K.OBJECT_ID: torch.tensor(obj),
+                                               K.GRASP_REJECTED: torch.tensor([rejected])}, [])}, [])
+
+    r = {"grasp": [], "rejected": 0, "outcomes": dict.fromkeys(OUTCOMES, 0)}
+    took_other = [_count(r, step(*a), goal_id=2) for a in ((False, -1, False), (True, 4, True), (True, 2, False))]
+    assert took_other == [False, True, False]
+    assert r["outcomes"] == {"empty": 1, "other_set_back": 1, "other_placed": 0, "goal_set_back": 0, "goal_placed": 1}
+    assert r["grasp"] == [0.0, 1.0, 1.0] and r["rejected"] == 1
+    cell = {"success": {"n": 1, "mean": 1.0, "sem": 0.0}, "success_no_other": {"n": 1, "mean": 0.0, "sem": 0.0},
+            "grasp_rate": {"n": 3, "mean": 2 / 3, "sem": 0.3}, "actions": {"n": 1, "mean": 3.0}, "rejected": 1,
+            "outcomes": r["outcomes"], "per_shape": {"square": {"n": 1, "mean": 1.0}}}
+    md = "\n".join(_insertion_md({"shapes": ["square"], "default/clutter": cell}))
+    assert "| default | clutter | 3 | 1 | 1 | 0 | 0 | 1 | 0 ± 0 % (n=1) |" in md
+
+
+def test_no_isolation_runs_the_clutter_cells_alone_on_the_suites_scenes(tiny_model, tmp_path, monkeypatch):
+    """``isolation=False`` (``--no-isolation``): insertion in clutter only, its tries seeded as in the whole
+    suite (by the setting's name, not its place in the list), so a clutter cell alone reproduces the suite's;
+    no setting at all is a one-line error."""
+    import torchrl_pp.eval.insertion as insertion
+    from torchrl_pp.evaluate import evaluate_model
+
+    seeds, seed_scene = [], insertion.seed_scene
+
+    def recorded(env, system, seed):
+        seeds.append(seed)
+        return seed_scene(env, system, seed)
+
+    monkeypatch.setattr(insertion, "seed_scene", recorded)
+    report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, isolation=False,
+                            out_dir=tmp_path / "eval", log=None)
+    cells = [k for k, v in report["results"]["insertion"].items() if isinstance(v, dict) and "success" in v]
+    assert cells == ["default/clutter"] and report["results"]["settings"] == ["clutter"]
+    assert seeds == [10_000 + 20_000 + 100_000 + 1000 * j for j in range(5)]  # the suite's clutter tries
+    with pytest.raises(UserError, match="--no-isolation with --no-clutter"):
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], isolation=False, clutter=False,
+                       out_dir=tmp_path / "e2", log=None)
 
 
 def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suites(tiny_model, tmp_path):
@@ -416,4 +472,28 @@ def test_goal_matches_count_the_objects_pixels_not_its_neighbours():
     (x, y, _), (x2, y2, _) = goal_matches(grasp, before, goal, count=2, spacing=0.02)
     assert math.hypot(x - geo.pixel_to_metric(75, 30)[0], y - geo.pixel_to_metric(75, 30)[1]) < 0.007
     assert math.hypot(x2 - x, y2 - y) >= 0.02
+    (xw, yw, _), = goal_matches(grasp, before, goal, count=1, masked=False)  # the whole template, as the baseline
+    assert math.hypot(xw - geo.pixel_to_metric(r, c)[0], yw - geo.pixel_to_metric(r, c)[1]) < 0.004
     assert goal_matches(grasp, before, before) == []
+
+
+def test_goal_match_accuracy_script_scores_the_suites_clutter_scenes(tmp_path, capsys):
+    """scripts/goal_match_accuracy.py: on the suite's clutter insertion scenes (real SAPIEN, one per hole),
+    each match is scored by the object nearest it, and the summary gives the shares per shape."""
+    import importlib.util
+    from pathlib import Path
+
+    from torchrl_pp.envs.objects import make_object_set
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "goal_match_accuracy.py"
+    spec = importlib.util.spec_from_file_location("goal_match_accuracy", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    script.main(["--pictures", "coarse", "--tries", "1", "--count", "2", "--out", str(tmp_path / "rows.json")])
+    rows = json.loads((tmp_path / "rows.json").read_text())
+    names = {o.name for o in make_object_set("primitives")}
+    assert [r["seed"] for r in rows] == [130_000 + 1000 * j for j in range(5)]  # the suite's clutter tries
+    assert {r["shape"] for r in rows} == {"cube", "cylinder", "triangular_prism", "oval", "cross"}
+    assert all(len(r["matches"]) == 2 and {m["near"] for m in r["matches"]} <= names for r in rows)
+    assert all(m["d_mm"] < 40 for r in rows for m in r["matches"])  # a match lies on an object, not on the floor
+    assert "all: best" in capsys.readouterr().out

@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Run only these experiments: placement noise_off selection insertion tolerance multistep sequence.")
     e.add_argument("--no-baselines", action="store_true", help="Only the model (no separated, random, oracle).")
     e.add_argument("--no-clutter", action="store_true", help="Placement and insertion in isolation only.")
+    e.add_argument("--no-isolation", action="store_true",
+                   help="Placement and insertion in clutter only, on the same scenes as the whole suite's clutter cells.")
     e.add_argument("--clutter-cap", type=int, default=None, metavar="N",
                    help="At most N objects in a clutter grasp bin (default: the paper's 25 trained, 80 screws, 10 unknown).")
     e.add_argument("--place-rotations", type=int, default=None, metavar="N",

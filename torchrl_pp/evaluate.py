@@ -80,7 +80,7 @@ def _resolve_objects(objects):
 
 def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool = True, out_dir=None, logger=None,
                    quick: bool = False, objects: str | None = None, seed: int = 10_000, noise: bool = True,
-                   clutter: bool | None = None, clutter_cap: int | None = None, experiments=None,
+                   clutter: bool | None = None, isolation: bool = True, clutter_cap: int | None = None, experiments=None,
                    counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
                    place_rotations: int | None = None, rerank_top: int | None = None,
                    rerank_merge_weight: float | None = None, align_place: bool | None = None,
@@ -101,7 +101,9 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             alone (default: the trained set, screws and unknown; selection on trained and unknown).
         seed: evaluation seed (training uses the recipe's small seeds).
         noise: the depth-camera noise model (the noise-off comparison runs anyway).
-        clutter: also evaluate placement in clutter (default True).
+        clutter: also evaluate placement and insertion in clutter (default True).
+        isolation: also in isolation (default True); ``False`` with ``clutter``: the clutter cells
+            alone, on the same scenes as in the whole suite.
         clutter_cap: at most this many objects in a clutter grasp bin (default: the paper's 25
             trained, 80 screws, 10 unknown; ``quick`` 8). The ``paper`` recipe trains with at most 6.
         experiments: names from :data:`EXPERIMENTS` (default all).
@@ -168,7 +170,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         torch.set_num_threads(int(threads))
     try:
         return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
-                         objects=objects, seed=seed, noise=noise, clutter=clutter, clutter_cap=clutter_cap,
+                         objects=objects, seed=seed, noise=noise, clutter=clutter, isolation=isolation,
+                         clutter_cap=clutter_cap,
                          experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
                          rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
                          align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
@@ -180,7 +183,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         torch.set_num_threads(old_threads)
 
 
-def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, clutter_cap,
+def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, isolation,
+              clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
               align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
               grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, goal_prior_mm, log) -> dict:
@@ -269,7 +273,9 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
     select_sets = [objects] if objects else list(dict.fromkeys([trained, "unknown"]))
-    settings = ("isolation", "clutter") if (clutter is None or clutter) else ("isolation",)
+    settings = tuple(s for s, on in (("isolation", isolation), ("clutter", clutter is None or clutter)) if on)
+    if not settings:
+        raise UserError("--no-isolation with --no-clutter leaves no setting to evaluate.", "drop one of them")
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
                "rotations": rotations, "place_rotations": place_rotations,
@@ -281,7 +287,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                "place_search_mm": float(place_search_mm), "grasp_retries": grasp_retries,
                "reject_mismatch": reject_mismatch, "reject_height_mm": reject_height_mm, "avoid_memory": avoid_memory,
                "goal_prior_mm": goal_prior_mm, "proposals": proposals, "counts": n, "episodes": n["placement"],
-               "experiments": experiments, "options": dict(opt), "timing_s": {}}
+               "experiments": experiments, "settings": list(settings), "options": dict(opt), "timing_s": {}}
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
 
@@ -368,7 +374,8 @@ def evaluate_cli(args) -> None:
                             out_dir=args.out, seed=args.seed, noise=not args.no_noise,
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
-                            clutter=not getattr(args, "no_clutter", False), clutter_cap=getattr(args, "clutter_cap", None),
+                            clutter=not getattr(args, "no_clutter", False),
+                            isolation=not getattr(args, "no_isolation", False), clutter_cap=getattr(args, "clutter_cap", None),
                             threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None),
                             rerank_top=getattr(args, "rerank_top", None),
                             rerank_merge_weight=getattr(args, "rerank_merge_weight", None),

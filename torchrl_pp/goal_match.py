@@ -139,7 +139,7 @@ def match_template(image, template, *, angles: int = 36) -> tuple[float, float, 
 
 
 def goal_matches(grasp_image, place_image, goal_image, *, count: int = 3, spacing: float = 0.02,
-                 pixel_size: float = geo.PIXEL_SIZE, angles: int = 36) -> list:
+                 pixel_size: float = geo.PIXEL_SIZE, angles: int = 36, masked: bool = True) -> list:
     """The best ``count`` places of the goal's object in the grasp image, each at least ``spacing`` from the others.
 
     The goal's object pixels only are matched (``masked``), at their heights: an object of another
@@ -151,6 +151,8 @@ def goal_matches(grasp_image, place_image, goal_image, *, count: int = 3, spacin
         spacing: metres between two matches (about an object's radius).
         pixel_size: metres per pixel of the images.
         angles: rotations tried.
+        masked: ``False``: the whole template, the floor around the object too, as the paper's
+            baseline matches it (for comparison; ``scripts/goal_match_accuracy.py``).
 
     Returns:
         ``[(x, y, score), ...]`` in the bin frame (m), best first; ``[]`` where the goal adds nothing.
@@ -158,7 +160,7 @@ def goal_matches(grasp_image, place_image, goal_image, *, count: int = 3, spacin
     tmpl = goal_template(place_image, goal_image)
     if tmpl is None:
         return []
-    score, _ = match_map(grasp_image, tmpl, angles=angles, masked=True)
+    score, _ = match_map(grasp_image, tmpl, angles=angles, masked=masked)
     size = score.shape[1]
     rr, cc = np.mgrid[:score.shape[0], :size]
     out = []

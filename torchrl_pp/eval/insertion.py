@@ -32,13 +32,17 @@ from torchrl_pp import keys as K
 from .common import System, act, scene_env, seed_scene, stats
 from .placement import CLUTTER_OBJECTS
 
-__all__ = ["insertion_experiment", "insertion_tolerance", "TOLERANCE_SHIFTS_MM", "TOLERANCE_TURNS_DEG"]
+__all__ = ["insertion_experiment", "insertion_tolerance", "TOLERANCE_SHIFTS_MM", "TOLERANCE_TURNS_DEG", "SETTINGS",
+           "OUTCOMES"]
 
 TOLERANCE_SHIFTS_MM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)  # the oracle's place moved by these ...
 TOLERANCE_TURNS_DEG = (1.0, 2.0, 4.0, 8.0)            # ... or turned by these (about the TCP)
+SETTINGS = ("isolation", "clutter")  # each seeds its tries apart, so one alone sees the suite's scenes
+# What each action of a try did, counted per cell (``outcomes``): where clutter insertion fails.
+OUTCOMES = ("empty", "other_set_back", "other_placed", "goal_set_back", "goal_placed")
 
 
-def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation", "clutter"), noise=True,
+def insertion_experiment(systems, *, tries: int, seed: int, settings=SETTINGS, noise=True,
                          rgb: bool = False, clearance: float = 0.001, record=None, log=print,
                          clutter_cap: int | None = None, grasp_retries: int = 0, env=None) -> dict:
     """Insertion success per system, setting and shape.
@@ -46,7 +50,8 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
     Args:
         systems: :class:`~torchrl_pp.eval.common.System` s.
         tries: tries per shape (the paper: 10).
-        seed: base seed (try ``k`` of shape ``j`` in setting ``s`` uses its own seed).
+        seed: base seed (try ``k`` of shape ``j`` in setting ``s`` uses its own seed, the same
+            whichever other settings run).
         settings: ``"isolation"`` and/or ``"clutter"``.
         noise, rgb: camera options.
         clearance: hole clearance per side (m).
@@ -57,7 +62,10 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
 
     Returns:
         ``{"system/setting": {"success": stats, "grasp_rate": stats (per action), "actions": stats (per try),
-        "rejected": n (actions set back), "per_shape": {shape: stats},
+        "rejected": n (actions set back), "outcomes": {outcome: actions} (:data:`OUTCOMES`),
+        "success_no_other": stats (inserted, and no action of the try grasped another object than the
+        goal's type: the paper's count of a try with retries, which classifies a wrong object as a failure),
+        "per_shape": {shape: stats},
         "searched": n, "search_found": n, "searched_inserted": n}}`` (the last three count the tries whose
         guarded place searched, ``PickPlaceEnv(place_search=...)``: all, those that found a point where it
         went deeper, those inserted) plus ``"clearance_mm"``.
@@ -68,6 +76,8 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=("isolation
     log = log or (lambda *a, **k: None)
     if int(grasp_retries) < 0:
         raise ValueError(f"grasp_retries must be >= 0 (0: one action per try), got {grasp_retries}")
+    if not settings or not set(settings) <= set(SETTINGS):
+        raise ValueError(f"settings must be some of {SETTINGS}, got {settings!r}")
     cat = make_object_set("primitives")
     board = PegBoard(cat, clearance=clearance)
     with scene_env(env, object_set=cat, goal_mode="layout", layouts=[board.goal_layout(board.holes[0].shape)],
@@ -113,16 +123,35 @@ def _rejected(td) -> bool:  # the key is there only where the env sets objects b
     return K.GRASP_REJECTED in td["next"].keys() and bool(td["next", K.GRASP_REJECTED].item())
 
 
+def _outcome(td, goal_id: int) -> str:
+    """What an action did (:data:`OUTCOMES`): its grasp closed on nothing, or took the goal's type or
+    another, which the cell then set back or placed."""
+    if not _grasped(td):
+        return "empty"
+    whose = "goal" if int(td["next", K.OBJECT_ID]) == goal_id else "other"
+    return f"{whose}_set_back" if _rejected(td) else f"{whose}_placed"
+
+
+def _count(r: dict, td, goal_id: int) -> bool:
+    """Count one action; whether it grasped another object than the goal's type."""
+    r["grasp"].append(float(_grasped(td)))
+    r["rejected"] += _rejected(td)
+    outcome = _outcome(td, goal_id)
+    r["outcomes"][outcome] += 1
+    return outcome.startswith("other")
+
+
 def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap,
                grasp_retries) -> dict:
     names = [o.name for o in cat]
     out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
-    for si, setting in enumerate(settings):
+    for setting in settings:
         res = {s.name: {"all": [], "grasp": [], "shape": {h.shape: [] for h in board.holes}, "search": [],
-                       "actions": [], "rejected": 0} for s in systems}
+                       "actions": [], "rejected": 0, "outcomes": dict.fromkeys(OUTCOMES, 0), "no_other": []}
+               for s in systems}
         for hj, hole in enumerate(board.holes):
             for k in range(tries):
-                t_seed = seed + 100_000 * si + 1000 * hj + k
+                t_seed = seed + 100_000 * SETTINGS.index(setting) + 1000 * hj + k
                 rng = np.random.default_rng(t_seed)
                 ids = [names.index(hole.object_name)]
                 if setting == "clutter":
@@ -132,21 +161,19 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                 for s in systems:
                     seed_scene(env, s, t_seed)
                     td = env.reset()
-                    td = act(env, s.policy, td)
-                    res[s.name]["grasp"].append(float(_grasped(td)))
-                    res[s.name]["rejected"] += _rejected(td)
-                    actions = 1
+                    td, actions = act(env, s.policy, td), 1
+                    other = _count(res[s.name], td, ids[0])
                     # empty jaws, or another object set back: look again, act again
                     while (not _grasped(td) or _rejected(td)) and actions <= grasp_retries:
                         td = act(env, s.policy, env.step_mdp(td))
-                        res[s.name]["grasp"].append(float(_grasped(td)))
-                        res[s.name]["rejected"] += _rejected(td)
+                        other |= _count(res[s.name], td, ids[0])
                         actions += 1
                     res[s.name]["actions"].append(float(actions))
                     poses = [p for p in env.object_poses(board.bin_index) if p[0] == hole.object_name]
                     ok = any(board.in_hole(hole, p[2:]) for p in poses)
                     res[s.name]["all"].append(float(ok))
                     res[s.name]["shape"][hole.shape].append(float(ok))
+                    res[s.name]["no_other"].append(float(ok and not other))  # the paper: another object is a failure
                     found = (env.last_diag or {}).get("search_found")  # a guarded place's search (place_search)
                     if found is not None:
                         res[s.name]["search"].append((found, ok))
@@ -156,6 +183,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
             r = res[s.name]
             out[f"{s.name}/{setting}"] = {"success": stats(r["all"]), "grasp_rate": stats(r["grasp"]),
                                           "actions": stats(r["actions"]), "rejected": r["rejected"],
+                                          "outcomes": r["outcomes"], "success_no_other": stats(r["no_other"]),
                                           "per_shape": {sh: stats(v) for sh, v in r["shape"].items()},
                                           # tries whose guarded place searched; of them, found a deeper point; inserted
                                           "searched": len(r["search"]), "search_found": sum(f for f, _ in r["search"]),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .common import fmt, fmt_rate
+from .insertion import OUTCOMES
 
 __all__ = ["PAPER_PLACEMENT", "PAPER_SELECTION", "PAPER_INSERTION", "PAPER_GRASP_CLUTTER", "report_markdown",
            "placement_chart", "selection_chart", "bar_panel"]
@@ -137,6 +138,20 @@ def _insertion_md(ins: dict) -> list:
             acts += f" ({r['rejected']} set back)"
         lines.append(f"| {system} | {setting} | {fmt_rate(r['success'])} | {per} | {fmt_rate(r['grasp_rate'])} | "
                      f"{acts} | {f'{p} %' if p is not None else '–'} |")
+    cells = [(key, r) for key, r in ins.items() if isinstance(r, dict) and r.get("outcomes")]
+    if cells:
+        lines += ["", "What the actions did (of all the tries' actions): the grasp closed on nothing, or took the "
+                  "goal's type or another object, which the cell then set back (the look's check) or placed. "
+                  "Last column: the tries inserted without grasping another object on the way (the paper "
+                  "classifies a wrong object grasped in clutter as a failure).", "",
+                  "| system | setting | actions | empty | other set back | other placed | goal's set back | goal's placed "
+                  "| success, no other object grasped |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for key, r in cells:
+            system, setting = key.split("/")
+            o = r["outcomes"]
+            lines.append(f"| {system} | {setting} | {sum(o.values())} | " + " | ".join(str(o[k]) for k in OUTCOMES)
+                         + f" | {fmt_rate(r['success_no_other'])} |")
     return lines
 
 
