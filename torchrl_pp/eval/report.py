@@ -151,7 +151,7 @@ def _insertion_md(ins: dict) -> list:
             system, setting = key.split("/")
             o = r["outcomes"]
             lines.append(f"| {system} | {setting} | {sum(o.values())} | " + " | ".join(str(o[k]) for k in OUTCOMES)
-                         + f" | {fmt_rate(r['success_no_other'])} |")
+                         + f" | {fmt_rate(r['success_no_other']) if 'success_no_other' in r else '–'} |")
     return lines
 
 
