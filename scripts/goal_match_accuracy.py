@@ -34,7 +34,8 @@ def main(argv=None) -> None:
     p.add_argument("--matcher", choices=("masked", "whole"), default="masked",
                    help="masked: the object's pixels only (the goal prior); whole: with the floor around it (the paper's baseline)")
     p.add_argument("--tries", type=int, default=10, help="scenes per hole shape (the suite: 10)")
-    p.add_argument("--seed", type=int, default=130_000, help="base seed: 130000 is the suite's clutter cell at --seed 10000")
+    p.add_argument("--seed", type=int, default=30_000,
+                   help="the insertion experiment's base seed: 30000 is the suite's at --seed 10000 (its clutter tries 130000 on)")
     p.add_argument("--count", type=int, default=3, help="matches scored per scene")
     p.add_argument("--out", default=None, help="write every scene's row to this JSON file")
     args = p.parse_args(argv)
@@ -44,7 +45,7 @@ def main(argv=None) -> None:
     from torchrl_pp.envs.objects import make_object_set
     from torchrl_pp.envs.peg_board import PegBoard
     from torchrl_pp.eval.common import scene_env
-    from torchrl_pp.eval.placement import CLUTTER_OBJECTS
+    from torchrl_pp.eval.insertion import insertion_scene
     from torchrl_pp.goal_match import goal_matches
 
     cat = make_object_set("primitives")
@@ -59,9 +60,7 @@ def main(argv=None) -> None:
                    noise=True, seed=args.seed, fixtures=[board]) as e:
         for hj, hole in enumerate(board.holes):
             for k in range(args.tries):
-                t_seed = args.seed + 1000 * hj + k  # as the insertion experiment seeds its clutter tries
-                rng = np.random.default_rng(t_seed)
-                ids = [names.index(hole.object_name)] + rng.integers(0, len(cat), CLUTTER_OBJECTS["primitives"] - 1).tolist()
+                t_seed, ids = insertion_scene(names, hole, hj, k, seed=args.seed, setting="clutter")
                 e.configure(spawn_ids=ids, layouts=[board.goal_layout(hole.shape)])
                 e.set_seed(t_seed)
                 td = e.reset()

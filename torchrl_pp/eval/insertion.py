@@ -141,6 +141,20 @@ def _count(r: dict, td, goal_id: int) -> bool:
     return outcome.startswith("other")
 
 
+def insertion_scene(names, hole, hole_index: int, k: int, *, seed: int, setting: str,
+                    clutter_cap: int | None = None) -> tuple[int, list]:
+    """Try ``k`` at hole ``hole_index`` of a setting: its seed and the grasp bin's catalogue ids (the
+    hole's object first; in clutter, random primitives to the paper's count or ``clutter_cap``).
+    ``names``: the catalogue's object names. The insertion experiment and
+    ``scripts/goal_match_accuracy.py`` build their scenes with it."""
+    t_seed = seed + 100_000 * SETTINGS.index(setting) + 1000 * hole_index + k
+    ids = [names.index(hole.object_name)]
+    if setting == "clutter":
+        n = CLUTTER_OBJECTS["primitives"] if not clutter_cap else min(clutter_cap, CLUTTER_OBJECTS["primitives"])
+        ids += np.random.default_rng(t_seed).integers(0, len(names), n - 1).tolist()
+    return t_seed, ids
+
+
 def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap,
                grasp_retries) -> dict:
     names = [o.name for o in cat]
@@ -151,12 +165,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                for s in systems}
         for hj, hole in enumerate(board.holes):
             for k in range(tries):
-                t_seed = seed + 100_000 * SETTINGS.index(setting) + 1000 * hj + k
-                rng = np.random.default_rng(t_seed)
-                ids = [names.index(hole.object_name)]
-                if setting == "clutter":
-                    n_clutter = CLUTTER_OBJECTS["primitives"] if not clutter_cap else min(clutter_cap, CLUTTER_OBJECTS["primitives"])
-                    ids += rng.integers(0, len(cat), n_clutter - 1).tolist()
+                t_seed, ids = insertion_scene(names, hole, hj, k, seed=seed, setting=setting, clutter_cap=clutter_cap)
                 env.configure(spawn_ids=ids, layouts=[board.goal_layout(hole.shape)])
                 for s in systems:
                     seed_scene(env, s, t_seed)
