@@ -24,6 +24,12 @@ paper's figures beside ours), ``placement_error.png`` (Fig. 5), ``selection.png`
 ``pictures/`` (example heatmaps and before / goal / result strips). With a TorchRL logger,
 every number also goes to ``logger.log_scalar`` under ``eval/...``.
 
+Progress: with ``progress=True`` (``torchrl-pp eval``'s default; ``--no-progress`` turns it off) every
+experiment shows one tqdm bar on stderr, labelled with its name, counting its placements, trials, tries
+or episodes, with the rate and an ETA. Called from Python the evaluation is quiet unless asked
+(``progress=False``, as a training's final evaluation runs); ``progress=None`` follows tqdm's
+``disable=None``: a bar only where stderr is a terminal. The bars draw no random numbers and change no result.
+
 Examples:
     >>> report = evaluate_model("runs/quickstart-.../model.pt", quick=True, out_dir="/tmp/eval")  # doctest: +SKIP
     >>> sorted(report["results"])[:3]  # doctest: +SKIP
@@ -38,7 +44,7 @@ from pathlib import Path
 
 from torchrl_pp.config import align_candidates_option
 from torchrl_pp.errors import UserError
-from torchrl_pp.eval.common import PictureRecorder, log_results, make_systems
+from torchrl_pp.eval.common import PictureRecorder, bar_safe_log, log_results, make_systems, progress_bar
 from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment  # noqa: F401
 from torchrl_pp.eval.report import PAPER_PLACEMENT, placement_chart, report_markdown, selection_chart  # noqa: F401
 from torchrl_pp.model_io import load_model
@@ -55,6 +61,7 @@ FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 2
 QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "tolerance": 1, "multistep": 1,
                 "sequence": 1}
 # --quick also: clutter capped at 8 objects, 3 objects in the multi-object goal, 2 actions per placement run
+# Measured: `torchrl-pp eval models/quickstart.pt --quick` took 33-44 s on a 2-core CPU (OMP_NUM_THREADS=2, --threads 1).
 QUICK_OPTIONS = {"clutter_cap": 8, "multistep_objects": 3, "budget": 2.0, "attempts": 1}
 FULL_OPTIONS = {"clutter_cap": None, "multistep_objects": 6, "budget": 3.0, "attempts": 2}
 
@@ -87,7 +94,7 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                    align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
                    avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, place_search_mm: float = 0.0,
                    grasp_retries: int = 0, reject_mismatch: float = 0.0, reject_height_mm: float = 0.0,
-                   avoid_memory: int = 1, goal_prior_mm: float = 0.0, log=print) -> dict:
+                   avoid_memory: int = 1, goal_prior_mm: float = 0.0, log=print, progress: bool | None = False) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     Args:
@@ -151,7 +158,11 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         threads: torch CPU threads during the evaluation (restored after). 1 by default: the
             nets are small, and on a busy 2-core machine (a training beside it) more threads
             oversubscribe the cores: measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
-        log: progress printer (``None``: silent).
+        log: printer of each experiment's start and each cell's figures (``None``: silent).
+        progress: one progress bar per experiment on stderr, labelled with its name: the placements, trials,
+            tries or episodes done of all, the rate and an ETA (``True``; the CLI's default). ``False`` (the
+            default here): none. ``None``: tqdm's ``disable=None``, a bar only where stderr is a terminal.
+            With bars on, ``log``'s lines print above them. The bars change no result and no random stream.
 
     Returns:
         ``{"results": dict, "markdown": str, "out_dir": str}``.
@@ -178,7 +189,8 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
                          avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look,
                          place_search_mm=place_search_mm, grasp_retries=grasp_retries,
                          reject_mismatch=reject_mismatch, reject_height_mm=reject_height_mm, avoid_memory=avoid_memory,
-                         goal_prior_mm=goal_prior_mm, log=log)
+                         goal_prior_mm=goal_prior_mm, log=bar_safe_log(log) if progress is not False else log,
+                         progress=progress)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -187,8 +199,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
               clutter_cap,
               experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
               align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
-              grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, goal_prior_mm, log) -> dict:
-    from torchrl_pp.eval.insertion import insertion_experiment, insertion_tolerance
+              grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, goal_prior_mm, log, progress) -> dict:
+    from torchrl_pp.eval.insertion import insertion_count, insertion_experiment, insertion_tolerance, tolerance_count
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
     from torchrl_pp.eval.selection import selection_experiment
@@ -296,42 +308,54 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
                        place_search=place_search_mm / 1000, reject_mismatch=reject_mismatch,
                        reject_height=reject_height_mm / 1000)
 
-    def timed(name, fn):
+    def timed(name, fn, total: int, unit: str):
+        """Run one experiment under its progress bar (``total`` ``unit`` s) and time it."""
         t0 = time.time()
         log(f"eval: {name} ...")
-        results[name] = fn()
+        with progress_bar(name, total, unit=unit, enabled=progress) as bar:
+            results[name] = fn(bar)
         results["timing_s"][name] = round(time.time() - t0, 1)
 
     if "placement" in experiments:
-        timed("placement", lambda: run_placement(systems, object_sets=place_sets, settings=settings, episodes=n["placement"],
-                                                 seed=seed, noise=noise, rgb=rgb, record=record, log=log,
-                                                 budget=opt["budget"], clutter_cap=opt["clutter_cap"], env=env))
+        timed("placement", lambda bar: run_placement(systems, object_sets=place_sets, settings=settings,
+                                                     episodes=n["placement"], seed=seed, noise=noise, rgb=rgb,
+                                                     record=record, log=log, budget=opt["budget"],
+                                                     clutter_cap=opt["clutter_cap"], env=env, progress=bar),
+              len(systems) * len(place_sets) * len(settings) * n["placement"], "placement")
     if "noise_off" in experiments:
-        timed("noise_off", lambda: run_placement([systems[0]], object_sets=[place_sets[0]], settings=("isolation",),
-                                                 episodes=n["noise_off"], seed=seed, noise=not noise, rgb=rgb, log=log,
-                                                 budget=opt["budget"], env=env))
+        timed("noise_off", lambda bar: run_placement([systems[0]], object_sets=[place_sets[0]], settings=("isolation",),
+                                                     episodes=n["noise_off"], seed=seed, noise=not noise, rgb=rgb,
+                                                     log=log, budget=opt["budget"], env=env, progress=bar),
+              n["noise_off"], "placement")
     if "selection" in experiments:
-        timed("selection", lambda: {str(o): selection_experiment(systems, object_set=o, trials=n["selection"],
-                                                                 seed=seed + 10_000 + 1000 * i, noise=noise, rgb=rgb,
-                                                                 record=record, log=log, env=env)
-                                    for i, o in enumerate(select_sets)})
+        timed("selection", lambda bar: {str(o): selection_experiment(systems, object_set=o, trials=n["selection"],
+                                                                     seed=seed + 10_000 + 1000 * i, noise=noise,
+                                                                     rgb=rgb, record=record, log=log, env=env,
+                                                                     progress=bar)
+                                        for i, o in enumerate(select_sets)},
+              len(select_sets) * len(systems) * n["selection"], "trial")
     if "insertion" in experiments:
-        timed("insertion", lambda: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000, noise=noise,
-                                                        rgb=rgb, settings=settings, record=record, log=log,
-                                                        clutter_cap=opt["clutter_cap"], grasp_retries=grasp_retries,
-                                                        env=env))
+        timed("insertion", lambda bar: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000,
+                                                            noise=noise, rgb=rgb, settings=settings, record=record,
+                                                            log=log, clutter_cap=opt["clutter_cap"],
+                                                            grasp_retries=grasp_retries, env=env, progress=bar),
+              insertion_count(len(models), tries=n["insertion"], settings=settings), "try")
     if "tolerance" in experiments:  # the oracle's place perturbed: what the holes ask (quick: two perturbations)
         grid = {"shifts_mm": (0.0, 3.0), "turns_deg": ()} if quick else {}
-        timed("tolerance", lambda: insertion_tolerance(tries=n["tolerance"], seed=seed + 20_000, noise=noise, log=log,
-                                                       env=env, **grid))
+        timed("tolerance", lambda bar: insertion_tolerance(tries=n["tolerance"], seed=seed + 20_000, noise=noise,
+                                                           log=log, env=env, progress=bar, **grid),
+              tolerance_count(tries=n["tolerance"], **grid), "try")
     if "multistep" in experiments:
-        timed("multistep", lambda: multistep_experiment(models, object_set=trained, episodes=n["multistep"],
-                                                        seed=seed + 30_000, noise=noise, rgb=rgb, record=record, log=log,
-                                                        n_objects=opt["multistep_objects"], env=env))
+        timed("multistep", lambda bar: multistep_experiment(models, object_set=trained, episodes=n["multistep"],
+                                                            seed=seed + 30_000, noise=noise, rgb=rgb, record=record,
+                                                            log=log, n_objects=opt["multistep_objects"], env=env,
+                                                            progress=bar),
+              len(models) * n["multistep"], "episode")
     if "sequence" in experiments:
-        timed("sequence", lambda: sequence_experiment(models, object_set=trained, episodes=n["sequence"],
-                                                      seed=seed + 40_000, noise=noise, rgb=rgb, record=record, log=log,
-                                                      attempts=opt["attempts"], env=env))
+        timed("sequence", lambda bar: sequence_experiment(models, object_set=trained, episodes=n["sequence"],
+                                                          seed=seed + 40_000, noise=noise, rgb=rgb, record=record,
+                                                          log=log, attempts=opt["attempts"], env=env, progress=bar),
+              len(models) * n["sequence"], "episode")
     if noise is False and "noise_off" in results:  # the comparison run had the noise on: name it so
         results["noise_on"] = results.pop("noise_off")
     env.close()
@@ -368,7 +392,10 @@ def parse_counts(items) -> dict:
 
 
 def evaluate_cli(args) -> None:
-    """``torchrl-pp eval CHECKPOINT [--quick] [--objects PATH] [--only EXP ...] [--counts EXP=N ...] ...``."""
+    """``torchrl-pp eval CHECKPOINT [--quick] [--objects PATH] [--only EXP ...] [--counts EXP=N ...] [--no-progress] ...``.
+
+    A progress bar per experiment on stderr unless ``--no-progress``.
+    """
     counts = parse_counts(getattr(args, "counts", None))
     report = evaluate_model(args.checkpoint, episodes=args.episodes, quick=args.quick, objects=args.objects, counts=counts or None,
                             out_dir=args.out, seed=args.seed, noise=not args.no_noise,
@@ -390,6 +417,7 @@ def evaluate_cli(args) -> None:
                             avoid_memory=getattr(args, "avoid_memory", 1),
                             goal_prior_mm=getattr(args, "goal_prior", 0.0),
                             in_hand_look=getattr(args, "in_hand_look", False),
-                            place_search_mm=getattr(args, "place_search", 0.0))
+                            place_search_mm=getattr(args, "place_search", 0.0),
+                            progress=not getattr(args, "no_progress", False))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,8 @@ import torch
 
 from torchrl_pp import keys as K
 
-__all__ = ["stats", "fmt", "fmt_rate", "System", "reseed_policy", "seed_scene", "make_systems", "act", "PictureRecorder", "log_results", "scene_env"]
+__all__ = ["stats", "fmt", "fmt_rate", "System", "reseed_policy", "seed_scene", "make_systems", "act", "PictureRecorder",
+           "log_results", "scene_env", "progress_bar", "advance", "progress_note", "bar_safe_log"]
 
 
 def stats(values) -> dict:
@@ -249,3 +251,56 @@ def scene_env(env=None, *, noise=True, rgb: bool = False, seed: int = 0, fixture
         env.configure(spawn_ids=(), clear_place_bin=False)
         if own:
             env.close()
+
+
+def progress_bar(name: str, total: int, *, unit: str = "placement", enabled: bool | None = False):
+    """One experiment's progress bar on stderr: ``name``, the count out of ``total`` ``unit`` s, the rate and an ETA.
+
+    Args:
+        name: the experiment's name (the bar's label).
+        total: the placements / trials / tries the experiment will count.
+        unit: what one step of the bar is.
+        enabled: ``True``: a bar; ``False``: none (the object's methods do nothing); ``None``: tqdm's rule,
+            a bar only where stderr is a terminal.
+
+    The bar only counts: it draws no random numbers and changes no result.
+
+    Examples:
+        >>> with progress_bar("placement", 3, enabled=False) as bar:
+        ...     advance(bar, 3)
+        >>> bar.n  # a disabled bar does not count
+        0
+    """
+    from tqdm import tqdm
+
+    return tqdm(total=int(total), desc=name, unit=unit or "it", disable=_disable(enabled),
+                file=sys.stderr, dynamic_ncols=True, leave=True)
+
+
+def _disable(enabled: bool | None):
+    return None if enabled is None else not enabled
+
+
+def advance(progress, n: int = 1) -> None:
+    """Advance an experiment's ``progress`` bar (``None``: none) by ``n`` (nothing when ``n <= 0``)."""
+    if progress is not None and n > 0:
+        progress.update(int(n))
+
+
+def progress_note(progress, text: str) -> None:
+    """Show which cell an experiment's bar is at (``None``: no bar)."""
+    if progress is not None:
+        progress.set_postfix_str(text, refresh=False)
+
+
+def bar_safe_log(log):
+    """``log`` wrapped so its lines print above the progress bars on the terminal, not through them."""
+    if log is None:
+        return None
+    from tqdm import tqdm
+
+    def write(*args, **kwargs):
+        with tqdm.external_write_mode():
+            log(*args, **kwargs)
+
+    return write

@@ -29,11 +29,11 @@ import numpy as np
 
 from torchrl_pp import keys as K
 
-from .common import System, act, scene_env, seed_scene, stats
+from .common import System, act, advance, progress_note, scene_env, seed_scene, stats
 from .placement import CLUTTER_OBJECTS
 
-__all__ = ["insertion_experiment", "insertion_tolerance", "TOLERANCE_SHIFTS_MM", "TOLERANCE_TURNS_DEG", "SETTINGS",
-           "OUTCOMES"]
+__all__ = ["insertion_experiment", "insertion_tolerance", "insertion_count", "tolerance_count", "TOLERANCE_SHIFTS_MM",
+           "TOLERANCE_TURNS_DEG", "SETTINGS", "OUTCOMES"]
 
 TOLERANCE_SHIFTS_MM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)  # the oracle's place moved by these ...
 TOLERANCE_TURNS_DEG = (1.0, 2.0, 4.0, 8.0)            # ... or turned by these (about the TCP)
@@ -44,7 +44,7 @@ OUTCOMES = ("empty", "other_set_back", "other_placed", "goal_set_back", "goal_pl
 
 def insertion_experiment(systems, *, tries: int, seed: int, settings=SETTINGS, noise=True,
                          rgb: bool = False, clearance: float = 0.001, record=None, log=print,
-                         clutter_cap: int | None = None, grasp_retries: int = 0, env=None) -> dict:
+                         clutter_cap: int | None = None, grasp_retries: int = 0, env=None, progress=None) -> dict:
     """Insertion success per system, setting and shape.
 
     Args:
@@ -59,6 +59,8 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=SETTINGS, n
         grasp_retries: after a failed grasp (the step's ``grasp_success`` false) or one set back (its
             ``grasp_rejected`` true), act again on the new images, at most this many times per try
             (0: one action per try, the paper's count).
+        progress: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per system's try:
+            ``len(systems) * len(settings) * len(HOLE_OBJECTS) * tries`` in all (:func:`insertion_count`).
 
     Returns:
         ``{"system/setting": {"success": stats, "grasp_rate": stats (per action), "actions": stats (per try),
@@ -83,11 +85,34 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=SETTINGS, n
     with scene_env(env, object_set=cat, goal_mode="layout", layouts=[board.goal_layout(board.holes[0].shape)],
                    noise=noise, rgb=rgb, seed=seed, fixtures=[board]) as e:
         return _insertion(e, systems, board, cat, tries=tries, seed=seed, settings=settings, clearance=clearance,
-                          record=record, log=log, clutter_cap=clutter_cap, grasp_retries=int(grasp_retries))
+                          record=record, log=log, clutter_cap=clutter_cap, grasp_retries=int(grasp_retries),
+                          progress=progress)
+
+
+def insertion_count(systems: int, *, tries: int, settings=SETTINGS) -> int:
+    """The tries :func:`insertion_experiment` makes (its progress bar's total): every system, setting and hole.
+
+    Examples:
+        >>> insertion_count(3, tries=1, settings=("isolation", "clutter"))  # five holes
+        30
+    """
+    from torchrl_pp.envs.peg_board import HOLE_OBJECTS
+
+    return int(systems) * len(settings) * len(HOLE_OBJECTS) * int(tries)
+
+
+def tolerance_count(*, tries: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLERANCE_TURNS_DEG) -> int:
+    """The tries :func:`insertion_tolerance` makes: one isolation insertion per perturbation.
+
+    Examples:
+        >>> tolerance_count(tries=1, shifts_mm=(0.0, 3.0), turns_deg=())
+        10
+    """
+    return insertion_count(len(shifts_mm) + len(turns_deg), tries=tries, settings=("isolation",))
 
 
 def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLERANCE_TURNS_DEG,
-                        noise=True, clearance: float = 0.001, log=print, env=None) -> dict:
+                        noise=True, clearance: float = 0.001, log=print, env=None, progress=None) -> dict:
     """The cell's insertion tolerance: success of the oracle's place moved by each of ``shifts_mm``
     (in a direction drawn per try) or turned by each of ``turns_deg`` (about the TCP, either way),
     on :func:`insertion_experiment`'s isolation scenes.
@@ -96,7 +121,8 @@ def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM,
         tries: tries per shape and perturbation.
         seed: the insertion experiment's base seed (the same scenes).
         shifts_mm, turns_deg: the perturbations.
-        noise, clearance, env: as :func:`insertion_experiment`.
+        noise, clearance, env, progress: as :func:`insertion_experiment` (the bar counts every
+            perturbation's tries: :func:`tolerance_count`).
 
     Returns:
         :func:`insertion_experiment`'s dict for the systems ``"oracle moved D mm"`` and ``"oracle turned T deg"``,
@@ -110,7 +136,7 @@ def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM,
     grid = [(f"oracle moved {d:g} mm", d, 0.0) for d in shifts_mm] + [(f"oracle turned {t:g} deg", 0.0, t) for t in turns_deg]
     systems = [System(name, PerturbedOraclePolicy(shift=d / 1000, turn=math.radians(t), seed=seed)) for name, d, t in grid]
     out = insertion_experiment(systems, tries=tries, seed=seed, settings=("isolation",), noise=noise,
-                               clearance=clearance, log=log, env=env)
+                               clearance=clearance, log=log, env=env, progress=progress)
     out["perturbations"] = grid
     return out
 
@@ -156,7 +182,7 @@ def insertion_scene(names, hole, hole_index: int, k: int, *, seed: int, setting:
 
 
 def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, record, log, clutter_cap,
-               grasp_retries) -> dict:
+               grasp_retries, progress=None) -> dict:
     names = [o.name for o in cat]
     out = {"clearance_mm": 1000 * clearance, "shapes": [h.shape for h in board.holes]}
     for setting in settings:
@@ -168,6 +194,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                 t_seed, ids = insertion_scene(names, hole, hj, k, seed=seed, setting=setting, clutter_cap=clutter_cap)
                 env.configure(spawn_ids=ids, layouts=[board.goal_layout(hole.shape)])
                 for s in systems:
+                    progress_note(progress, f"{s.name}/{setting} {hole.shape}")
                     seed_scene(env, s, t_seed)
                     td = env.reset()
                     td, actions = act(env, s.policy, td), 1
@@ -188,6 +215,7 @@ def _insertion(env, systems, board, cat, *, tries, seed, settings, clearance, re
                         res[s.name]["search"].append((found, ok))
                     if record is not None and s.name in ("default", "separated"):
                         record(f"insertion/{s.name}/{setting}", s.policy, td)
+                    advance(progress)
         for s in systems:
             r = res[s.name]
             out[f"{s.name}/{setting}"] = {"success": stats(r["all"]), "grasp_rate": stats(r["grasp"]),

@@ -27,7 +27,7 @@ import numpy as np
 from torchrl_pp import keys as K
 from torchrl_pp.geometry import BIN_HALF_SIZE
 
-from .common import act, scene_env, seed_scene, stats
+from .common import act, advance, progress_note, scene_env, seed_scene, stats
 
 __all__ = ["multistep_experiment", "sequence_experiment", "random_layout", "final_errors", "STRUCTURE", "DONE_MM"]
 
@@ -84,7 +84,8 @@ def _summary(errors: list, steps: list, step_errors: list) -> dict:
 
 
 def multistep_experiment(systems, *, object_set, episodes: int, seed: int, n_objects: int = 6, noise=True,
-                         rgb: bool = False, max_steps: int | None = None, record=None, log=print, env=None) -> dict:
+                         rgb: bool = False, max_steps: int | None = None, record=None, log=print, env=None,
+                         progress=None) -> dict:
     """One goal image with ``n_objects`` objects, reached action after action (module docstring).
 
     Args:
@@ -94,6 +95,8 @@ def multistep_experiment(systems, *, object_set, episodes: int, seed: int, n_obj
         seed: base seed.
         max_steps: actions per episode (default ``2 * n_objects``).
         env: a shared env (:func:`~torchrl_pp.eval.common.scene_env`).
+        progress: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per system's episode:
+            ``episodes * len(systems)`` in all.
 
     Returns:
         ``{system: {"completion", "full_completion", "translation_mm", "rotation_deg", "actions",
@@ -112,14 +115,15 @@ def multistep_experiment(systems, *, object_set, episodes: int, seed: int, n_obj
         scenes.append((ids, random_layout([names[i] for i in ids], radii, rng)))
     with scene_env(env, object_set=cat, goal_mode="layout", layouts=[scenes[0][1]], noise=noise, rgb=rgb,
                    seed=seed) as env:
-        out = _multistep(env, systems, scenes, seed=seed, max_steps=max_steps, record=record, log=log)
+        out = _multistep(env, systems, scenes, seed=seed, max_steps=max_steps, record=record, log=log, progress=progress)
     out["n_objects"] = n_objects
     return out
 
 
-def _multistep(env, systems, scenes, *, seed, max_steps, record, log) -> dict:
+def _multistep(env, systems, scenes, *, seed, max_steps, record, log, progress=None) -> dict:
     out = {}
     for s in systems:
+        progress_note(progress, s.name)
         errors, steps, step_err = [], [], []
         for e, (ids, layout) in enumerate(scenes):
             env.configure(spawn_ids=ids, layouts=[layout])
@@ -137,6 +141,7 @@ def _multistep(env, systems, scenes, *, seed, max_steps, record, log) -> dict:
                 n += 1
             errors.append(final_errors(env, layout))
             steps.append(n)
+            advance(progress)
         out[s.name] = _system_summary(errors, steps, step_err, log=log,
                                       label=f"multistep {s.name}", n=f"{len(scenes)} x {len(scenes[0][0])}")
     return out
@@ -152,8 +157,11 @@ def _system_summary(errors, steps, step_err, *, log, label: str, n: str) -> dict
 
 
 def sequence_experiment(systems, *, object_set, episodes: int, seed: int, structure=None, attempts: int = 2,
-                        noise=True, rgb: bool = False, record=None, log=print, env=None) -> dict:
+                        noise=True, rgb: bool = False, record=None, log=print, env=None, progress=None) -> dict:
     """A list of goal images (goal ``k`` = the first ``k`` objects of ``structure``), one at a time.
+
+    ``progress``: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per system's episode:
+    ``episodes * len(systems)`` in all.
 
     Returns the same entries as :func:`multistep_experiment`, and ``"structure"``.
     """
@@ -166,14 +174,16 @@ def sequence_experiment(systems, *, object_set, episodes: int, seed: int, struct
     structure = [(n if n in names else names[i % len(names)], x, y, th) for i, (n, x, y, th) in enumerate(structure)]
     with scene_env(env, object_set=cat, goal_mode="layout", layouts=[structure], noise=noise, rgb=rgb, seed=seed,
                    spawn_ids=[n for n, *_ in structure]) as env:
-        out = _sequence(env, systems, structure, episodes=episodes, seed=seed, attempts=attempts, record=record, log=log)
+        out = _sequence(env, systems, structure, episodes=episodes, seed=seed, attempts=attempts, record=record, log=log,
+                        progress=progress)
     out["structure"] = [list(o) for o in structure]
     return out
 
 
-def _sequence(env, systems, structure, *, episodes, seed, attempts, record, log) -> dict:
+def _sequence(env, systems, structure, *, episodes, seed, attempts, record, log, progress=None) -> dict:
     out = {}
     for s in systems:
+        progress_note(progress, s.name)
         errors, steps, step_err = [], [], []
         for e in range(episodes):
             seed_scene(env, s, seed + e)
@@ -198,6 +208,7 @@ def _sequence(env, systems, structure, *, episodes, seed, attempts, record, log)
                         break
             errors.append(final_errors(env, structure))
             steps.append(n)
+            advance(progress)
         out[s.name] = _system_summary(errors, steps, step_err, log=log,
                                       label=f"sequence {s.name}", n=f"{episodes} x {len(structure)}")
     return out

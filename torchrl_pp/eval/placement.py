@@ -20,13 +20,14 @@ Examples:
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
 from torchrl_pp import keys as K
 from torchrl_pp.geometry import chance_rotation_error
 
-from .common import act, reseed_policy, scene_env, stats
+from .common import act, advance, progress_note, reseed_policy, scene_env, stats
 
 __all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement", "goal_symmetry"]
 
@@ -64,7 +65,7 @@ def goal_symmetry(env) -> int | None:
 
 def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = None, record=None,
                          tag: str = "placement", types=None, seed: int = 0, tries: int = 4,
-                         scene_seeded: bool = False) -> dict:
+                         scene_seeded: bool = False, progress=None) -> dict:
     """Run ``policy`` until ``episodes`` placements against a goal were scored (or ``max_steps``).
 
     Args:
@@ -84,6 +85,9 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             for the one scene without ``types``), as the env is, so that the result depends on the seeds
             alone (:func:`~torchrl_pp.eval.common.seed_scene`). Off by default: the checkpoint selection
             of training keeps the one stream its shipped runs used.
+        progress: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`), advanced by one per scored
+            placement and, where the action budget runs out first, by the placements left unscored: ``episodes``
+            in all.
 
     Returns:
         stats of ``translation_mm``, ``rotation_deg`` (truth), ``image_translation_mm``,
@@ -135,6 +139,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         if record is not None:
             record(tag, policy, td)
         if np.isfinite(mm):
+            advance(progress)
             gt_mm.append(mm)
             gt_deg.append(deg)
             toppled.append(bool(nxt[K.TOPPLED].item()))
@@ -159,6 +164,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
             tried = tries
     if types is not None:
         env.configure(spawn_ids=spawn_before)
+    advance(progress, episodes - len(gt_mm))  # the budget ran out: the placements not scored are done too
 
     def per_type(values):
         return {k: stats([v for v, n in zip(values, kinds) if n == k]) for k in sorted(set(kinds))}
@@ -190,7 +196,7 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
 
 def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), episodes: int, seed: int, noise=True,
                   rgb: bool = False, record=None, log=print, budget: float = 3.0, clutter_cap: int | None = None,
-                  env=None) -> dict:
+                  env=None, progress=None) -> dict:
     """Placement error of every system on every object set and setting.
 
     Args:
@@ -203,6 +209,8 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
             they rarely score).
         clutter_cap: cap on the clutter object counts (``--quick``).
         env: a shared env (see :func:`~torchrl_pp.eval.common.scene_env`); ``None``: a private one.
+        progress: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per placement:
+            ``len(systems) * len(object_sets) * len(settings) * episodes`` in all.
 
     Returns:
         ``{set: {"system/setting": placement_experiment(...)}}``.
@@ -219,19 +227,20 @@ def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), ep
             with scene_env(env, object_set=obj, num_objects=n_obj, goal_mode="random", noise=noise, rgb=rgb,
                            seed=seed, clear_place_bin=setting == "clutter") as e:
                 _run_systems(e, systems, out[str(obj)], obj=obj, setting=setting, episodes=episodes, seed=seed,
-                             budget=budget, record=record, log=log, objects=n_obj)
+                             budget=budget, record=record, log=log, objects=n_obj, progress=progress)
     return out
 
 
-def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, record, log, objects):
+def _run_systems(env, systems, out, *, obj, setting, episodes, seed, budget, record, log, objects, progress=None):
     for s in systems:
+        progress_note(progress, f"{Path(str(obj)).name} {s.name}/{setting}")
         env.set_seed(seed)
         steps = max(1, int(round(budget * episodes / (2 if s.name == "random" else 1))))
         # isolation cycles through the set's types in a seeded order; clutter draws them per scene
         types = (np.random.default_rng(seed).permutation(len(env.catalogue)) if setting == "isolation" else None)
         r = placement_experiment(env, s.policy, episodes=episodes, max_steps=steps, record=record,
                                  tag=f"placement/{obj}/{s.name}/{setting}" if s.name in ("default", "separated") else "",
-                                 types=types, seed=seed, scene_seeded=s.scene_seeded)
+                                 types=types, seed=seed, scene_seeded=s.scene_seeded, progress=progress)
         out[f"{s.name}/{setting}"] = {**r, "objects": objects}  # objects in the grasp bin
         log(f"  placement {obj} {s.name}/{setting}: {r['translation_mm']['mean']:.1f} mm, "
             f"{r['rotation_deg']['mean']:.1f} deg (n={r['translation_mm']['n']}, {r['steps']} actions)")

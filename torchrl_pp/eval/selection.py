@@ -25,6 +25,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from torchrl_pp import geometry as geo
 from torchrl_pp.goal_match import goal_template, match_template
 from torchrl_pp import keys as K
 
-from .common import act, scene_env, seed_scene, stats
+from .common import act, advance, progress_note, scene_env, seed_scene, stats
 
 __all__ = ["goal_template", "match_template", "template_choice", "selection_experiment", "selection_success",
            "SELECTION_OBJECTS"]
@@ -70,8 +71,11 @@ def selection_success(target: int, grasped: int, grasp_success: bool) -> bool:
 
 
 def selection_experiment(systems, *, object_set, trials: int, seed: int, noise=True, rgb: bool = False,
-                         n_objects: int = SELECTION_OBJECTS, record=None, log=print, env=None) -> dict:
+                         n_objects: int = SELECTION_OBJECTS, record=None, log=print, env=None, progress=None) -> dict:
     """Run the selection trials (module docstring) for every system and the template baseline.
+
+    ``progress``: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per system's trial:
+    ``trials * len(systems)`` in all.
 
     Returns:
         ``{"systems": {name: {"success": stats, "grasp_rate": stats, "correct_given_grasp": stats}},
@@ -80,13 +84,14 @@ def selection_experiment(systems, *, object_set, trials: int, seed: int, noise=T
     with scene_env(env, object_set=object_set, num_objects=n_objects, goal_mode="random", noise=noise, rgb=rgb,
                    seed=seed) as e:
         return _selection(e, systems, object_set=object_set, trials=trials, seed=seed, n_objects=n_objects,
-                          record=record, log=log)
+                          record=record, log=log, progress=progress)
 
 
-def _selection(env, systems, *, object_set, trials, seed, n_objects, record, log) -> dict:
+def _selection(env, systems, *, object_set, trials, seed, n_objects, record, log, progress=None) -> dict:
     n_types = len(env.catalogue)
     per = {s.name: {"success": [], "grasp": [], "correct": []} for s in systems}
     template = []
+    progress_note(progress, Path(str(object_set)).name)
     for t in range(trials):
         s_seed = seed + t
         rng = np.random.default_rng(s_seed)
@@ -110,6 +115,7 @@ def _selection(env, systems, *, object_set, trials, seed, n_objects, record, log
                 per[s.name]["correct"].append(float(grasped == target))
             if record is not None and s.name == "default":
                 record(f"selection/{object_set}", s.policy, td)
+            advance(progress)
     out = {"systems": {n: {"success": stats(v["success"]), "grasp_rate": stats(v["grasp"]),
                            "correct_given_grasp": stats(v["correct"])} for n, v in per.items()},
            "template": {"success": stats(template)}, "chance": 1.0 / n_objects, "n_objects": n_objects,
