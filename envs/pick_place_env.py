@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import torch
@@ -10,7 +11,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_pp import keys as K
-from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE, pad_floor_height
+from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE, pad_floor_height, shows_object
 
 from .camera import DepthNoise
 from .cell import BIN_CENTERS, Cell
@@ -69,10 +70,22 @@ class PickPlaceEnv(EnvBase):
     toppled = the placed object's z axis tilts more than 25 deg.
 
     **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin is empty or
-    after ``max_failed_grasps`` failed grasps in a row; ``bin_episode`` then increments. With
+    after ``max_failed_grasps`` failed grasps in a row; a new place-bin episode then begins. With
     ``clear_place_bin`` (evaluation) the bins never swap: after every action the objects in the
     place bin go back into the grasp bin, so each goal is shown in an empty place bin and the
-    grasp bin keeps its clutter, as in the paper's clutter experiments.
+    grasp bin keeps its clutter, as in the paper's clutter experiments; every emptied place bin
+    begins a new place-bin episode too.
+
+    **Place-bin episodes**: ``bin_episode`` identifies the place bin's episode and ``bin_step``
+    the action within it, so ``(bin_episode, bin_step)`` names a transition. Episode ids are
+    ``base + k``: ``k`` counts the episodes since the reset and ``base`` is a random multiple of
+    2**32 drawn at each reset from the operating system (not from the seeded streams), so the
+    key stays unique across resets, curriculum stages, batched envs, worker processes and resumed
+    runs that feed one store. Further hindsight pairs transitions on it.
+
+    **Goal database**: the place bin's result after an action joins the database only when the grasp
+    succeeded and the result shows an object (pixels above :data:`~torchrl_pp.geometry.OBJECT_MIN_HEIGHT`): a failed
+    grasp leaves the bin as it was, and an empty bin is nothing to place.
     Objects that leave the bins (or keep moving) are put back into the grasp bin and counted
     (``objects_put_back``). The env never terminates; ``max_steps`` truncates. Without
     ``respawn_every``, the objects drawn at the reset stay for the whole episode; with it, every
@@ -350,7 +363,8 @@ class PickPlaceEnv(EnvBase):
         self.goal_db.clear()
         self.grasp_bin, self.place_bin = 0, 1
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
-        self.bin_episode = 0
+        self._episode_base = int.from_bytes(os.urandom(4), "little") % (1 << 31) << 32
+        self.bin_episode = self._episode_base
         self.bin_step = 0
         self.failed_in_row = 0
         self.steps = 0
@@ -378,15 +392,22 @@ class PickPlaceEnv(EnvBase):
         self.cell.spawn(self.grasp_bin, self._draw_objects(), self.rng)
         self._render_bins()
 
-    def _clear_place_bin(self) -> None:
-        """Put every object of the place bin back into the grasp bin, let them settle, take new images."""
+    def _clear_place_bin(self) -> bool:
+        """Put every object of the place bin back into the grasp bin, let them settle, take new images.
+        Returns whether there was anything to clear."""
         placed = self.cell.objects_in(self.place_bin)
         if not placed:
-            return
+            return False
         for o in placed:
             self.cell.put_back(o, self.grasp_bin, self.rng, count=False)
             self.cell.settle(max_time=0.6)  # one by one: each lands on the pile as it is when it drops
         self._render_bins()
+        return True
+
+    def _new_bin_episode(self) -> None:
+        """The place bin's content was reset (a bin swap or an emptied place bin): a new episode begins."""
+        self.bin_episode += 1
+        self.bin_step = 0
 
     # ------------------------------------------------------------------ pictures
     def _render_bins(self) -> None:
@@ -523,14 +544,14 @@ class PickPlaceEnv(EnvBase):
         out_grasp_bin = self.grasp_bin
         self.bin_step += 1
         self.failed_in_row = 0 if diag["grasp"] and not diag.get("rejected") else self.failed_in_row + 1
-        if diag["safe"]:
+        if diag["grasp"] and not diag.get("rejected") and shows_object(result):
             self.goal_db.add(result, self._bin_objects(self.place_bin))
         if self.clear_place_bin:
-            self._clear_place_bin()
+            if self._clear_place_bin():
+                self._new_bin_episode()
         elif not self.cell.objects_in(self.grasp_bin) or self.failed_in_row >= self.max_failed_grasps:
             self.grasp_bin, self.place_bin = self.place_bin, self.grasp_bin
-            self.bin_episode += 1
-            self.bin_step = 0
+            self._new_bin_episode()
             self.failed_in_row = 0
             if self.respawn_every and self.bin_episode % self.respawn_every == 0:
                 self._respawn()

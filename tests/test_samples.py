@@ -13,6 +13,7 @@ from torchrl_pp.buffer import TrainingSampler, TransitionStore, make_transition_
 from torchrl_pp.keys import SampleType
 from torchrl_pp.samples import (
     PLACE_VALID,
+    placed_object_kept,
     AugmentedHindsightSample,
     FurtherHindsightSample,
     GoalSample,
@@ -72,11 +73,14 @@ def test_further_hindsight_same_episode_later_in_time(data, t_bin):
         out = tr(data.clone())
         j = out["partner"]
         has = j >= 0
-        # a partner exists exactly when a later step is within reach
+        # a partner exists only where a later step is within reach and still shows the placed object
         max_step = torch.stack([st[ep == e].max() for e in ep])
         reach = max_step - st
-        expect = reach >= 1
-        assert (has == expect).all()
+        assert not has[reach < 1].any()
+        assert has.any()
+        before = crop(data[K.PLACE_IMAGE], data[K.PLACE_POSE])
+        result = crop(data["next", K.RESULT_IMAGE], data[K.PLACE_POSE])
+        assert placed_object_kept(before[has], result[has], out[K.TARGET_WINDOW][has]).all()
         assert (out[PLACE_VALID].flatten() == (has & data["next", K.GRASP_SUCCESS].flatten())).all()
         jj = j[has]
         assert (ep[jj] == ep[has]).all(), "partner from another bin episode"
@@ -152,10 +156,10 @@ def test_augmented_hindsight_windows_at_the_jiggled_pose(data):
     jp = jiggle_poses(pose, jig)
     torch.testing.assert_close(out[K.PLACE_WINDOW], crop(data[K.PLACE_IMAGE], jp))
     torch.testing.assert_close(out[K.TARGET_WINDOW], crop(data["next", K.RESULT_IMAGE], jp))
-    # measured on the poses themselves: no jiggled negative closer than 1 mm and 3 deg
+    # measured on the poses themselves: every jiggled negative is at least 1 mm or 3 deg off (the paper)
     d_mm = (jp[:, :2] - pose[:, :2]).norm(dim=1) * 1000
     d_deg = (jp[:, 3] - pose[:, 3]).abs().rad2deg()
-    assert (d_mm >= 1.0).all() and (d_deg >= 3.0).all()
+    assert ((d_mm >= 1.0) | (d_deg >= 3.0)).all()
     # the offset is in the pose frame: rotating back recovers (dx, dy)
     c, s = torch.cos(pose[:, 3]), torch.sin(pose[:, 3])
     d = jp[:, :2] - pose[:, :2]
@@ -186,7 +190,7 @@ def test_grasp_jiggle_moves_only_the_grasp_window_along_the_jaws(data):
 
 def test_augmented_hindsight_turn_only_share_turns_without_moving(data):
     big = data[torch.arange(len(data)).repeat(25)]  # 200 draws over the same transitions
-    out = AugmentedHindsightSample(turn_only=0.5, jiggle_key="jiggle", seed=3)(big.clone())
+    out = AugmentedHindsightSample(turn_only=0.5, move_only=0.0, log_uniform=False, jiggle_key="jiggle", seed=3)(big.clone())
     jig = out["jiggle"]
     still = (jig[:, :2] == 0).all(1)
     assert 0.35 < float(still.float().mean()) < 0.65
@@ -197,10 +201,12 @@ def test_augmented_hindsight_turn_only_share_turns_without_moving(data):
     torch.testing.assert_close(jp[still, :2], big[K.PLACE_POSE][still, :2])
     torch.testing.assert_close(out[K.TARGET_WINDOW], crop(big["next", K.RESULT_IMAGE], jp))
     assert (out[K.CONTRASTIVE_LABEL] == 0).all()
-    # off by default, and then the random stream is the one of a sampler without the option
-    a = AugmentedHindsightSample(jiggle_key="jiggle", seed=3)(data.clone())["jiggle"]
-    b = AugmentedHindsightSample(turn_only=0.0, jiggle_key="jiggle", seed=3)(data.clone())["jiggle"]
+    # off (the authors' code), every jiggle moves and turns, and the stream is sample_jiggle's alone
+    a = AugmentedHindsightSample(turn_only=0.0, move_only=0.0, log_uniform=False, jiggle_key="jiggle",
+                                 seed=3)(data.clone())["jiggle"]
+    b = sample_jiggle(len(data), mode=(0.003, 0.003, 0.1), generator=torch.Generator().manual_seed(3))
     torch.testing.assert_close(a, b)
+    assert (a[:, :2].abs() >= 0.001 - 1e-7).all() and (a[:, 2].abs() >= 0.06 - 1e-7).all()
     for bad in (-0.1, 1.5, "half"):
         with pytest.raises(ValueError, match="turn_only"):
             AugmentedHindsightSample(turn_only=bad)
@@ -376,10 +382,14 @@ def test_sampler_mix_types_and_log_p(data):
     assert b.batch_size == (50,)
     counts = torch.bincount(b[K.SAMPLE_TYPE], minlength=7).tolist()
     assert counts == [15, 5, 5, 15, 5, 5, 0]
-    for t, w in mix.items():
+    # eq. 1's p(i): the type's share among the place-valid samples, the ones the NCE terms see
+    valid = b[PLACE_VALID].flatten()
+    assert not valid.all()  # hindsight keeps its failed grasps: the two populations differ here
+    for t in mix:
         t = SampleType[t.upper()] if isinstance(t, str) else t
-        lp = b[K.LOG_P][b[K.SAMPLE_TYPE] == t]
-        torch.testing.assert_close(lp, torch.full_like(lp, math.log(w)))
+        m = (b[K.SAMPLE_TYPE] == t) & valid
+        lp = b[K.LOG_P][m]
+        torch.testing.assert_close(lp, torch.full_like(lp, math.log(float(m.sum()) / float(valid.sum()))))
     # labels follow the type; place-trained types come from successful grasps only
     lab = b[K.CONTRASTIVE_LABEL].flatten()
     assert (lab == torch.tensor([SampleType(int(t)).label for t in b[K.SAMPLE_TYPE]])).all()
@@ -488,8 +498,9 @@ def test_sampler_set_mix_reweights_and_adds_types(data):
     b = s.sample(40)
     counts = torch.bincount(b[K.SAMPLE_TYPE], minlength=len(SampleType)).tolist()
     assert counts[SampleType.OTHER_GRASP] == 30 and counts[SampleType.HINDSIGHT] == 10 and counts[SampleType.GOAL] == 0
-    lp = b[K.LOG_P][b[K.SAMPLE_TYPE] == SampleType.OTHER_GRASP]
-    torch.testing.assert_close(lp, torch.full_like(lp, math.log(0.75)))
+    valid = b[PLACE_VALID].flatten()
+    m = (b[K.SAMPLE_TYPE] == SampleType.OTHER_GRASP) & valid
+    torch.testing.assert_close(b[K.LOG_P][m], torch.full((int(m.sum()), 1), math.log(float(m.sum()) / float(valid.sum()))))
     # a type the sampler lacks gets its transform, seeded after the others: the one a sampler built
     # with it would have had, while the old types keep their streams
     s.set_mix({"turn_jiggle": 1.0, "hindsight": 1.0})

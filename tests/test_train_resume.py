@@ -14,7 +14,7 @@ from torchrl_pp.buffer import TransitionStore  # noqa: E402
 from torchrl_pp.keys import GRASP_IMAGE  # noqa: E402
 from torchrl_pp.model_io import load_model  # noqa: E402
 
-TOTAL = 36
+TOTAL = 38  # not a multiple of the collector batch (4): the run must still store exactly this many
 ARGS = [f"collect.total_actions={TOTAL}", "collect.actions_per_batch=4", "exploration.bootstrap_actions=28",
         "train.min_transitions=8", "train.updates_per_batch=1", "train.batch_size=8", "policy.rotations=3",
         "policy.proposals=4", "policy.width=0.25", "checkpoint.every_actions=8", "logger.backend=csv",

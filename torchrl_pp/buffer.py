@@ -13,15 +13,15 @@ with a later step in their bin episode for further hindsight), runs the type's t
 from :mod:`torchrl_pp.samples` on them and concatenates the results. The mixer is its own
 sampling wrapper rather than a transform inside the buffer because it changes the batch
 composition (TorchRL's ``TensorDictReplayBuffer`` writes ``"index"`` after the transforms
-and needs the batch size unchanged; REFERENCE §6).
+and needs the batch size unchanged).
 
 How ``p(i)`` of eq. 1 is obtained: the NCE correction ``y = z - log p(i)`` uses the
-probability with which the sampler produces a sample of ``i``'s type, i.e. the type's
-share of the batch: ``p(i) = w_t / sum_{t' available} w_t'`` with ``w`` the configured mix
-weights, renormalised over the types that have eligible sources at that moment (early in a
-run, before any bin episode has a second step, further hindsight has none). Counts per
-type are fixed by largest-remainder rounding, so the realised share equals ``p(i)`` up to
-rounding and every batch has the same composition.
+probability of a sample of ``i``'s type among the samples the NCE terms see, the place-valid
+ones (:func:`~torchrl_pp.samples.type_log_p`): grasp-only samples and failed grasps are part
+of the batch but of no NCE term. The batch's composition follows the configured mix weights
+``w``, renormalised over the types that have eligible sources at that moment (early in a run,
+before any bin episode has a second step, further hindsight has none); counts per type are
+fixed by largest-remainder rounding, so every batch has the same composition.
 
 Examples:
     >>> import tempfile
@@ -58,6 +58,7 @@ from torchrl_pp.samples import (
     SampleTransform,
     TransitionIndex,
     _generator,
+    type_log_p,
     check_share,
 )
 
@@ -272,8 +273,8 @@ class TrainingSampler(torch.nn.Module):
     """Draws training batches with a configurable mix of the paper's sample types.
 
     Each sample carries :data:`~torchrl_pp.keys.SAMPLE_TYPE` and
-    :data:`~torchrl_pp.keys.LOG_P` ``= log p(i)``, ``p(i)`` being the share of its type in
-    the batch (see the module docstring), plus ``"index"`` (the storage index of its source
+    :data:`~torchrl_pp.keys.LOG_P` ``= log p(i)``, ``p(i)`` being the share of its type among the
+    batch's place-valid samples (see the module docstring), plus ``"index"`` (the storage index of its source
     transition) and, at the root, ``bin_episode`` / ``bin_step`` of the source (the goal
     type's confident-learning hook takes those).
 
@@ -529,21 +530,20 @@ class TrainingSampler(torch.nn.Module):
             raise RuntimeError("no sample type has eligible transitions")
         w = torch.tensor([self.mix[t] for t in types])
         counts = _largest_remainder(w, B)
-        p = w / w.sum()
         data = self.index.data()
         parts = []
         self.last_counts = {}
-        for t, n, pt in zip(types, counts.tolist(), p.tolist()):
+        for t, n in zip(types, counts.tolist()):
             if n == 0:
                 continue
             pool = avail[t]
             idx = pool[torch.randint(0, pool.numel(), (n,), generator=self.generator)]
             src = data[idx]  # gathers (copies) only these transitions from the memmap
             tr = self.transform(t)
-            tr.log_p = math.log(pt)
             out = tr(src)
             keys = [getattr(tr.tensor_keys, k) for k in ("grasp_window", "place_window", "target_window",
-                    "grasp_label", "contrastive_label", "sample_type", "log_p", "primitive", "place_valid")]
+                    "grasp_label", "contrastive_label", "sample_type", "log_p", "primitive", "place_valid",
+                    "grasp_valid")]
             part = out.select(*keys)
             part.set("index", idx)
             part.set(K.BIN_EPISODE, src.get(tr.tensor_keys.bin_episode).reshape(n))
@@ -551,6 +551,8 @@ class TrainingSampler(torch.nn.Module):
             parts.append(part)
             self.last_counts[t] = n
         batch = torch.cat(parts, 0)
+        # eq. 1's p(i): the type's share among the samples the NCE terms see (the place-valid ones)
+        batch.set(K.LOG_P, type_log_p(batch.get(K.SAMPLE_TYPE), batch.get(K.PLACE_VALID)))
         if self.shuffle:
             batch = batch[torch.randperm(B, generator=self.generator)]
         return batch

@@ -332,3 +332,39 @@ def chance_rotation_error(symmetry: int = 1) -> float:
     if symmetry == 0:
         return 0.0
     return math.pi / (2 * max(1, int(symmetry)))
+
+
+# --- what a heightmap shows (the same test on the simulator's pictures and a real cell's) ---------
+
+#: m: a pixel this high above the bin floor shows an object (six times the cameras' 1 mm noise).
+OBJECT_MIN_HEIGHT = 0.006
+#: pixels of a picture that must pass :data:`OBJECT_MIN_HEIGHT` before it counts as showing an object.
+OBJECT_MIN_PIXELS = 3
+
+
+def shows_object(image, *, min_height: float = OBJECT_MIN_HEIGHT, min_pixels: int = OBJECT_MIN_PIXELS):
+    """Whether heightmaps show an object: at least ``min_pixels`` of channel 0 above ``min_height``.
+
+    Args:
+        image: ``(C, H, W)`` or ``(B, C, H, W)`` heightmaps (numpy or torch), metres.
+        min_height: m above the bin floor.
+        min_pixels: pixels needed (a stray noisy pixel is no object).
+
+    Returns:
+        a bool for one image, a ``(B,)`` bool tensor for a batch.
+
+    Examples:
+        >>> import torch
+        >>> img = torch.zeros(1, 110, 110)
+        >>> shows_object(img)
+        False
+        >>> img[0, 50:55, 50:55] = 0.02
+        >>> shows_object(img)
+        True
+    """
+    t = torch.as_tensor(image)
+    single = t.dim() == 3
+    t = t.reshape(1, *t.shape) if single else t
+    count = (t[:, 0] > min_height).flatten(1).sum(1)
+    out = count >= int(min_pixels)
+    return bool(out[0]) if single else out

@@ -45,7 +45,7 @@ RESULT_IMAGE = "result_image"    # (C, H, W) float32: place bin after the action
 GRASP_SUCCESS = "grasp_success"  # (1,) bool
 PLACE_SUCCESS = "place_success"  # (1,) bool: object released resting inside the place bin
 ACTION_SAFE = "action_safe"      # (1,) bool: False when the env refused an unsafe action
-BIN_EPISODE = "bin_episode"      # () int64: id of the place bin's episode (unique per run)
+BIN_EPISODE = "bin_episode"      # () int64: id of the place bin's episode (unique across resets, envs and runs)
 BIN_STEP = "bin_step"            # () int64: index of this action within that bin episode
 PLACE_ERROR_MM = "place_error_mm"    # (1,) float32: ground-truth translation error to goal (nan: none)
 PLACE_ERROR_DEG = "place_error_deg"  # (1,) float32: ground-truth, symmetry-aware rotation error
@@ -63,6 +63,7 @@ SAMPLE_TYPE = "sample_type"      # () int64: a SampleType
 LOG_P = "log_p"                  # (1,) float32: log p(i) of the sample's type (NCE correction)
 PRIMITIVE = "primitive"          # () int64: grasp primitive of the sample
 PLACE_VALID = "place_valid"      # (1,) bool: the sample may train the Place and Merge NN
+GRASP_VALID = "grasp_valid"      # (1,) bool: the sample may train the Grasp NN (a grasp was tried)
 
 # --- network outputs -------------------------------------------------------------------------
 GRASP_REWARD = "grasp_reward"        # (P,) logits of psi per primitive (training: windows)
@@ -112,7 +113,7 @@ KEY_TABLE = [
     (("next", RESULT_IMAGE), "(C,110,110)", "float32", "m above bin floor", "env", "buffer"),
     (("next", GRASP_SUCCESS), "(1,)", "bool", "", "env", "buffer"),
     (("next", PLACE_SUCCESS), "(1,)", "bool", "", "env", "buffer"),
-    (("next", ACTION_SAFE), "(1,)", "bool", "", "env", "logs"),
+    (("next", ACTION_SAFE), "(1,)", "bool", "", "env", "buffer (grasp validity), logs"),
     (("next", BIN_EPISODE), "()", "int64", "id", "env", "further/other hindsight"),
     (("next", BIN_STEP), "()", "int64", "index", "env", "further hindsight"),
     (("next", PLACE_ERROR_MM), "(1,)", "float32", "mm", "env", "eval, logs"),
@@ -129,6 +130,7 @@ KEY_TABLE = [
     (LOG_P, "(1,)", "float32", "log prob", "sample transforms", "loss"),
     (PRIMITIVE, "()", "int64", "index", "sample transforms", "loss"),
     (PLACE_VALID, "(1,)", "bool", "", "sample transforms", "loss"),
+    (GRASP_VALID, "(1,)", "bool", "", "sample transforms", "loss"),
     ("index", "()", "int64", "storage index", "sampler", "confident learning"),
     (GRASP_REWARD, "(P,)", "float32", "logit", "Grasp NN", "loss, policy"),
     (GRASP_EMBEDDING, "(48,)", "float32", "", "Grasp NN", "Merge NN"),

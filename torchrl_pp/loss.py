@@ -51,7 +51,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_pp import keys as K
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import PLACE_VALID, _flat as _col, _req
+from torchrl_pp.samples import PLACE_VALID, _flat as _col, _req, type_log_p
 
 __all__ = ["PickPlaceLoss", "DEFAULT_LR", "nce_logits"]
 
@@ -133,6 +133,7 @@ class PickPlaceLoss(LossModule):
         log_p: NestedKey = K.LOG_P
         primitive: NestedKey = K.PRIMITIVE
         place_valid: NestedKey = PLACE_VALID
+        grasp_valid: NestedKey = K.GRASP_VALID
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -190,7 +191,7 @@ class PickPlaceLoss(LossModule):
         tk = self.tensor_keys
         graph_in = list(getattr(self.training_graph, "in_keys", []))
         return graph_in + [tk.grasp_label, tk.contrastive_label, tk.sample_type, tk.log_p, tk.primitive,
-                           tk.place_valid]
+                           tk.place_valid, tk.grasp_valid]
 
     @property
     def out_keys(self):
@@ -200,7 +201,13 @@ class PickPlaceLoss(LossModule):
         """The logits the contrastive BCE sees: ``z - log p(i)`` (or ``z`` without correction)."""
         if not self.nce_correction:
             return logits
-        return nce_logits(logits, _req(tensordict, self.tensor_keys.log_p).to(logits.dtype))
+        log_p = _req(tensordict, self.tensor_keys.log_p).to(logits.dtype).reshape(logits.shape)
+        missing = torch.isnan(log_p)
+        if bool(missing.any()):  # a transform without a fixed log_p: the type's share among the place-valid
+            batch = type_log_p(_req(tensordict, self.tensor_keys.sample_type),
+                               _req(tensordict, self.tensor_keys.place_valid)).to(logits.dtype).reshape(logits.shape)
+            log_p = torch.where(missing, batch, log_p)
+        return nce_logits(logits, log_p)
 
     def _nce_term(self, logits, label, weight, valid):
         """Weighted BCE mean over the valid samples (Keras-like: divided by their count)."""
@@ -220,6 +227,9 @@ class PickPlaceLoss(LossModule):
         prim = _col(_req(td, tk.primitive)).long()
         gz = glogits.gather(-1, prim.unsqueeze(-1)).squeeze(-1)
         gmask = self._grasp_types[stype].float()
+        gvalid = td.get(tk.grasp_valid, None)  # a refused action tried no grasp
+        if gvalid is not None:
+            gmask = gmask * _col(gvalid).float()
         gbce = F.binary_cross_entropy_with_logits(gz, _col(_req(td, tk.grasp_label)).float(), reduction="none")
         loss_grasp = (gbce * gmask).sum() / gmask.sum().clamp_min(1.0)
 

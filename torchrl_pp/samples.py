@@ -22,6 +22,8 @@ size, so it can sit inside a :class:`~torchrl.data.TensorDictReplayBuffer`):
 * ``sample_type`` (a :class:`~torchrl_pp.keys.SampleType`) and ``log_p`` (``log p(i)`` of
   eq. 1, the transform's :attr:`log_p`; :class:`torchrl_pp.buffer.TrainingSampler` sets it to the
   log of the type's share of the batch);
+* :data:`~torchrl_pp.keys.GRASP_VALID`: whether the sample may train the Grasp NN: a grasp
+  was tried (an action the env refused, ``action_safe`` False, tried none);
 * :data:`PLACE_VALID`: whether the sample may train the Place and Merge NN: only samples of
   successful grasps do (paper: the place reward is conditioned on the grasped object), and
   a type whose definition cannot be met for a transition (no later step in the bin episode
@@ -72,6 +74,10 @@ __all__ = [
     "TurnJiggleSample",
     "TransitionIndex",
     "sample_jiggle",
+    "placed_footprint",
+    "placed_object_kept",
+    "transition_key",
+    "type_log_p",
     "make_synthetic_transitions",
     "SAMPLE_TRANSFORMS",
 ]
@@ -82,7 +88,7 @@ PLACE_VALID = K.PLACE_VALID
 #: The keys every sample transform writes (the mixer keeps only these, plus ``"index"``).
 TRAINING_KEYS = (
     K.GRASP_WINDOW, K.PLACE_WINDOW, K.TARGET_WINDOW, K.GRASP_LABEL, K.CONTRASTIVE_LABEL,
-    K.SAMPLE_TYPE, K.LOG_P, K.PRIMITIVE, PLACE_VALID,
+    K.SAMPLE_TYPE, K.LOG_P, K.PRIMITIVE, PLACE_VALID, K.GRASP_VALID,
 )
 
 
@@ -122,6 +128,107 @@ def _generator(seed: int | None) -> torch.Generator | None:
     g = torch.Generator()
     g.manual_seed(int(seed))
     return g
+
+
+
+#: m: a pixel of the place window this much higher after the place than before belongs to what was placed.
+PLACED_STEP = 0.003
+#: m: a placed pixel still shows the object in a later picture when it differs from the result by less.
+KEPT_TOLERANCE = 0.003
+#: share of the placed pixels a later picture must keep for the object to count as still in place.
+KEPT_SHARE = 0.8
+
+
+def placed_footprint(before: torch.Tensor, result: torch.Tensor, *, step: float = PLACED_STEP) -> torch.Tensor:
+    """The pixels a place added: ``(B, H, W)`` bool where channel 0 rose by more than ``step``.
+
+    Windows ``(B, C, H, W)`` cut at the place pose, before and after the action. Where the
+    footprint is large enough, its one-pixel erosion is returned instead: the cameras drop pixels
+    at height edges at random, so the edge of an object is no reliable part of it.
+    """
+    raw = (result[:, 0] - before[:, 0]) > step
+    eroded = -torch.nn.functional.max_pool2d(-raw.float().unsqueeze(1), 3, 1, 1)[:, 0] > 0.5
+    big = eroded.flatten(1).sum(1) >= 4
+    return torch.where(big.view(-1, 1, 1), eroded, raw)
+
+
+def placed_object_kept(before: torch.Tensor, result: torch.Tensor, later: torch.Tensor, *,
+                       step: float = PLACED_STEP, tolerance: float = KEPT_TOLERANCE,
+                       share: float = KEPT_SHARE) -> torch.Tensor:
+    """Whether a later picture still shows the placed object where it was placed, ``(B,)`` bool.
+
+    The further-hindsight test (paper §III-C: the object placed by an action, seen in a *later*
+    state of the same bin): at least ``share`` of the place's footprint
+    (:func:`placed_footprint`) keeps the result's height within ``tolerance``. Only the
+    pictures are read, so a real cell's data is checked the same way. A place that added
+    nothing (a failed place, an object that fell elsewhere) keeps nothing.
+
+    Measured on simulator transitions (3 objects, depth noise on): objects still in place keep
+    0.84-0.98 of their footprint, objects put back or moved 0-0.46, partly covered ones 0.5-0.65.
+
+    Args:
+        before, result, later: ``(B, C, H, W)`` windows at the place pose: the place bin before
+            the action, right after it, and at the later step.
+        step, tolerance, share: see :data:`PLACED_STEP`, :data:`KEPT_TOLERANCE`, :data:`KEPT_SHARE`.
+
+    Examples:
+        >>> import torch
+        >>> before = torch.zeros(2, 1, 32, 32)
+        >>> result = before.clone(); result[:, 0, 10:20, 10:20] = 0.02
+        >>> later = result.clone(); later[1] = 0  # the second object was taken away
+        >>> placed_object_kept(before, result, later).tolist()
+        [True, False]
+    """
+    fp = placed_footprint(before, result, step=step)
+    area = fp.flatten(1).sum(1)
+    kept = (((later[:, 0] - result[:, 0]).abs() < tolerance) & fp).flatten(1).sum(1)
+    return (area >= geometry.OBJECT_MIN_PIXELS) & (kept >= share * area)
+
+
+_KEY_MIX = -7046029254386353131  # 0x9E3779B97F4A7C15 as a signed int64 (the golden-ratio constant)
+
+
+def transition_key(bin_episode: torch.Tensor, bin_step: torch.Tensor) -> torch.Tensor:
+    """One int64 per ``(bin_episode, bin_step)``: the key that confident learning stores.
+
+    The episode ids span all of int64 (:class:`~torchrl_pp.envs.PickPlaceEnv` draws them at
+    random), so the pair is mixed rather than packed: ``episode XOR step * 0x9E3779B97F4A7C15``
+    (wrapping). For one step the map is a bijection of the episodes; two pairs of a store
+    collide only by chance, about once in 2**64 per pair.
+
+    Examples:
+        >>> import torch
+        >>> k = transition_key(torch.tensor([5, 5, 6]), torch.tensor([0, 1, 0]))
+        >>> len(set(k.tolist()))
+        3
+    """
+    return bin_episode.long() ^ (bin_step.long() * _KEY_MIX)
+
+
+def type_log_p(sample_type: torch.Tensor, place_valid: torch.Tensor) -> torch.Tensor:
+    """Eq. 1's ``log p(i)`` per sample: the log share of its type among the batch's place-valid samples.
+
+    The NCE terms see only the place-valid samples (:data:`PLACE_VALID`), so ``p(i)`` is taken
+    over them, not over the whole batch (grasp-only samples and failed grasps count there).
+    Samples that are not place-valid get 0 (they enter no NCE term).
+
+    Examples:
+        >>> import torch
+        >>> t = torch.tensor([0, 0, 3, 3, 6])
+        >>> v = torch.tensor([True, True, True, False, False])
+        >>> [round(x, 3) for x in type_log_p(t, v).flatten().tolist()]
+        [-0.405, -0.405, -1.099, 0.0, 0.0]
+    """
+    t = _flat(sample_type).long()
+    v = _flat(place_valid).bool()
+    out = torch.zeros(t.shape[0], 1)
+    total = int(v.sum())
+    if total == 0:
+        return out
+    counts = torch.bincount(t[v], minlength=int(t.max()) + 1).float()
+    share = counts[t] / total
+    out[v, 0] = torch.log(share[v])
+    return out
 
 
 def sample_jiggle(
@@ -200,7 +307,8 @@ class TransitionIndex:
     Args:
         source: a :class:`~torchrl.data.ReplayBuffer`, a TorchRL storage or a
             :class:`~tensordict.TensorDictBase` of transitions (batch dim = transitions).
-        bin_episode_key, bin_step_key, grasp_success_key: where the columns live.
+        bin_episode_key, bin_step_key, grasp_success_key: where the columns live (the
+            images, poses and ``action_safe`` are read at the keys of :mod:`torchrl_pp.keys`).
 
     Examples:
         >>> from torchrl_pp.samples import TransitionIndex, make_synthetic_transitions
@@ -223,8 +331,19 @@ class TransitionIndex:
         self.bin_episode_key = bin_episode_key
         self.bin_step_key = bin_step_key
         self.grasp_success_key = grasp_success_key
-        self.episode = self.step = self.success = None
+        self.action_safe_key: NestedKey = ("next", K.ACTION_SAFE)
+        self.place_image_key: NestedKey = K.PLACE_IMAGE
+        self.result_image_key: NestedKey = ("next", K.RESULT_IMAGE)
+        self.goal_image_key: NestedKey = K.GOAL_IMAGE
+        self.place_pose_key: NestedKey = K.PLACE_POSE
+        self.episode = self.step = self.success = self.safe = None
         self._sorted_key = self._order = None
+        self._episodes = torch.zeros(0, dtype=torch.long)
+        #: (N,) bool: the place result shows something new at the place pose (an object was put there).
+        self.placed = torch.zeros(0, dtype=torch.bool)
+        #: (N,) bool: the goal image shows an object (:func:`~torchrl_pp.geometry.shows_object`).
+        self.goal_shown = torch.zeros(0, dtype=torch.bool)
+        self._derived_key = (torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long))
 
     def data(self) -> TensorDictBase:
         """The stored transitions as a (memory-mapped, lazily read) TensorDict."""
@@ -244,24 +363,69 @@ class TransitionIndex:
         return 0 if self.episode is None else self.episode.shape[0]
 
     def refresh(self) -> "TransitionIndex":
-        """Re-read the columns (call after the store was extended)."""
+        """Re-read the columns (call after the store was extended).
+
+        Episode ids may be any int64 (the env draws them at random, see
+        :class:`~torchrl_pp.envs.PickPlaceEnv`): they are numbered densely here before they
+        enter the sort key. The derived columns (:attr:`placed`, :attr:`goal_shown`) are computed
+        from the images only for rows that are new or whose key changed since the last refresh.
+        """
         td = self.data()
         n = td.shape[0] if len(td.batch_size) else 0
         if n == 0:
             self.episode = self.step = torch.zeros(0, dtype=torch.long)
-            self.success = torch.zeros(0, dtype=torch.bool)
+            self.success = self.safe = torch.zeros(0, dtype=torch.bool)
         else:
             self.episode = _flat(torch.as_tensor(_req(td, self.bin_episode_key))).long().clone()
             self.step = _flat(torch.as_tensor(_req(td, self.bin_step_key))).long().clone()
             self.success = _flat(torch.as_tensor(_req(td, self.grasp_success_key))).bool().clone()
-        key = self.episode * self._SPAN + self.step
+            safe = td.get(self.action_safe_key, None)
+            self.safe = (torch.ones(n, dtype=torch.bool) if safe is None
+                         else _flat(torch.as_tensor(safe)).bool().clone())
+        self._episodes, dense = torch.unique(self.episode, return_inverse=True)
+        key = dense * self._SPAN + self.step
         self._sorted_key, self._order = torch.sort(key)
+        self._update_derived(td, n)
         return self
+
+    def dense_episode(self, episode: torch.Tensor) -> torch.Tensor:
+        """The dense number of stored episode ids (-1 for an id the store does not hold)."""
+        episode = episode.long()
+        if self._episodes.numel() == 0:
+            return torch.full_like(episode, -1)
+        pos = torch.searchsorted(self._episodes, episode).clamp_max(self._episodes.numel() - 1)
+        return torch.where(self._episodes[pos] == episode, pos, torch.full_like(pos, -1))
+
+    def _update_derived(self, td, n: int) -> None:
+        """Per-row facts read from the images, kept across refreshes (recomputed where a row changed)."""
+        old_ep, old_st = self._derived_key
+        stale = torch.ones(n, dtype=torch.bool)
+        m = min(n, old_ep.numel())
+        stale[:m] = (old_ep[:m] != self.episode[:m]) | (old_st[:m] != self.step[:m])
+        placed = torch.zeros(n, dtype=torch.bool)
+        goal = torch.zeros(n, dtype=torch.bool)
+        placed[:m], goal[:m] = self.placed[:m], self.goal_shown[:m]
+        rows = torch.nonzero(stale).flatten()
+        for chunk in rows.split(256):
+            if chunk.numel() == 0:
+                continue
+            part = td[chunk]
+            pose = _req(part, self.place_pose_key)
+            before = _crop(_req(part, self.place_image_key), pose, geometry.WINDOW)
+            result = _crop(_req(part, self.result_image_key), pose, geometry.WINDOW)
+            placed[chunk] = placed_footprint(before, result).flatten(1).sum(1) >= geometry.OBJECT_MIN_PIXELS
+            g = part.get(self.goal_image_key, None)
+            goal[chunk] = True if g is None else geometry.shows_object(torch.as_tensor(g))
+        self.placed, self.goal_shown = placed, goal
+        self._derived_key = (self.episode.clone(), self.step.clone())
 
     def _later_range(self, episode: torch.Tensor, step: torch.Tensor, t_bin: int | None):
         """Sorted positions ``[lo, hi)`` of stored steps ``s'`` of ``episode`` with ``step < s' <= step + t_bin``."""
         span = self._SPAN - 1 if t_bin is None else int(t_bin)
-        base = episode.long() * self._SPAN
+        dense = self.dense_episode(episode)
+        # an episode the store does not hold has no later steps: its range is empty
+        step = torch.where(dense >= 0, step.long(), torch.full_like(step.long(), self._SPAN - 1))
+        base = dense.clamp_min(0) * self._SPAN
         lo = torch.searchsorted(self._sorted_key, base + step.long(), right=True)
         hi = torch.searchsorted(self._sorted_key, base + (step.long() + span).clamp_max(self._SPAN - 1), right=True)
         return lo, hi
@@ -332,7 +496,10 @@ class SampleTransform(Transform):
     (``policy.place_rotations`` gives inference the full turn; measured in ``docs/NOTES.md``).
 
     Args:
-        log_p: ``log p(i)`` written to every sample (eq. 1's correction; 0 means none).
+        log_p: ``log p(i)`` written to every sample (eq. 1's correction). ``None`` (the default)
+            writes NaN, which :class:`~torchrl_pp.loss.PickPlaceLoss` replaces with the share of
+            the sample's type among the batch's place-valid samples (:func:`type_log_p`), so a
+            buffer mixing several types gets the right correction without a word.
         window: window side in pixels.
         half_turn: share of samples turned by a half turn at both ends (0: none, and no
             random draw, so the stream of a run without it is unchanged).
@@ -351,6 +518,7 @@ class SampleTransform(Transform):
         grasp_primitive: NestedKey = K.GRASP_PRIMITIVE
         place_pose: NestedKey = K.PLACE_POSE
         grasp_success: NestedKey = ("next", K.GRASP_SUCCESS)
+        action_safe: NestedKey = ("next", K.ACTION_SAFE)
         bin_episode: NestedKey = ("next", K.BIN_EPISODE)
         bin_step: NestedKey = ("next", K.BIN_STEP)
         grasp_window: NestedKey = K.GRASP_WINDOW
@@ -362,13 +530,14 @@ class SampleTransform(Transform):
         log_p: NestedKey = K.LOG_P
         primitive: NestedKey = K.PRIMITIVE
         place_valid: NestedKey = PLACE_VALID
+        grasp_valid: NestedKey = K.GRASP_VALID
 
-    def __init__(self, *, log_p: float = 0.0, window: int = geometry.WINDOW, half_turn: float = 0.0,
+    def __init__(self, *, log_p: float | None = None, window: int = geometry.WINDOW, half_turn: float = 0.0,
                  seed: int | None = None):
         super().__init__(in_keys=[], out_keys=[])
         self.tensor_keys = self._AcceptedKeys()
         self._sync_keys()
-        self.log_p = float(log_p)
+        self.log_p = None if log_p is None else float(log_p)
         self.window = int(window)
         self.half_turn = check_share("half_turn", half_turn)
         self.generator = _generator(seed)
@@ -389,7 +558,7 @@ class SampleTransform(Transform):
                         tk.place_pose, tk.grasp_success]
         self.out_keys = [getattr(tk, k) for k in ("grasp_window", "place_window", "target_window",
                          "grasp_label", "contrastive_label", "sample_type", "log_p", "primitive",
-                         "place_valid")]
+                         "place_valid", "grasp_valid")]
 
     # -- what subclasses define ------------------------------------------------------------
     def _place_pair(self, td: TensorDictBase):
@@ -432,13 +601,16 @@ class SampleTransform(Transform):
         gsucc = _flat(_req(td, tk.grasp_success)).bool()
         td.set(tk.grasp_window, _crop(_req(td, tk.grasp_image), _req(td, tk.grasp_pose), self.window))
         td.set(tk.grasp_label, gsucc.float().unsqueeze(-1))
+        safe = td.get(tk.action_safe, None)  # a refused action tried no grasp: it is no failed one
+        td.set(tk.grasp_valid, torch.ones(B, 1, dtype=torch.bool) if safe is None
+               else _flat(safe).bool().unsqueeze(-1))
         td.set(tk.primitive, _flat(_req(td, tk.grasp_primitive)).long())
         place_w, target_w, valid = self._place_pair(td)
         td.set(tk.place_window, place_w)
         td.set(tk.target_window, target_w)
         td.set(tk.contrastive_label, torch.full((B, 1), self.sample_type.label))
         td.set(tk.sample_type, torch.full((B,), int(self.sample_type), dtype=torch.long))
-        td.set(tk.log_p, torch.full((B, 1), self.log_p))
+        td.set(tk.log_p, torch.full((B, 1), math.nan if self.log_p is None else self.log_p))
         td.set(tk.place_valid, (valid & gsucc).unsqueeze(-1))
         return td
 
@@ -456,7 +628,8 @@ class SampleTransform(Transform):
 
     def extra_repr(self) -> str:
         turn = f", half_turn={self.half_turn}" if self.half_turn else ""
-        return f"type={self.sample_type.name}, log_p={self.log_p:.3f}{turn}"
+        log_p = "batch" if self.log_p is None else f"{self.log_p:.3f}"
+        return f"type={self.sample_type.name}, log_p={log_p}{turn}"
 
 
 class HindsightSample(SampleTransform):
@@ -531,7 +704,11 @@ class FurtherHindsightSample(PartneredSample):
     For transition ``i`` (bin episode ``e``, step ``s``) a partner ``j`` of the *same* bin
     episode with ``s < step_j <= s + t_bin`` is drawn uniformly among the stored ones, and the
     target is ``j``'s result window cut at ``i``'s place pose (the object placed by ``i`` seen
-    after the later actions). Without a partner the sample is marked invalid. Here ``n``
+    after the later actions). The target must still show the object where ``i`` placed it
+    (:func:`placed_object_kept`): an object toppled and put back, moved by a later action or
+    covered is no positive. A partner that fails the test is drawn again (``tries`` draws in
+    all); without one the sample is marked invalid. Sources are successful grasps whose result
+    shows something new at the place pose (``TransitionIndex.placed``) with a later step. Here ``n``
     counts the *later actions* (``n = 1``: the result after the next action), so the
     paper's ``s_{t+n}`` with ``n = 1`` is plain hindsight and this type covers its
     ``2 <= n <= t_bin + 1``; time order is ``bin_step``, not storage order.
@@ -540,6 +717,7 @@ class FurtherHindsightSample(PartneredSample):
         source: the stored transitions (replay buffer, storage, TensorDict) or a shared
             :class:`TransitionIndex`.
         t_bin: at most this many later actions (``None``: any later step of the episode).
+        tries: partners drawn per sample before it is marked invalid.
         auto_refresh: re-read the source's columns at every call; the mixer switches it off
             and refreshes once per batch.
 
@@ -553,25 +731,39 @@ class FurtherHindsightSample(PartneredSample):
 
     sample_type = SampleType.FURTHER_HINDSIGHT
 
-    def __init__(self, *, t_bin: int | None = None, **kwargs):
+    def __init__(self, *, t_bin: int | None = None, tries: int = 4, **kwargs):
         super().__init__(**kwargs)
         if t_bin is not None and t_bin < 1:
             raise ValueError("t_bin must be >= 1")
+        if tries < 1:
+            raise ValueError(f"tries must be >= 1, got {tries}")
         self.t_bin = t_bin
+        self.tries = int(tries)
 
     def eligible(self, index):
-        return index.success & (index.later_counts(t_bin=self.t_bin) > 0)
+        return index.success & index.placed & (index.later_counts(t_bin=self.t_bin) > 0)
 
     def _place_pair(self, td):
         tk = self.tensor_keys
         index = self._ready_index()
         ep = _flat(_req(td, tk.bin_episode)).long()
         st = _flat(_req(td, tk.bin_step)).long()
-        j = index.draw_later(ep, st, t_bin=self.t_bin, generator=self.generator)
-        later = index.gather(j, tk.result_image)
         poses = _req(td, tk.place_pose)
         before = _crop(_req(td, tk.place_image), poses, self.window)
-        target = _crop(later, poses, self.window)
+        result = _crop(_req(td, tk.result_image), poses, self.window)
+        B = ep.shape[0]
+        j = torch.full((B,), -1, dtype=torch.long)
+        target = torch.zeros_like(before)
+        todo = torch.ones(B, dtype=torch.bool)
+        for _ in range(self.tries):  # a later step that still shows the object; else invalid
+            rows = torch.nonzero(todo).flatten()
+            if rows.numel() == 0:
+                break
+            cand = index.draw_later(ep[rows], st[rows], t_bin=self.t_bin, generator=self.generator)
+            later = _crop(index.gather(cand, tk.result_image), poses[rows], self.window)
+            ok = (cand >= 0) & placed_object_kept(before[rows], result[rows], later)
+            j[rows[ok]], target[rows[ok]] = cand[ok], later[ok]
+            todo[rows[ok]] = False
         self._record_partner(td, j)
         return before, target, j >= 0
 
@@ -630,59 +822,94 @@ class AugmentedHindsightSample(SampleTransform):
     1 mm or 3 deg."
 
     The executed place pose is perturbed by ``(dx, dy, dtheta)`` in its own frame
-    (:func:`sample_jiggle`: triangular magnitudes, the authors' code's defaults min 1 mm /
-    1 mm / 0.06 rad, mode 6 mm / 6 mm / 0.32 rad, max 5 cm / 5 cm / 1.5 rad, random signs),
-    and *both* hindsight windows are cut at the jiggled pose: the pair is a real before/after
-    pair seen from a pose the object was not placed at, which is what the place reward must
-    score low at inference (where before and goal windows are cut at the same candidate pose).
-    Every component is at least its minimum, so no jiggle is below 1 mm and 3 deg.
+    (:func:`sample_jiggle`: triangular magnitudes, random signs), and *both* hindsight windows
+    are cut at the jiggled pose: the pair is a real before/after pair seen from a pose the
+    object was not placed at, which is what the place reward must score low at inference
+    (where before and goal windows are cut at the same candidate pose).
 
-    ``turn_only`` (ours, not the paper's) keeps a share of the jiggles to their rotation:
-    the pair differs from the real one by a turn alone. Every other jiggle also moves the
-    windows by at least 1 mm, which a net can read without looking at the rotation (measured
-    with ``scripts/pose_sensitivity.py``: no Merge NN trained without these ranked turns below
-    10 deg).
+    The paper's "1 mm *or* 3 deg": a share ``turn_only`` of the jiggles only turns, a share
+    ``move_only`` only moves, and the rest do both. With ``log_uniform`` (the default) a move is
+    a displacement of log-uniform length between 1 mm and 5 cm in a uniform direction and a turn
+    is log-uniform between 0.06 rad (3.4 deg) and 1.5 rad, so near misses are as common as far
+    ones on a log scale (a move under 5 mm in 41 % of moves, a turn under 10 deg in a third of
+    turns): a place centred but turned by a few degrees, or turned right but a few millimetres
+    off. The authors' code (``turn_only=move_only=0``, ``log_uniform=False`` and the
+    triangular ``mode`` 6 mm / 0.32 rad) moved and turned every jiggle, by 28 mm and 33 deg at
+    the median: the offset alone rejects such a negative, and none teaches the rotation.
 
     Args:
         minimum, mode, maximum: jiggle magnitudes per component (m, m, rad).
         turn_only: share of jiggles whose translation is set to zero (their rotation stays at
             least ``minimum[2]``, which must then be at least 3 deg).
+        move_only: share of jiggles whose rotation is set to zero (their translation stays at
+            least ``minimum[0:2]``, which must then be at least 1 mm).
+        log_uniform: draw log-uniform magnitudes between ``minimum`` and ``maximum`` (the move's
+            length, in a uniform direction); ``False``: :func:`sample_jiggle`'s triangular
+            per-component draws with ``mode``.
         jiggle_key: if set, the drawn ``(dx, dy, dtheta)`` is written there.
 
     Examples:
         >>> from torchrl_pp.samples import AugmentedHindsightSample, make_synthetic_transitions
-        >>> s = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
-        >>> bool((s["jiggle"][:, :2].abs() >= 0.001).all())
-        True
-        >>> t = AugmentedHindsightSample(turn_only=1.0, jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
+        >>> s = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(64, seed=0))
+        >>> moved = (s["jiggle"][:, :2].abs() >= 0.001).all(1)
+        >>> turned = s["jiggle"][:, 2].abs() >= 0.06
+        >>> bool((moved | turned).all()), bool((moved & ~turned).any()), bool((turned & ~moved).any())
+        (True, True, True)
+        >>> t = AugmentedHindsightSample(turn_only=1.0, move_only=0.0, log_uniform=False, jiggle_key="jiggle", seed=0)(
+        ...     make_synthetic_transitions(4, seed=0))
         >>> t["jiggle"][:, :2].abs().max().item(), bool((t["jiggle"][:, 2].abs() >= 0.06).all())
         (0.0, True)
     """
 
     sample_type = SampleType.AUGMENTED_HINDSIGHT
 
+    def _log_uniform_jiggle(self, n: int) -> torch.Tensor:
+        """``(n, 3)``: a move of log-uniform length in any direction and a log-uniform turn of random sign."""
+        g = self.generator
+        u = torch.rand(n, 4, generator=g, dtype=torch.float64)
+        r_lo, r_hi = max(self.minimum[:2]), max(self.maximum[:2])
+        t_lo, t_hi = self.minimum[2], self.maximum[2]
+        r = r_lo * (r_hi / r_lo) ** u[:, 0] if r_hi > 0 else torch.zeros(n, dtype=torch.float64)
+        phi = 2 * math.pi * u[:, 1]
+        turn = t_lo * (t_hi / t_lo) ** u[:, 2] if t_hi > 0 else torch.zeros(n, dtype=torch.float64)
+        sign = torch.where(u[:, 3] < 0.5, -1.0, 1.0)
+        return torch.stack([r * torch.cos(phi), r * torch.sin(phi), sign * turn], -1).float()
+
     def __init__(self, *, minimum: Sequence[float] = (0.001, 0.001, 0.06),
-                 mode: Sequence[float] = (0.006, 0.006, 0.32),
+                 mode: Sequence[float] = (0.003, 0.003, 0.1),
                  maximum: Sequence[float] = (0.05, 0.05, 1.5),
-                 turn_only: float = 0.0, jiggle_key: NestedKey | None = None, **kwargs):
+                 turn_only: float = 1 / 3, move_only: float = 1 / 3, log_uniform: bool = True,
+                 jiggle_key: NestedKey | None = None, **kwargs):
         super().__init__(**kwargs)
+        self.log_uniform = bool(log_uniform)
         self.minimum, self.mode, self.maximum = tuple(minimum), tuple(mode), tuple(maximum)
         sample_jiggle(1, minimum=minimum, mode=mode, maximum=maximum)  # validates the ranges
         if not (self.minimum[0] >= 0.001 or self.minimum[1] >= 0.001 or self.minimum[2] >= math.radians(3)):
             # the paper's definition; a smaller minimum would allow near-real pairs as negatives
             raise ValueError("minimum must keep jiggles at least 1 mm or 3 deg")
         check_share("turn_only", turn_only)
+        check_share("move_only", move_only)
+        if turn_only + move_only > 1 + 1e-9:
+            raise ValueError(f"turn_only + move_only must be at most 1, got {turn_only} + {move_only}")
         if turn_only > 0 and self.minimum[2] < math.radians(3):
             raise ValueError(f"turn-only jiggles need a rotation minimum of at least 3 deg, got {self.minimum[2]} rad")
+        if move_only > 0 and max(self.minimum[:2]) < 0.001:
+            raise ValueError(f"move-only jiggles need a translation minimum of at least 1 mm, got {self.minimum[:2]} m")
         self.turn_only = float(turn_only)
+        self.move_only = float(move_only)
         self.jiggle_key = jiggle_key
 
     def _place_pair(self, td):
         B = td.shape[0]
-        jig = sample_jiggle(B, minimum=self.minimum, mode=self.mode, maximum=self.maximum,
-                            generator=self.generator)
-        if self.turn_only > 0:  # no draw otherwise, so runs without it keep their random stream
-            jig[torch.rand(B, generator=self.generator) < self.turn_only, :2] = 0.0
+        if self.log_uniform:
+            jig = self._log_uniform_jiggle(B)
+        else:
+            jig = sample_jiggle(B, minimum=self.minimum, mode=self.mode, maximum=self.maximum,
+                                generator=self.generator)
+        if self.turn_only > 0 or self.move_only > 0:  # no draw otherwise: such runs keep their random stream
+            u = torch.rand(B, generator=self.generator)
+            jig[u < self.turn_only, :2] = 0.0
+            jig[(u >= self.turn_only) & (u < self.turn_only + self.move_only), 2] = 0.0
         poses = jiggle_poses(_req(td, self.tensor_keys.place_pose), jig)
         before, after = self._hindsight_windows(td, poses)
         if self.jiggle_key is not None:
@@ -718,10 +945,10 @@ class TurnJiggleSample(AugmentedHindsightSample):
 
     sample_type = SampleType.TURN_JIGGLE
 
-    def __init__(self, *, turn_only: float = 1.0, **kwargs):
-        if turn_only != 1.0:
-            raise ValueError(f"a turn jiggle only turns (turn_only 1), got turn_only={turn_only!r}")
-        super().__init__(turn_only=1.0, **kwargs)
+    def __init__(self, *, turn_only: float = 1.0, move_only: float = 0.0, **kwargs):
+        if turn_only != 1.0 or move_only != 0.0:
+            raise ValueError(f"a turn jiggle only turns (turn_only 1, move_only 0), got {turn_only!r}, {move_only!r}")
+        super().__init__(turn_only=1.0, move_only=0.0, **kwargs)
 
 
 class GoalSample(SampleTransform):
@@ -762,11 +989,11 @@ class GoalSample(SampleTransform):
         super().__init__(**kwargs)
         self.loss_threshold = float(loss_threshold)
         self.start_epoch = int(start_epoch)
-        self._excluded = torch.zeros(0, dtype=torch.long)  # sorted episode * 2**32 + step
+        self._excluded = torch.zeros(0, dtype=torch.long)  # sorted transition_key(episode, step)
 
     @staticmethod
     def _ids(bin_episode, bin_step) -> torch.Tensor:
-        return _flat(torch.as_tensor(bin_episode)).long() * TransitionIndex._SPAN + _flat(torch.as_tensor(bin_step)).long()
+        return transition_key(_flat(torch.as_tensor(bin_episode)), _flat(torch.as_tensor(bin_step)))
 
     @property
     def num_excluded(self) -> int:
@@ -803,13 +1030,17 @@ class GoalSample(SampleTransform):
         return int(self._excluded.numel() - before)
 
     def get_extra_state(self):
-        return {"excluded": self._excluded.clone()}
+        return {"excluded": self._excluded.clone(), "key": "transition_key"}
 
     def set_extra_state(self, state):
-        self._excluded = torch.as_tensor(state["excluded"]).long().sort().values
+        ids = torch.as_tensor(state["excluded"]).long()
+        if state.get("key") != "transition_key":  # a checkpoint keyed episode * 2**32 + step
+            ids = transition_key(ids >> 32, ids & 0xFFFFFFFF)
+        self._excluded = ids.sort().values
 
     def eligible(self, index):
-        return index.success & ~self.is_excluded(index.episode, index.step)
+        # a goal that shows nothing to place is no goal (an empty bin is a trivial negative)
+        return index.success & index.goal_shown & ~self.is_excluded(index.episode, index.step)
 
     def _place_pair(self, td):
         tk = self.tensor_keys

@@ -383,9 +383,12 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             with StopOnSignal() as stop:
                 for batch in collector:
                     check_run_dir(lock, run_dir)
-                    # 5a. store: memmapped on disk as soon as extend returns
-                    batch = batch.reshape(-1)
+                    # 5a. store: memmapped on disk as soon as extend returns. The collector rounds its
+                    # total up to whole batches: the run keeps exactly collect.total_actions.
+                    batch = batch.reshape(-1)[: max(0, cfg.collect.total_actions - state.actions)]
                     n = batch.numel()
+                    if n == 0:
+                        break
                     store.extend(batch)
                     if not disk_checked:  # the first extend tells a transition's size
                         disk_checked = True
@@ -451,6 +454,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
                                 logger.log_scalar("selection_translation_mm", mm, step=state.actions)
                     if stop.requested:
                         print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
+                        break
+                    if state.actions >= cfg.collect.total_actions:
                         break
         finally:
             bar.close()
@@ -541,7 +546,7 @@ def make_training_sampler(cfg: RecipeConfig, source):
                                   transform_options=sample_options(cfg))
     except ValueError as e:  # the mix, the jiggle ranges or a share
         raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
-                        "fix train.sample_mix, train.jiggle_mode, train.jiggle_max, train.jiggle_turn_only, "
+                        "fix train.sample_mix, train.jiggle_mode, train.jiggle_max, train.jiggle_turn_only, train.jiggle_move_only, "
                         "train.half_turn, train.offline_half_turn or train.grasp_jiggle_flip") from None
     if cfg.train.offline_sample_mix:
         try:
@@ -565,7 +570,8 @@ def sample_options(cfg: RecipeConfig) -> dict:
         check_share("offline_half_turn", cfg.train.offline_half_turn)
     options = {t.name.lower(): {"half_turn": cfg.train.half_turn} for t in SampleType}
     options["augmented_hindsight"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max),
-                                          turn_only=cfg.train.jiggle_turn_only)
+                                          turn_only=cfg.train.jiggle_turn_only, move_only=cfg.train.jiggle_move_only,
+                                          log_uniform=cfg.train.jiggle_log_uniform)
     options["turn_jiggle"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max))
     options["grasp_jiggle"].update(flip=cfg.train.grasp_jiggle_flip)
     return options
