@@ -7,7 +7,7 @@ look under the hand as well (``in_hand_look=True``); (2) oracle placement error 
 placements of each primitive (median / 90th percentile, mm and deg); (3) oracle grasp success
 in clutter; (4) the first picture of a fresh process (its env made and reset), with the unlit
 depth shader pack that height-only cameras use beside the lit pack of colour cameras (``rgb=True``),
-which every camera used before session 28.
+which builds a lighting lookup table on the CPU before its first picture.
 
 Examples::
 
@@ -175,7 +175,7 @@ def main(argv=None):
                 times[rgb].append(first_picture(rgb)[1])
         depth, colour = (float(np.median(times[k])) for k in (False, True))
         print(f"  depth pack ('trivial', height cameras): median {depth:6.2f} s")
-        print(f"  lit pack ('default', rgb=True; every camera before session 28): median {colour:6.2f} s "
+        print(f"  lit pack ('default', rgb=True colour cameras): median {colour:6.2f} s "
               f"({colour / depth:.1f} x the depth pack's, same run)")
     if a.clutter_actions > 0:
         n, rate, nc, rate_c, pb = clutter(a.clutter_actions, a.clutter_objects, a.seed)

@@ -8,8 +8,9 @@ and the offline phase's losses (``offline_metrics.jsonl``) and selection scores
 (``offline_selection.jsonl``) follow, over offline steps.
 
 Examples:
+    >>> import os, tempfile
     >>> pts = {"grasp_success": [(10, 0.5), (20, 0.7)]}
-    >>> plot_curves(pts, "/tmp/curves_doctest.png").endswith(".png")
+    >>> plot_curves(pts, os.path.join(tempfile.mkdtemp(), "curves.png")).endswith(".png")
     True
 """
 from __future__ import annotations

@@ -31,7 +31,7 @@ or episodes, with the rate and an ETA. Called from Python the evaluation is quie
 ``disable=None``: a bar only where stderr is a terminal. The bars draw no random numbers and change no result.
 
 Examples:
-    >>> report = evaluate_model("runs/quickstart-.../model.pt", quick=True, out_dir="/tmp/eval")  # doctest: +SKIP
+    >>> report = evaluate_model("runs/quickstart-.../model.pt", quick=True, out_dir="eval-quick")  # doctest: +SKIP
     >>> sorted(report["results"])[:3]  # doctest: +SKIP
     ['counts', 'insertion', 'model']
 """
@@ -54,7 +54,7 @@ __all__ = ["evaluate_model", "evaluate_cli", "EXPERIMENTS", "FULL_COUNTS", "QUIC
 
 EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "tolerance", "multistep", "sequence")
 # Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
-# Measured (2-core CPU beside a training job, untrained quickstart-size model, every grasp failing = full step
+# Measured (2-core CPU, untrained quickstart-size model, every grasp failing = full step
 # budgets): one third of these counts took 139 s, so the full suite takes ~12 min.
 FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 20, "tolerance": 10, "multistep": 10,
                "sequence": 5}
@@ -153,11 +153,10 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
             and settings are compared on the same draws; ``"run"``: one stream per policy runs on
-            through the whole evaluation, so each experiment's draws depend on the ones before it
-            (the reports made before this option).
+            through the whole evaluation, so each experiment's draws depend on the ones before it.
         threads: torch CPU threads during the evaluation (restored after). 1 by default: the
-            nets are small, and on a busy 2-core machine (a training beside it) more threads
-            oversubscribe the cores: measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
+            nets are small, and where other jobs share the cores more threads oversubscribe them:
+            measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
         log: printer of each experiment's start and each cell's figures (``None``: silent).
         progress: one progress bar per experiment on stderr, labelled with its name: the placements, trials,
             tries or episodes done of all, the rate and an ETA (``True``; the CLI's default). ``False`` (the

@@ -29,7 +29,7 @@ from the grasp image, over the silhouette carried back to where the jaws closed,
 underside the look sees, for a cell that sets back another object than the goal's
 (``PickPlaceEnv(reject_height=...)``).
 
-Measured on the shipped model with the place alignment and its grasp verification (session 25):
+Measured on the shipped model with the place alignment and its grasp verification:
 trained clutter 2.38 mm / 4.0 deg over 79 placements against 3.07 mm / 6.7 deg without the look,
 unknown objects in isolation 3.63 mm / 3.8 deg over 54 against 4.38 mm / 10.2 deg, trained
 isolation 1.50 mm / 2.1 deg over 135 against 1.53 mm / 3.2 deg; the peg board's insertion does not move.

@@ -3,7 +3,7 @@
 All three nets return **logits**: the loss applies sigmoid/BCE, the inference sigmoid.
 The two fully-convolutional nets (FCNNs) are built from the authors' block,
 ``3x3 valid conv -> LeakyReLU -> BatchNorm -> Dropout``, with a trunk shared by a reward
-branch and an embedding branch (layer sizes: ``REFERENCE.md`` §1). On a ``32 x 32`` window
+branch and an embedding branch (layer sizes: the authors' open-sourced code). On a ``32 x 32`` window
 both heads are ``1 x 1``; on a whole ``110 x 110`` canvas they give the dense maps of the
 paper's Fig. 4 (grasp ``40 x 40`` at stride 2, place ``79 x 79``).
 
@@ -93,7 +93,7 @@ def merge_features(grasp_embedding: torch.Tensor, place_embedding: torch.Tensor,
 
 @dataclass
 class NetConfig:
-    """Configuration of the three nets; the defaults are the paper's (REFERENCE §1).
+    """Configuration of the three nets; the defaults are the paper's (its §III-C and the authors' code).
 
     Stored in checkpoints (:meth:`PickPlaceNets.checkpoint`) so a net can be rebuilt.
 
@@ -229,7 +229,7 @@ class GraspNet(FCNN):
     """Grasp NN: one grasp-reward logit per primitive (psi) and the embedding ``z_g``.
 
     Trunk 32, 32/s2, 32; reward branch 48, 48, 64, 64, 64, 2x2 48, 1x1 -> P; embedding
-    branch 64, 64, 96, 96, 128, 2x2 128, 1x1 -> 48 (REFERENCE §1).
+    branch 64, 64, 96, 96, 128, 2x2 128, 1x1 -> 48 (the authors' code).
 
     Args:
         config: a :class:`NetConfig` (paper defaults when omitted).
@@ -267,7 +267,7 @@ class PlaceNet(FCNN):
     """Place NN: place-before and target/goal stacked on channels -> ``xi_p`` logit and ``z_p``.
 
     Trunk 6 x 32; reward branch 32, 32, 48 x 6, 64, 2x2 48, 1x1 -> 1; embedding branch
-    48, 48, 64 x 4, 96, 96, 128, 2x2 128, 1x1 -> 48 (REFERENCE §1).
+    48, 48, 64 x 4, 96, 96, 128, 2x2 128, 1x1 -> 48 (the authors' code).
 
     Args:
         config: a :class:`NetConfig`; the input has ``2 * config.in_channels`` channels.
@@ -361,10 +361,10 @@ class WindowMatchNet(nn.Module):
     """Window Match NN (ours): grasp window, place-before and target windows stacked -> one logit (xi_w).
 
     The paper's Merge NN compares the grasp and the place only through two 48-number
-    embeddings, and it ranks turns below about 45 deg no better than chance (``docs/NOTES.md``,
-    sessions 11 and 13). This net sees the three ``32 x 32`` windows themselves, so it can
-    compare the object's footprint in the gripper with the one the goal shows at the place,
-    pixel by pixel. It is trained with the Merge NN's term and samples
+    embeddings, and it ranks turns below about 45 deg no better than chance
+    (``docs/experiments/2026-12-16-merge-nn-rotation.md``). This net sees the three ``32 x 32``
+    windows themselves, so it can compare the object's footprint in the gripper with the one the
+    goal shows at the place, pixel by pixel. It is trained with the Merge NN's term and samples
     (:class:`~torchrl_pp.loss.PickPlaceLoss`, ``loss_match``) and is too costly for the
     inference's ``N x N`` pairs, so the policy scores only the best pairs with it.
 

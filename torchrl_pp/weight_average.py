@@ -3,7 +3,8 @@
 The placement error in isolation swings from one checkpoint to the next (model_selection); an
 average of the last few hundred steps is the usual remedy. With it on, a run writes, selects and
 evaluates the average while the learner keeps training its own weights. Measured on the
-``paper`` run (docs/NOTES.md, Session 4), it did not steady the last weights there.
+``paper`` recipe (docs/experiments/2026-12-15-weight-averaging.md), it steadies the checkpoints but
+the selected model places no better.
 """
 from __future__ import annotations
 

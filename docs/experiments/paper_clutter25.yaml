@@ -2,8 +2,8 @@
 # trained on for 1,000 actions with 25 objects in the grasp bin, the evaluation's clutter, which
 # the paper recipe never trains on (at most six). Fresh buffer, weight averaging.
 # Run from the repository root: torchrl-pp train docs/experiments/paper_clutter25.yaml --no-eval
-# Measured (session 8, 2026-12-16, 2-core CPU): more grasps in 25-object clutter, but not more on
-# the goal's object, and worse isolation; see README, Results, and docs/NOTES.md.
+# Measured: more grasps in 25-object clutter, but not more on the goal's object, and worse
+# isolation (docs/experiments/2026-12-16-clutter-fullness.md).
 run:
   name: paper_clutter25
   threads: 1

@@ -2,8 +2,8 @@
 # trained on for 3,500 more actions with a fresh buffer and weight averaging. It walks the
 # curriculum again briefly, then spends most actions in 6-object clutter.
 # Run from the repository root: torchrl-pp train docs/experiments/paper_continue.yaml --no-eval
-# Measured (session 8, 2026-12-16, 2-core CPU, 89:25): worse than the model it starts from in
-# isolation and in clutter; see README, Results, and docs/NOTES.md.
+# Measured: worse than the model it starts from in isolation and in clutter
+# (docs/experiments/2026-12-16-more-actions-from-paper-model.md).
 run:
   name: paper_continue
   threads: 1                # learner; the collector process takes the other core

@@ -1,9 +1,9 @@
-# paper_fullbin_halfturn: recipes/paper_fullbin.yaml with another offline phase (session 14). Beside the
+# paper_fullbin_halfturn: recipes/paper_fullbin.yaml with another offline phase. Beside the
 # other-grasp negatives, grasp-jiggle negatives whose grasp window is turned by a half turn (the object the other
 # way round in the hand), and half of all offline samples seen with the gripper turned by a half turn. Its model
 # is models/paper_fullbin_halfturn.pt: about 1 mm better in isolation than models/paper_fullbin.pt on the same
-# scenes, worse at selection in this draw (README, Results). From a copy of a collected paper_fullbin run:
-#   cp -r runs/paperF runs/X; torchrl-pp resume runs/X --no-eval train.offline_updates=2000 \
+# scenes, worse at selection in this draw (docs/results.md). From a copy of a collected paper_fullbin run:
+#   cp -r runs/paper_fullbin runs/X; torchrl-pp resume runs/X --no-eval train.offline_updates=2000 \
 #     'train.offline_sample_mix={..., grasp_jiggle: 0.15}' train.grasp_jiggle_flip=1.0 \
 #     train.offline_half_turn=0.5 train.offline_seed=1
 run:

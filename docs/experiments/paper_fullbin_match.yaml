@@ -1,10 +1,10 @@
-# paper_fullbin_match: docs/experiments/paper_fullbin_halfturn.yaml with a Window Match NN (session 16, ours): a
+# paper_fullbin_match: docs/experiments/paper_fullbin_halfturn.yaml with a Window Match NN (ours): a
 # small CNN that sees the grasp window and the place pair themselves, trained beside the three nets in the offline
 # phase with the Merge NN's term, and used by the greedy inference to re-rank the 200 best pairs by
 # log psi + log xi + log xi_w. The other nets train exactly as without it (it draws no random numbers), so its
 # Grasp, Place and Merge NN are bitwise those of models/paper_fullbin_halfturn.pt. Its model is
-# models/paper_fullbin_match.pt (README, Results). From a copy of a collected paper_fullbin run:
-#   cp -r runs/paperF runs/X; torchrl-pp resume runs/X --no-eval train.offline_updates=2000 \
+# models/paper_fullbin_match.pt (docs/results.md). From a copy of a collected paper_fullbin run:
+#   cp -r runs/paper_fullbin runs/X; torchrl-pp resume runs/X --no-eval train.offline_updates=2000 \
 #     'train.offline_sample_mix={..., grasp_jiggle: 0.15}' train.grasp_jiggle_flip=1.0 \
 #     train.offline_half_turn=0.5 train.offline_seed=1 policy.window_match=true policy.rerank_top=200 \
 #     policy.rerank_merge_weight=1

@@ -1,6 +1,6 @@
 """The evaluation report: Markdown tables with the paper's real-robot figures beside ours, and charts.
 
-The paper's figures are those of ``REFERENCE.md`` §3 (Berscheid et al. 2020, §IV).
+The paper's figures are its real robot's (Berscheid et al. 2020, §IV: Fig. 5, Fig. 7, Table I).
 
 Examples:
     >>> pic = bar_panel("demo", [("a", "", [(1.0, (200, 120, 40), 2.0, "1.0")])], ymax=3.0)
@@ -18,7 +18,7 @@ from .insertion import OUTCOMES
 __all__ = ["PAPER_PLACEMENT", "PAPER_SELECTION", "PAPER_INSERTION", "PAPER_GRASP_CLUTTER", "report_markdown",
            "placement_chart", "selection_chart", "bar_panel"]
 
-# Paper's real-robot results (REFERENCE.md §3): (mm, deg).
+# Paper's real-robot results (Berscheid et al. 2020, §IV): (mm, deg).
 PAPER_PLACEMENT = {
     ("default", "isolation", "primitives"): (2.7, 2.6), ("default", "isolation", "screws"): (6.5, 2.6),
     ("default", "isolation", "unknown"): (5.9, 4.1), ("default", "clutter", "primitives"): (3.6, 5.1),
@@ -263,7 +263,7 @@ def report_markdown(results: dict) -> str:
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
              f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_prior_note(results)}{_avoid_note(results)}"
              f"{_look_note(results)}{_search_note(results)}{_reject_note(results)}{_retry_note(results)}; "
-             f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (REFERENCE.md §3).", ""]
+             f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (Berscheid et al. 2020, §IV).", ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
         lines += _grasp_md(results["placement"])
