@@ -102,9 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "e.g. 3): undersides alike, such as a prism's and a cube's, differ in height.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
-                        "experiment and cell reproduces alone; run: one stream through the whole evaluation, as in the "
-                        "reports made before this option.")
-    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest beside a training job).")
+                        "experiment and cell reproduces alone; run: one stream through the whole evaluation, so each "
+                        "experiment's draws depend on the ones before it.")
+    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: the fastest where other jobs share the cores).")
     e.add_argument("--counts", nargs="+", default=None, metavar="EXP=N",
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
                         "selection=50 insertion=20 tolerance=10 multistep=10 sequence=5).")
