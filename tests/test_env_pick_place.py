@@ -42,7 +42,8 @@ def test_oracle_isolated_pick_place_and_bin_swap(env):
     assert (nxt[K.PLACE_ERROR_DEG][:3, 0] < 3.0).all()
     assert not nxt[K.TOPPLED].any()
     # the grasp bin is empty after three actions: roles swap, a new place-bin episode starts
-    assert nxt[K.BIN_EPISODE].tolist()[:4] == [0, 0, 0, 1]
+    episodes = nxt[K.BIN_EPISODE].tolist()[:4]  # ids base + k, base a multiple of 2**32 drawn at the reset
+    assert episodes[0] % 2**32 == 0 and [e - episodes[0] for e in episodes] == [0, 0, 0, 1]
     assert nxt[K.BIN_STEP].tolist()[:4] == [0, 1, 2, 0]
     assert nxt["grasp_bin"].tolist()[:4] == [0, 0, 0, 1]
     # result image = the place bin after the action = next step's place image (no put-back here)
@@ -160,22 +161,27 @@ def test_clear_place_bin_keeps_the_clutter_in_the_grasp_bin_and_each_place_in_an
     env = PickPlaceEnv(num_objects=25, goal_mode="random", seed=10_000, noise=False, clear_place_bin=True)
     try:
         td, pol, release = env.reset(), OraclePolicy(), []
-        empty = td[K.PLACE_IMAGE].clone()
-        for _ in range(30):
+        empty, episode = td[K.PLACE_IMAGE].clone(), int(td[K.BIN_EPISODE])
+        for i in range(30):
             td = env.step(pol(td))
             if np.isfinite(float(td["next", K.PLACE_ERROR_MM])):
                 release.append(env.last_diag["release_mm"])
             td = env.step_mdp(td)
             assert not env.cell.objects_in(env.place_bin)
             assert len(env.cell.objects_in(env.grasp_bin)) == 25
-            assert int(td[K.BIN_EPISODE]) == 0  # the bins never swap
+            assert env.grasp_bin == 0  # the bins never swap
+            # an emptied place bin begins the next episode: base + k, one more at most per action
+            assert episode <= int(td[K.BIN_EPISODE]) <= episode + i + 1
             assert float((td[K.PLACE_IMAGE] - empty).abs().max()) < 0.002  # the next place image shows it empty
         assert release and max(release) < 1.0
         assert int(td[OBJECTS_PUT_BACK]) < 30  # the cleared objects are not counted as strays
+        # without clearing, the placed object stays in the place bin (a fixed scene the oracle grasps)
         env.configure(clear_place_bin=False)
-        env.reset()
+        env.set_seed(10_000)
         td = env.step(pol(env.reset()))
-        assert env.cell.objects_in(env.place_bin) or not bool(td["next", K.GRASP_SUCCESS])
+        assert bool(td["next", K.GRASP_SUCCESS]) and bool(td["next", K.PLACE_SUCCESS])
+        assert float(td["next", K.PLACE_ERROR_MM]) < 3.0
+        assert len(env.cell.objects_in(env.place_bin)) == 1 and len(env.cell.objects_in(env.grasp_bin)) == 24
     finally:
         env.close()
 

@@ -1,25 +1,17 @@
-"""The evaluation suite: `eval --quick` end to end, template matching, the peg board, selection logic."""
+"""The evaluation suite: `eval --quick` end to end, template matching, the peg board, selection logic.
+
+``tiny_model`` (an untrained model file) is the shared fixture of ``tests/conftest.py``.
+"""
 import json
 import math
 
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from torchrl_pp import geometry as geo
 from torchrl_pp.errors import UserError
-
-
-@pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    """An untrained tiny model (plumbing, not performance): 3 rotations, N = 8, width 0.25."""
-    from torchrl_pp.model_io import save_model
-    from torchrl_pp.nets import NetConfig, PickPlaceNets
-
-    path = tmp_path_factory.mktemp("model") / "model.pt"
-    recipe = {"policy": {"rotations": 3, "proposals": 8, "width": 0.25}, "env": {"object_set": "primitives"}}
-    save_model(path, PickPlaceNets(NetConfig(width=0.25)), recipe=recipe)
-    return path
 
 
 def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys):
@@ -82,30 +74,59 @@ def test_clutter_cap_sets_the_clutter_object_count_and_the_report_says_so(tiny_m
         evaluate_model(tiny_model, quick=True, experiments=["placement"], clutter_cap=1, out_dir=tmp_path / "e2")
 
 
-def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path):
+def recorded_plans(monkeypatch) -> list:
+    """Every plan the model systems make from here on, with the fine pictures they were given."""
+    from torchrl_pp.inference import PickPlacePolicy
+
+    plans, plan = [], PickPlacePolicy.plan
+
+    def recorded(self, *images, fine_images=None, avoid=None):
+        out = plan(self, *images, fine_images=fine_images, avoid=avoid)
+        plans.append({"plan": out, "fine": None if fine_images is None else [tuple(f.shape) for f in fine_images]})
+        return out
+
+    monkeypatch.setattr(PickPlacePolicy, "plan", recorded)
+    return plans
+
+
+def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path, monkeypatch):
+    """The model plans its places over the 6 angles of the full turn, its grasps over the recipe's 3."""
     from torchrl_pp.evaluate import evaluate_model
 
+    plans = recorded_plans(monkeypatch)
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
                             clutter=False, place_rotations=6, out_dir=tmp_path / "eval", log=None)
     assert report["results"]["place_rotations"] == 6
-    assert report["results"]["placement"]["primitives"]["default/isolation"]["translation_mm"]["n"] >= 0
+    cell = report["results"]["placement"]["primitives"]["default/isolation"]
+    assert cell["steps"] == len(plans) >= 1 and cell["grasp_rate"]["n"] == cell["steps"]  # every action was the model's
+    full_turn = geo.full_turn_rotations(6)
+    for p in plans:
+        plan = p["plan"]
+        assert torch.equal(plan["place_angles"], full_turn) and plan["angles"].numel() == 3
+        turn = (plan["place_pose"][3] - full_turn + math.pi) % (2 * math.pi) - math.pi
+        assert turn.abs().min() < 1e-5, plan["place_pose"]  # the place is at one of the six angles
     assert any("heatmaps" in p.name for p in (tmp_path / "eval" / "pictures").glob("*.png"))
     with pytest.raises(UserError, match="--place-rotations -1 is negative"):
         evaluate_model(tiny_model, quick=True, experiments=["placement"], place_rotations=-1, out_dir=tmp_path / "e2")
 
 
-def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path):
+def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path, monkeypatch):
     """``align_place`` gives the suite's env fine pictures (``align_fine``, 3 by default) and the
     report says so, with the grasps it may try (``align_candidates``); a factor or a count below 1
     is a one-line error."""
     from torchrl_pp.evaluate import evaluate_model
 
+    plans = recorded_plans(monkeypatch)
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
                             clutter=False, align_place=True, align_candidates=4, out_dir=tmp_path / "eval", log=None)
     assert report["results"]["align_place"] and report["results"]["align_fine"] == 3
     assert report["results"]["align_candidates"] == 4
     assert "place alignment on (ours; on 3x finer pictures, up to 4 grasps tried until one fits)" in report["markdown"]
-    assert report["results"]["placement"]["primitives"]["default/isolation"]["translation_mm"]["n"] >= 0
+    cell = report["results"]["placement"]["primitives"]["default/isolation"]
+    assert cell["steps"] == len(plans) >= 1
+    for p in plans:  # every plan was aligned on the three fine pictures, trying 1 to 4 grasps
+        assert p["fine"] == [(1, 330, 330)] * 3
+        assert "planned_place_pose" in p["plan"] and 1 <= int(p["plan"]["align_tries"]) <= 4
     with pytest.raises(UserError, match="--align-fine 0 is not a factor"):
         evaluate_model(tiny_model, quick=True, experiments=["placement"], align_place=True, align_fine=0,
                        out_dir=tmp_path / "e2")

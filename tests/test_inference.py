@@ -105,7 +105,9 @@ def test_place_pose_lands_on_a_known_spot():
     td = policy(TensorDict({GRASP_IMAGE: bar_image(0.3, (0, 0)), PLACE_IMAGE: bump, GOAL_IMAGE: bump}, []))
     x, y, z, _ = td[PLACE_POSE].tolist()
     assert math.hypot(x - target[0], y - target[1]) <= geo.PIXEL_SIZE * 1.01
-    assert abs(z - (0.02 + 0.004)) < 1e-5 or z > 0.004  # place_height: median + offset
+    # place_height: the median of the 25 mm patch's valid pixels (the floor reads exactly 0, which is
+    # no measurement) is the bump's 20 mm top, plus the 4 mm offset
+    assert z == pytest.approx(0.02 + 0.004, abs=1e-6)
 
 
 def half_bar_place_net():
