@@ -3,8 +3,8 @@
 Every object is an :class:`ObjectSpec`: a list of convex parts (vertex arrays in the object
 frame, metres), a rotational symmetry order about the object's z axis (used by the
 placement-error metric), and oracle grasp candidates. The object frame has z up with the
-resting face at ``z = 0`` and the origin on the symmetry axis (the footprint's centre), so a
-pose error between two object frames is the placement error.
+resting face at ``z = 0`` and the origin on the symmetry axis (an asymmetric object's: the
+footprint's centre), so a pose error between two object frames is the placement error.
 
 Named sets (:func:`make_object_set`):
 
@@ -13,10 +13,10 @@ Named sets (:func:`make_object_set`):
 * ``"screws"``: M10x60-like hex screws (cylinder shaft plus a hexagonal head; steel).
 * ``"unknown"``: shapes deliberately unlike the primitives (star, T-block, pentagon, wedge,
   ring, frustum) for generalisation tests.
-* any folder path: every ``*.obj``, ``*.stl``, ``*.glb``, ``*.gltf``, ``*.ply`` mesh in it,
-  split into convex parts (coacd when installed, else one convex hull with a warning) and
-  scaled so the largest horizontal side is ``mesh_size`` (default 5 cm, inside the 86 mm
-  opening).
+* any folder path: every ``*.obj``, ``*.stl``, ``*.glb``, ``*.gltf``, ``*.ply`` mesh in it
+  (:func:`load_mesh_folder`): kept at its own size in metres (or rescaled to ``mesh_size``),
+  split into convex parts by coacd, its rotational symmetry measured from the mesh
+  (:mod:`~torchrl_pp.envs.symmetry`) or read from a ``<name>.yaml`` sidecar file.
 
 Examples:
     >>> from torchrl_pp.envs.objects import make_object_set
@@ -37,6 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_pp.errors import UserError
+
+from .symmetry import surface_centroid, symmetry_order
 
 __all__ = ["ObjectSpec", "make_object_set", "load_mesh_folder", "OBJECT_SETS", "GraspCandidate"]
 
@@ -176,10 +178,13 @@ def auto_grasps(parts, max_width: float = 0.080, n_angles: int = 36) -> list:
     return [g for g in cands[:3] if g.width <= max_width] or cands[:1]
 
 
-def _center(parts):
-    """Shift parts so the footprint's bounding-box centre is at the origin and the bottom at z=0."""
+def _center(parts, axis=None):
+    """Shift parts so the bottom is at z=0 and the origin is at ``axis`` ``(x, y)`` (default: the
+    footprint's bounding-box centre)."""
     v = np.concatenate(parts, 0)
-    off = np.array([(v[:, 0].max() + v[:, 0].min()) / 2, (v[:, 1].max() + v[:, 1].min()) / 2, v[:, 2].min()])
+    if axis is None:
+        axis = ((v[:, 0].max() + v[:, 0].min()) / 2, (v[:, 1].max() + v[:, 1].min()) / 2)
+    off = np.array([float(axis[0]), float(axis[1]), v[:, 2].min()])
     return [p - off for p in parts]
 
 
@@ -270,42 +275,155 @@ def _unknown() -> list:
     return out
 
 
-def load_mesh_folder(folder, *, mesh_size: float = 0.05, density: float = 600.0, symmetry: dict | None = None,
-                     max_parts: int = 16) -> list:
+def load_mesh_folder(folder, *, mesh_size: float | None = None, density: float = 600.0,
+                     symmetry: dict | None = None, max_parts: int = 16) -> list:
     """Load every mesh file in ``folder`` as an :class:`ObjectSpec`.
 
+    Each mesh is taken as it lies in its file: z up, resting on its lowest point, in metres.
+    Its size is kept unless ``mesh_size`` asks for a rescale. Non-convex meshes are split into
+    convex parts by coacd (its console log silenced), for the physics and the pictures alike;
+    convex ones stay one part.
+
+    Rotational symmetry about the vertical axis (what the placement error is taken modulo) is
+    measured from the mesh (:func:`~torchrl_pp.envs.symmetry.symmetry_order`: an order from 1 to
+    12, or 0 for a body of revolution). A sidecar file next to the mesh, with the mesh's name and
+    the suffix ``.yaml`` (``nut.yaml`` for ``nut.stl``), overrides it::
+
+        symmetry: 6     # 1: none; k: the same after a turn by 360/k deg; 0 or .inf: a body of revolution
+
+    ``symmetry=`` overrides both. A symmetric object's origin is on its symmetry axis (the
+    surface's centroid); an asymmetric one's is the centre of its footprint's bounding box.
+
     Args:
-        folder: directory with ``.obj``/``.stl``/``.glb``/``.gltf``/``.ply`` files (z up, any unit).
-        mesh_size: the largest horizontal side after scaling (m); kept inside the 86 mm opening.
+        folder: directory with ``.obj``/``.stl``/``.glb``/``.gltf``/``.ply`` files, one object each.
+        mesh_size: ``None`` (default): keep each mesh's own size, read as metres; a number:
+            rescale each mesh so its largest horizontal side is that many metres.
         density: kg/m^3.
-        symmetry: optional ``{name: order}``; objects default to order 1 (no symmetry).
+        symmetry: optional ``{name: order}`` (``0``: a body of revolution) that overrides the
+            sidecar files and the measured orders.
         max_parts: cap for the convex decomposition.
 
     Raises:
-        ValueError: a one-line message naming the file when it is not a usable mesh.
+        ValueError: a one-line message naming the file when it is not a usable mesh, when its
+            sidecar file is not one ``symmetry:`` line, or when the object is too wide for the
+            gripper's largest opening (:data:`~torchrl_pp.envs.gripper.OPENINGS`, less
+            :data:`GRASP_CLEARANCE` a side), wider than the bin or taller than :data:`MAX_HEIGHT`
+            (a mesh in millimetres reads 1000 times too large: give it in metres or pass ``mesh_size``).
 
     Examples:
         >>> import tempfile, trimesh
         >>> d = tempfile.mkdtemp()
-        >>> _ = trimesh.creation.box((1, 2, 1)).export(d + "/brick.stl")
-        >>> load_mesh_folder(d)[0].name
-        'brick'
+        >>> _ = trimesh.creation.box((0.06, 0.03, 0.02)).export(d + "/brick.stl")
+        >>> brick = load_mesh_folder(d)[0]
+        >>> brick.name, brick.symmetry, round(float(brick.vertices[:, 0].max()), 3)
+        ('brick', 2, 0.03)
+        >>> round(float(load_mesh_folder(d, mesh_size=0.04)[0].vertices[:, 0].max()), 3)
+        0.02
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(f"object set {str(folder)!r} is neither one of {OBJECT_SETS} nor a folder.", "name a set or a folder of .obj/.stl/.glb meshes")
+    if mesh_size is not None and (isinstance(mesh_size, bool) or not isinstance(mesh_size, (int, float))
+                                  or not math.isfinite(mesh_size) or mesh_size <= 0):
+        raise UserError(f"mesh_size must be None (keep each mesh's size) or a side in metres > 0, got {mesh_size!r}.",
+                        "pass e.g. mesh_size=0.05 for a 5 cm side")
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
     if not files:
         raise UserError(f"mesh folder {str(folder)!r} holds no {'/'.join(MESH_SUFFIXES)} file.", "put mesh files in it, one object each")
     symmetry = symmetry or {}
-    return [_load_mesh(p, mesh_size, density, symmetry.get(p.stem, 1), max_parts) for p in files]
+    return [_load_mesh(p, mesh_size, density, symmetry.get(p.stem), max_parts) for p in files]
 
 
-def _load_mesh(path: Path, mesh_size: float, density: float, sym: int, max_parts: int) -> ObjectSpec:
+GRASP_CLEARANCE = 0.004  # m: free space a grasp needs on each side of the object (the oracle's CLEARANCE)
+MAX_HEIGHT = 0.15  # m: the tallest object; PickPlaceEnv refuses a TCP above 0.15 m, a grasp goes ~12 mm below the top
+SIDECAR_SUFFIX = ".yaml"
+_SYMMETRY_FIX = "write one line such as 'symmetry: 6' (1: none, 0 or .inf: a body of revolution)"
+
+
+def _symmetry_value(value, where) -> int:
+    """A symmetry order from a sidecar or the ``symmetry=`` mapping: an int >= 0, or infinity (0)."""
+    if isinstance(value, str) and value.strip().lower() in ("inf", "infinity", ".inf"):
+        return 0
+    if isinstance(value, float) and math.isinf(value) and value > 0:
+        return 0
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0:
+        return int(value)
+    if isinstance(value, float) and value.is_integer() and value >= 0:
+        return int(value)
+    raise UserError(f"{where}: symmetry must be an order >= 0 or inf, got {value!r}.", _SYMMETRY_FIX)
+
+
+def _sidecar_symmetry(path: Path) -> int | None:
+    """The order a sidecar ``<mesh name>.yaml`` next to the mesh gives, or ``None`` without one."""
+    side = path.with_suffix(SIDECAR_SUFFIX)
+    if not side.is_file():
+        return None
+    import yaml
+
+    try:
+        data = yaml.safe_load(side.read_text())
+    except yaml.YAMLError as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UserError(f"{side}: not valid YAML ({first}).", _SYMMETRY_FIX) from None
+    if not isinstance(data, dict) or set(data) != {"symmetry"}:
+        got = sorted(map(str, data)) if isinstance(data, dict) else type(data).__name__
+        raise UserError(f"{side}: expected the one key 'symmetry', got {got}.", _SYMMETRY_FIX)
+    return _symmetry_value(data["symmetry"], side)
+
+
+def _narrowest_width(xy: np.ndarray, n_angles: int = 180) -> float:
+    """The narrowest width of ``(n, 2)`` footprint points over closing directions (m): what the gripper must open to."""
+    a = np.linspace(0, math.pi, n_angles, endpoint=False)
+    s = xy @ np.stack([np.cos(a), np.sin(a)])
+    return float((s.max(0) - s.min(0)).min())
+
+
+def _check_fits(path: Path, v: np.ndarray, mesh_size) -> None:
+    """One-line errors for an object (vertices ``v``, m) the gripper cannot grasp or the bin cannot hold."""
+    from torchrl_pp.geometry import BIN_HALF_SIZE, OPENINGS
+
+    fix = ("give the mesh in metres (one in millimetres reads 1000 times too large) or pass mesh_size "
+           "(the largest horizontal side, m; e.g. 0.05)" if mesh_size is None else "pass a smaller mesh_size")
+    xy = v[:, :2] - (v[:, :2].max(0) + v[:, :2].min(0)) / 2
+    width = _narrowest_width(xy)
+    if width + 2 * GRASP_CLEARANCE > max(OPENINGS):
+        raise UserError(f"{path}: {1000 * width:.0f} mm wide at its narrowest, too wide for the gripper's "
+                        f"{1000 * max(OPENINGS):.0f} mm opening ({1000 * GRASP_CLEARANCE:.0f} mm clearance a side).", fix)
+    radius = float(np.sqrt((xy ** 2).sum(1)).max())
+    if radius > BIN_HALF_SIZE:
+        raise UserError(f"{path}: reaches {1000 * radius:.0f} mm from its centre, more than the bin's "
+                        f"{1000 * BIN_HALF_SIZE:.0f} mm half side.", fix)
+    height = float(v[:, 2].max() - v[:, 2].min())
+    if height > MAX_HEIGHT:
+        raise UserError(f"{path}: {1000 * height:.0f} mm tall, taller than the {1000 * MAX_HEIGHT:.0f} mm the hand reaches.", fix)
+
+
+def _convex_parts(path: Path, mesh, max_parts: int) -> list:
+    """Convex parts of a mesh: the hull if it is convex, else coacd's decomposition (quiet)."""
+    hull_v, hull_vol = _convex_hull(np.asarray(mesh.vertices))
+    if mesh.is_volume and hull_vol <= 1.02 * abs(float(mesh.volume)):
+        return [hull_v]
+    try:
+        import coacd
+    except ImportError:
+        if mesh.is_volume and hull_vol > 1.15 * abs(mesh.volume):
+            warnings.warn(f"{path.name}: coacd is not installed, using one convex hull for a non-convex mesh "
+                          "(pip install coacd)", stacklevel=4)
+        return [hull_v]
+    try:
+        coacd.set_log_level("off")  # else ~170 lines of progress per mesh on the console
+        res = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)),
+                              max_convex_hull=max_parts)
+    except Exception as e:
+        raise UserError(f"{path}: convex decomposition failed ({type(e).__name__}).", "repair or remove that file") from None
+    return [np.asarray(vs, dtype=np.float64) for vs, _ in res if len(vs) >= 4]
+
+
+def _load_mesh(path: Path, mesh_size: float | None, density: float, sym, max_parts: int) -> ObjectSpec:
     try:
         import trimesh
     except ImportError as e:  # pragma: no cover
-        raise UserError("loading mesh files needs trimesh.", "pip install 'torchrl-pp[meshes]'") from e
+        raise UserError("loading mesh files needs trimesh.", "pip install trimesh") from e
     try:
         mesh = trimesh.load(str(path), force="mesh")
     except Exception as e:
@@ -318,30 +436,24 @@ def _load_mesh(path: Path, mesh_size: float, density: float, sym: int, max_parts
     ext = v.max(0) - v.min(0)
     if ext.min() <= 1e-9 or ext[:2].max() <= 0:
         raise UserError(f"{path}: mesh is flat or degenerate (extents {ext.tolist()}).", "repair or remove that file")
-    scale = mesh_size / float(ext[:2].max())
-    if ext[2] * scale > 0.08:  # keep it graspable under the 50 mm finger length-ish
-        scale = min(scale, 0.08 / float(ext[2]))
     mesh = mesh.copy()
-    mesh.apply_scale(scale)
-    parts = None
-    try:
-        import coacd  # noqa: F401
-        cm = coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
-        res = coacd.run_coacd(cm, max_convex_hull=max_parts)
-        parts = [np.asarray(vs, dtype=np.float64) for vs, _ in res if len(vs) >= 4]
-    except ImportError:
-        hull_v, hull_vol = _convex_hull(np.asarray(mesh.vertices))
-        if mesh.is_volume and hull_vol > 1.15 * abs(mesh.volume):
-            warnings.warn(f"{path.name}: coacd is not installed, using one convex hull for a non-convex mesh "
-                          "(pip install coacd)", stacklevel=3)
-        parts = [hull_v]
-    except Exception as e:
-        raise UserError(f"{path}: convex decomposition failed ({type(e).__name__}).", "repair or remove that file") from None
+    if mesh_size is not None:
+        mesh.apply_scale(float(mesh_size) / float(ext[:2].max()))
+    _check_fits(path, np.asarray(mesh.vertices, dtype=np.float64), mesh_size)
+    if sym is not None:
+        sym = _symmetry_value(sym, f"symmetry[{path.stem!r}]")
+    else:
+        sym = _sidecar_symmetry(path)
+    if sym is None:
+        sym = symmetry_order(mesh.vertices, mesh.faces)
+    parts = _convex_parts(path, mesh, max_parts)
     parts = [p for p in parts if np.linalg.matrix_rank(p - p.mean(0), tol=1e-6) == 3]
     if not parts:
         raise UserError(f"{path}: no convex part with volume.", "repair or remove that file")
-    parts = _center(parts)
-    return ObjectSpec(path.stem, parts, int(sym), auto_grasps(parts), density=density, color=(0.7, 0.7, 0.75, 1))
+    axis = None if sym == 1 else surface_centroid(mesh.vertices, mesh.faces)[:2]
+    parts = _center(parts, axis)
+    return ObjectSpec(path.stem, parts, int(sym), auto_grasps(parts), density=density, color=(0.7, 0.7, 0.75, 1),
+                      any_angle=sym == 0)
 
 
 def _convex_hull(vertices: np.ndarray):

@@ -79,3 +79,184 @@ def test_goal_database_capacity():
     assert len(db) == 2 and db.entries[0].image[0, 0, 0] == 1
     with pytest.raises(ValueError):
         GoalDatabase().sample(np.random.default_rng(0))
+
+
+# --------------------------------------------------------------------------------------------
+# user meshes: symmetry measured from the mesh, convex parts, sizes
+# --------------------------------------------------------------------------------------------
+def _fan_prism(poly, height, kernel=(0.0, 0.0)):
+    """A prism over a polygon star-shaped from ``kernel`` (fan triangulation, no shapely needed)."""
+    trimesh = pytest.importorskip("trimesh")
+    poly = np.asarray(poly, dtype=np.float64)
+    n = len(poly)
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)])
+    return trimesh.creation.extrude_triangulation(np.vstack([kernel, poly]), faces, height)
+
+
+def _ngon(n, r, phase=0.0):
+    a = phase + 2 * math.pi * np.arange(n) / n
+    return np.c_[r * np.cos(a), r * np.sin(a)]
+
+
+def _gear(teeth, r_in=0.018, r_out=0.022, height=0.01):
+    pts = []
+    for k in range(teeth):
+        for frac, r in ((0.0, r_in), (0.2, r_out), (0.5, r_out), (0.7, r_in)):
+            a = 2 * math.pi * (k + frac) / teeth
+            pts.append((r * math.cos(a), r * math.sin(a)))
+    return _fan_prism(pts, height)
+
+
+_W, _A = 0.007, 0.020  # the cross's half arm width and half span (as the primitives' cross)
+CROSS = [(_A, -_W), (_A, _W), (_W, _W), (_W, _A), (-_W, _A), (-_W, _W), (-_A, _W), (-_A, -_W), (-_W, -_W), (-_W, -_A),
+         (_W, -_A), (_W, -_W)]
+ELL = [(-0.02, -0.02), (0.02, -0.02), (0.02, -0.005), (-0.005, -0.005), (-0.005, 0.02), (-0.02, 0.02)]  # kernel (-0.0125, -0.0125)
+
+
+def _user_meshes():
+    """``{file name: (mesh, order)}``: generated meshes in metres with their true order (0: revolution)."""
+    trimesh = pytest.importorskip("trimesh")
+    return {
+        "box.stl": (trimesh.creation.box((0.06, 0.03, 0.02)), 2),
+        "square.obj": (trimesh.creation.box((0.04, 0.04, 0.025)), 4),
+        "hexagon.stl": (_fan_prism(_ngon(6, 0.02), 0.02), 6),
+        "puck.stl": (trimesh.creation.cylinder(radius=0.02, height=0.03), 0),
+        "ell.stl": (_fan_prism(ELL, 0.02, kernel=(-0.0125, -0.0125)), 1),
+        "cross.stl": (_fan_prism(CROSS, 0.02), 4),
+        "triangle.ply": (_fan_prism(_ngon(3, 0.025), 0.02), 3),
+    }
+
+
+@pytest.fixture(scope="module")
+def user_set(tmp_path_factory):
+    """The generated meshes loaded from one folder at their own size: ``{name: ObjectSpec}``."""
+    d = tmp_path_factory.mktemp("user_meshes")
+    for fname, (mesh, _) in _user_meshes().items():
+        mesh.export(d / fname)
+    return {o.name: o for o in load_mesh_folder(d)}
+
+
+def test_mesh_symmetry_measured(user_set):
+    got = {name: spec.symmetry for name, spec in user_set.items()}
+    want = {fname.split(".")[0]: order for fname, (_, order) in _user_meshes().items()}
+    assert got == want
+    assert user_set["puck"].any_angle and not user_set["hexagon"].any_angle
+    # the placement error is taken modulo the measured order, as for the built-in sets
+    hexa = user_set["hexagon"].symmetry
+    assert placement_error((0.0, 0.0, math.radians(60)), (0.0, 0.0, 0.0), symmetry=hexa)[1] == pytest.approx(0.0, abs=1e-9)
+    assert placement_error((0.0, 0.0, math.radians(30)), (0.0, 0.0, 0.0), symmetry=hexa)[1] == pytest.approx(30.0)
+    assert placement_error((0.0, 0.0, math.radians(90)), (0.0, 0.0, 0.0), symmetry=user_set["ell"].symmetry)[1] == pytest.approx(90.0)
+    # a symmetric object's origin is on its axis: the triangle's corners are equally far from it
+    # (its footprint's bounding-box centre is 6 mm off the axis)
+    tri = user_set["triangle"].vertices[:, :2]
+    r = np.sqrt((tri ** 2).sum(1))
+    assert r.max() == pytest.approx(0.025, abs=1e-6) and np.sort(r)[-6:].min() == pytest.approx(0.025, abs=1e-6)
+
+
+@pytest.mark.parametrize("name,mesh,order", [
+    ("star", lambda: _fan_prism([((0.026 if k % 2 == 0 else 0.011) * math.cos(math.pi / 2 + math.pi * k / 5),
+                                  (0.026 if k % 2 == 0 else 0.011) * math.sin(math.pi / 2 + math.pi * k / 5)) for k in range(10)], 0.018), 5),
+    ("gear12", lambda: _gear(12), 12),
+    ("gear16", lambda: _gear(16), 8),  # order 16 is above 12: its largest order in 1..12 is 8
+    ("notched_square", lambda: _fan_prism([(-0.02, -0.02), (0.02, -0.02), (0.02, 0.016), (0.016, 0.016), (0.016, 0.02),
+                                           (-0.02, 0.02)], 0.02), 1),  # a 4 mm notch in one corner breaks the order 4
+])
+def test_symmetry_order(name, mesh, order):
+    from torchrl_pp.envs.symmetry import SYMMETRY_TOL, symmetry_order, symmetry_residual
+
+    m = mesh()
+    assert symmetry_order(m.vertices, m.faces) == order, name
+    assert symmetry_order(m.vertices + np.array([0.3, -0.2, 0.1]), m.faces) == order, name  # wherever the mesh lies
+    if order > 1:
+        assert symmetry_residual(m.vertices, m.faces, 2 * math.pi / order) < SYMMETRY_TOL
+    assert symmetry_residual(m.vertices, m.faces, 2 * math.pi / (order + 1)) > SYMMETRY_TOL  # the next order fails
+
+
+def test_mesh_non_convex_keeps_parts(user_set):
+    from torchrl_pp.envs.objects import _inside_hull
+
+    assert len(user_set["box"].parts) == 1 and len(user_set["hexagon"].parts) == 1  # convex: one hull
+    for name, notch in (("cross", (0.012, 0.012)), ("ell", (0.004, 0.004))):  # inside the hull, outside the shape
+        spec = user_set[name]
+        assert len(spec.parts) >= 2, name
+        assert _inside_hull(spec.vertices[:, :2], np.array(notch))  # one hull would fill the notch ...
+        assert not any(_inside_hull(p[:, :2], np.array(notch), margin=-0.001) for p in spec.parts), name  # ... the parts do not
+        hull_area = 0.0
+        for p in spec.parts:  # and the parts' footprints add up to about the shape's area, not its hull's
+            from torchrl_pp.envs.objects import _hull2d
+            h = _hull2d(p[:, :2])
+            hull_area += 0.5 * abs(np.dot(h[:, 0], np.roll(h[:, 1], 1)) - np.dot(h[:, 1], np.roll(h[:, 0], 1)))
+        area = {"cross": 2 * 0.040 * 0.014 - 0.014 ** 2, "ell": 0.040 * 0.015 + 0.015 * 0.025}[name]
+        assert hull_area == pytest.approx(area, rel=0.25), name
+
+
+def test_coacd_is_installed_and_quiet(tmp_path, capfd):
+    pytest.importorskip("coacd", reason=None)  # a main dependency: this import must work
+    _fan_prism(CROSS, 0.02).export(tmp_path / "cross.stl")
+    capfd.readouterr()
+    (spec,) = load_mesh_folder(tmp_path)
+    out, err = capfd.readouterr()
+    assert len(spec.parts) >= 2
+    assert (out + err).count("\n") <= 1, (out + err)[:500]
+
+
+def test_mesh_sidecar_overrides_symmetry(tmp_path):
+    _fan_prism(_ngon(6, 0.02), 0.02).export(tmp_path / "nut.stl")
+    assert load_mesh_folder(tmp_path)[0].symmetry == 6
+    side = tmp_path / "nut.yaml"
+    side.write_text("symmetry: 2  # the user knows better\n")
+    assert load_mesh_folder(tmp_path)[0].symmetry == 2
+    side.write_text("symmetry: .inf\n")
+    nut = load_mesh_folder(tmp_path)[0]
+    assert nut.symmetry == 0 and nut.any_angle
+    assert load_mesh_folder(tmp_path, symmetry={"nut": 3})[0].symmetry == 3  # the argument beats the file
+    for bad in ("symetry: 6\n", "symmetry: six\n", "symmetry: -1\n", "[6]\n"):
+        side.write_text(bad)
+        with pytest.raises(ValueError) as e:
+            load_mesh_folder(tmp_path)
+        assert "nut.yaml" in str(e.value) and "symmetry: 6" in str(e.value) and "\n" not in str(e.value), bad
+
+
+def test_mesh_size_kept_or_rescaled(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    trimesh.creation.box((0.06, 0.03, 0.02)).export(tmp_path / "brick.stl")
+
+    def extents(spec):
+        return spec.vertices.max(0) - spec.vertices.min(0)
+
+    kept = load_mesh_folder(tmp_path)[0]
+    assert extents(kept) == pytest.approx([0.06, 0.03, 0.02], rel=1e-6)  # STL stores float32
+    assert kept.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-12)
+    scaled = load_mesh_folder(tmp_path, mesh_size=0.04)[0]
+    assert extents(scaled) == pytest.approx([0.04, 0.02, 0.04 / 3], rel=1e-6)
+    assert min(g.width for g in scaled.grasps) == pytest.approx(0.02, rel=1e-3)
+    for bad in (0, -0.05, float("nan"), "5cm"):
+        with pytest.raises(ValueError, match="mesh_size"):
+            load_mesh_folder(tmp_path, mesh_size=bad)
+    # PickPlaceEnv passes it through to the catalogue it builds from the folder
+    from torchrl_pp.envs import PickPlaceEnv
+
+    assert extents(PickPlaceEnv(object_set=str(tmp_path), num_objects=1, noise=False).catalogue[0]) == pytest.approx(
+        [0.06, 0.03, 0.02], rel=1e-6)
+    env = PickPlaceEnv(object_set=str(tmp_path), mesh_size=0.04, num_objects=1, noise=False)
+    assert extents(env.catalogue[0]) == pytest.approx([0.04, 0.02, 0.04 / 3], rel=1e-6)
+
+
+@pytest.mark.parametrize("size,what", [
+    ((60.0, 30.0, 20.0), "too wide for the gripper"),  # a 60 x 30 x 20 mm brick given in millimetres
+    ((0.09, 0.10, 0.02), "too wide for the gripper"),  # 90 mm at its narrowest: over 86 mm less the clearance
+    ((0.05, 0.30, 0.02), "bin"),  # a plank longer than the 24 cm bin
+    ((0.03, 0.03, 0.20), "tall"),
+])
+def test_mesh_too_large_is_one_line_error(tmp_path, size, what):
+    trimesh = pytest.importorskip("trimesh")
+    trimesh.creation.box(size).export(tmp_path / "big.stl")
+    with pytest.raises(ValueError) as e:
+        load_mesh_folder(tmp_path)
+    msg = str(e.value)
+    assert "big.stl" in msg and what in msg and "mesh_size" in msg and "\n" not in msg, msg
+    if what == "too wide for the gripper":
+        assert "86 mm" in msg
+    if what != "tall":  # the fix the message names works (a rescaled tall one stays too tall)
+        spec = load_mesh_folder(tmp_path, mesh_size=0.05)[0]
+        assert (spec.vertices.max(0) - spec.vertices.min(0))[:2].max() == pytest.approx(0.05)
