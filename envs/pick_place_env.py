@@ -109,6 +109,9 @@ class PickPlaceEnv(EnvBase):
 
     Args:
         object_set: ``"primitives"``, ``"screws"``, ``"unknown"`` or a folder of meshes.
+        mesh_size: for a folder of meshes: ``None`` (default) keeps each mesh's own size (metres), a
+            number rescales each mesh's largest horizontal side to that many metres
+            (:func:`~torchrl_pp.envs.objects.load_mesh_folder`).
         num_objects: objects per reset (all in the first grasp bin); an int or ``(low, high)``.
         goal_mode: one of :data:`GOAL_MODES`.
         layouts: goal layouts for ``goal_mode="layout"``: lists of
@@ -175,7 +178,7 @@ class PickPlaceEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, *, object_set="primitives", num_objects=5, goal_mode: str = "database", layouts=None,
+    def __init__(self, *, object_set="primitives", mesh_size: float | None = None, num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
                  clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False,
@@ -204,6 +207,7 @@ class PickPlaceEnv(EnvBase):
             raise ValueError(f"respawn_every must be >= 0 (0: never), got {respawn_every!r}")
         self.respawn_every = int(respawn_every)
         self.max_steps = max_steps
+        self.mesh_size = mesh_size
         self._config = {}
         self.configure(object_set=object_set, num_objects=num_objects, goal_mode=goal_mode, layouts=layouts, noise=noise,
                        clear_place_bin=clear_place_bin)
@@ -250,7 +254,7 @@ class PickPlaceEnv(EnvBase):
     def _apply_config(self):
         cfg = self._config
         if "object_set" in cfg:
-            cat = make_object_set(cfg.pop("object_set"))
+            cat = make_object_set(cfg.pop("object_set"), mesh_size=self.mesh_size)
             if not cat:
                 raise ValueError("the object set is empty")
             self.catalogue = cat

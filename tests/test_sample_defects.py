@@ -180,3 +180,44 @@ def test_a_refused_action_is_no_failed_grasp():
 
     loss = PickPlaceLoss(make_training_graph(config=NetConfig(width=0.25)))
     assert float(loss(s.select(*loss.in_keys, strict=False))["loss_grasp"]) == 0.0
+
+
+def test_audit_reads_a_store_and_counts_what_the_paper_asks(real, tmp_path, capsys):
+    """`torchrl-pp audit` on a store of real transitions: shares, checks, keys and a picture sheet."""
+    import json
+
+    from torchrl_pp.cli import main
+
+    store = TransitionStore(tmp_path / "store", capacity=1000)
+    store.extend(real.exclude("run"))
+    assert main(["audit", str(tmp_path / "store"), "--batches", "2", "--batch-size", "96"]) == 0
+    out = capsys.readouterr().out
+    assert "further_hindsight" in out and "keys: unique" in out
+    report = json.loads((tmp_path / "store" / "audit" / "audit.json").read_text())
+    assert report["transitions"] == len(real) == report["unique_keys"]
+    assert report["samples"] == 192 and 0 < report["place_valid"] < 192
+    types = report["types"]
+    assert abs(sum(t["share_of_batch"] for t in types.values()) - 1) < 1e-6
+    assert abs(sum(t["share_of_place_valid"] for t in types.values()) - 1) < 1e-6
+    fh = types["further_hindsight"]
+    assert fh["positives"] > 0 and fh["show_object"] == fh["positives"]
+    assert types["goal"]["goal_shows_object"] == types["goal"]["goals"] > 0
+    aug = types["augmented_hindsight"]
+    assert aug["differ"] == aug["negatives"] > 0
+    sheet = tmp_path / "store" / "audit" / "samples.png"
+    assert sheet.stat().st_size > 1000
+    # a store whose keys repeat (two resets of the old env numbering) says so
+    dup = real.exclude("run").clone()
+    dup["next", K.BIN_EPISODE] = dup["next", K.BIN_EPISODE] % 2**32
+    bad = TransitionStore(tmp_path / "dup", capacity=1000)
+    bad.extend(dup)
+    assert main(["audit", str(tmp_path / "dup"), "--batches", "1", "--batch-size", "32"]) == 0
+    assert "repeat another's" in capsys.readouterr().out
+
+
+def test_audit_errors_name_the_problem(tmp_path, capsys):
+    from torchrl_pp.cli import main
+
+    assert main(["audit", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no transition store" in err and "run folder" in err and "Traceback" not in err

@@ -67,6 +67,15 @@ def test_sigkill_then_resume(tmp_path):
     assert info["actions"] == TOTAL and info["updates"] > 0
     ckpt = load_model(sorted((run / "checkpoints").glob("checkpoint-*"))[-1])
     assert ckpt.info["weights"] == "learner" and ckpt.info["actions"] == TOTAL
+    # the audit reads the run folder with the run's own sampler; the resumed env's transitions
+    # do not repeat the killed one's (bin_episode, bin_step) keys
+    proc = _run("audit", str(run), "--batches", "1", "--batch-size", "32")
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 0, out
+    import json
+    report = json.loads((run / "audit" / "audit.json").read_text())
+    assert report["transitions"] == TOTAL and report["unique_keys"] == TOTAL, out
+    assert (run / "audit" / "samples.png").is_file()
 
 
 def test_offline_phase_checkpoints_and_resume_extends_it(tmp_path):

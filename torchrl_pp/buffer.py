@@ -491,7 +491,7 @@ class TrainingSampler(torch.nn.Module):
             if self.generator is None:
                 self.generator = torch.Generator()
             self.generator.set_state(state["generator"])
-        for name, g in state.get("transforms", {}).items():  # checkpoints before session 14 have none
+        for name, g in state.get("transforms", {}).items():  # checkpoints from before the transforms' streams were saved have none
             if name in self.sample_transforms and self.sample_transforms[name].generator is not None:
                 self.sample_transforms[name].generator.set_state(g)
 

@@ -40,7 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="Evaluate a checkpoint (placement error, selection, insertion, ...).")
     e.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
-    e.add_argument("--quick", action="store_true", help="A small version of every experiment (tests, CI).")
+    e.add_argument("--quick", action="store_true",
+                   help="A small version of every experiment (tests, CI): under a minute on a 2-core CPU "
+                        "(33-44 s measured with models/quickstart.pt).")
+    e.add_argument("--no-progress", action="store_true",
+                   help="No progress bars (default: one per experiment on stderr, with counts and an ETA).")
     e.add_argument("--episodes", type=int, default=None, help="Scored placements per system, object set and setting (default 30; --quick 1).")
     e.add_argument("--objects", default=None, help="Object set or folder of meshes for the placement and selection experiments.")
     e.add_argument("--out", default=None, help="Report folder (default: CHECKPOINT's run folder/eval-<timestamp>).")
@@ -145,6 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("run_dir", help="The run folder.")
     c.add_argument("--out", default=None, help="PNG path (default: RUN_DIR/curves.png).")
 
+    a = sub.add_parser("audit", help="Audit a run's training samples against the paper's definitions "
+                                         "(shares, positives, negatives, goals, keys) with a picture sheet.")
+    a.add_argument("path", help="A run folder, or a transition-store folder (e.g. one recorded on a real cell).")
+    a.add_argument("--batches", type=int, default=8, help="Batches drawn with the run's own sampler.")
+    a.add_argument("--batch-size", type=int, default=128, help="Samples per batch.")
+    a.add_argument("--seed", type=int, default=0, help="The draws' seed.")
+    a.add_argument("--out", default=None, help="Folder for audit.json and samples.png (default: PATH/audit).")
+
     sub.add_parser("recipes", help="List the shipped recipes.")
     return p
 
@@ -198,6 +210,10 @@ def main(argv: list[str] | None = None) -> int:
             from torchrl_pp.curves import curves_cli
 
             curves_cli(args)
+        elif args.command == "audit":
+            from torchrl_pp.audit import audit_cli
+
+            audit_cli(args)
         elif args.command == "recipes":
             from torchrl_pp.config import recipe_names
 

@@ -493,7 +493,7 @@ class SampleTransform(Transform):
     set covers only a half turn (paper: about -90...90 deg), so without it the Place and Merge
     NN never see a place at ``theta + pi`` relative to its grasp, and an object without a
     symmetry can reach only half of its goal orientations with the grasp that holds it
-    (``policy.place_rotations`` gives inference the full turn; measured in ``docs/NOTES.md``).
+    (``policy.place_rotations`` gives inference the full turn; measured in ``docs/experiments/2026-12-16-half-turn-offline-phase.md``).
 
     Args:
         log_p: ``log p(i)`` written to every sample (eq. 1's correction). ``None`` (the default)
@@ -927,10 +927,10 @@ class TurnJiggleSample(AugmentedHindsightSample):
     Why the Merge NN only: the Place NN's ``xi_p`` does not see the grasp, and an object held
     turned by ``dtheta`` in the hand gives this very pair at the turned pose, so for ``xi_p`` it is
     no negative. :class:`AugmentedHindsightSample` with ``turn_only`` trains both nets on such
-    pairs; measured (``docs/NOTES.md``, session 12), it sharpened the Merge NN's ranking of turns
+    pairs; measured (``docs/experiments/2026-12-16-turn-negatives-and-full-turn.md``), it sharpened the Merge NN's ranking of turns
     and made placement worse, most of all for the objects held in many ways (L-block,
     semicircle). Here :class:`~torchrl_pp.loss.PickPlaceLoss` gives the Place NN weight 0 and
-    the Grasp NN does not train on it. Measured too (session 13): placement got worse as much
+    the Grasp NN does not train on it. Measured too: placement got worse as much
     (the Merge NN then ranks moves worse), so it is off in every recipe, kept for experiments.
 
     Args:
@@ -957,7 +957,7 @@ class GoalSample(SampleTransform):
     Paper §III-C: "The goal image pair (s'_place, s'_goal) is used as a negative sample. [...]
     If a trained classifier predicts a goal image sample to be from the real data
     distribution with given certainty, we remove the goal image from the noise distribution
-    furthermore." REFERENCE §2: goal samples whose predicted contrastive loss is above 0.7
+    furthermore." Here: goal samples whose predicted contrastive loss is above 0.7
     after 100 epochs are removed.
 
     The pair is the place-before and the demonstrated goal window, at the executed place pose.
