@@ -12,7 +12,7 @@ from torchrl_pp.inference import (PICK_PLACE_SCORE, PSI, XI, XI_P, PickPlacePoli
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
 from torchrl_pp.nets import MergeNet, NetConfig, PickPlaceNets
 
-from test_nets import calibrated, randomize_bn
+from test_nets import calibrated
 
 IMG_KEYS = (GRASP_IMAGE, PLACE_IMAGE, GOAL_IMAGE)
 

@@ -19,7 +19,7 @@ from torch import nn
 from torchrl_pp import geometry as geo
 from torchrl_pp.inference import PickPlacePolicy
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, PLACE_IMAGE
-from torchrl_pp.nets import GraspNet, MergeNet, NetConfig, PickPlaceNets, PlaceNet
+from torchrl_pp.nets import MergeNet, NetConfig, PickPlaceNets
 
 
 def conv_layers(branch: nn.Module) -> list:
@@ -102,6 +102,8 @@ def test_merge_nn_sees_only_the_difference_of_the_embeddings(nets):
 def test_windows_of_32_give_one_action_and_the_110_canvas_the_dense_maps(nets):
     assert geo.WINDOW == 32 and geo.CANVAS == 110
     assert geo.PIXEL_SIZE * geo.WINDOW == pytest.approx(0.10)  # a window is 10 cm of the bin
+    # "an effective translational resolution of around 3 mm for place and 6 mm for grasp actions"
+    assert round(geo.PIXEL_SIZE * nets.place.stride * 1000) == 3 and round(geo.PIXEL_SIZE * nets.grasp.stride * 1000) == 6
     with torch.no_grad():
         psi, zg = nets.grasp(torch.rand(3, 1, 32, 32))
         xi_p, zp = nets.place(torch.rand(3, 1, 32, 32), torch.rand(3, 1, 32, 32))
@@ -124,8 +126,11 @@ def test_the_policy_defaults_are_the_papers():
     assert policy.alpha == 6.0 and policy.num_proposals == 200 and policy.angles.numel() == 37
     assert torch.equal(policy.place_angles, policy.angles)  # the place turns over the grasp's half turn
     assert len(policy.openings) == 4
-    A = policy.angles.numel()
-    assert A * 4 * 40 * 40 == 236_800  # the paper's grasp action space (Fig. 4, §IV)
+    grasps, places = policy.masks(geo.CANVAS)
+    assert grasps.shape == (37, 4, 40, 40) and grasps.numel() == 236_800  # the paper's grasp action space (§IV)
+    # The paper counts 236,800 places too (37 x 80 x 80); valid 32-pixel windows on the 110-pixel canvas
+    # give 79 x 79 cells, one row and one column fewer.
+    assert places.shape == (37, 79, 79)
     span = float(policy.angles[-1] - policy.angles[0])
     assert span < math.pi and float(policy.angles.diff().std()) < 1e-6  # evenly over a half turn
 
