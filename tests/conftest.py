@@ -3,9 +3,10 @@
 Every test lands in exactly one of three tiers, each a pytest marker and each runnable alone:
 
 - ``fast``: no SAPIEN and no training run: nets, inference, losses, samples, buffers, recipes, the
-  CLI's errors, reports, the paper's fixed numbers (``test_paper_spec.py``). About a minute on two
-  cores. Run with ``-m fast``, SAPIEN's import is refused, so a fast test that reaches the simulator
-  fails and names this file.
+  CLI's errors, reports, the paper's fixed numbers (``test_paper_spec.py``). Under a minute on two
+  cores (``OMP_NUM_THREADS=1``, one process). Under ``-m fast`` the files without a fast test are not
+  imported and SAPIEN's import is refused, so a fast test that reaches the simulator fails and names
+  this file.
 - ``sim``: the SAPIEN cell: the env, the oracle, the evaluation suite, the scripts that render scenes.
 - ``e2e``: end to end: training runs (``torchrl-pp train`` in a process of its own, resumes,
   collector processes, the README's composed loop, the learning check) and the wheel's layout.
@@ -104,13 +105,19 @@ def pytest_configure(config):
         sys.meta_path.insert(0, _RefuseSapien())
 
 
-def pytest_ignore_collect(collection_path: Path, config):
-    """Under ``-m fast``, files without a fast test are not even imported (they may import SAPIEN)."""
-    if not _fast_only(config) or collection_path.suffix != ".py" or not collection_path.name.startswith("test_"):
-        return None
-    module = collection_path.stem
-    if MODULE_TIERS.get(module, "fast") != "fast" and "fast" not in TEST_TIERS.get(module, {}).values():
-        return True
+class _NoFastTests(pytest.Module):
+    """A file with no fast test, under ``-m fast``: not imported (it may import SAPIEN), nothing collected."""
+
+    def collect(self):
+        return []
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pycollect_makemodule(module_path: Path, parent):
+    module = module_path.stem
+    if (_fast_only(parent.config) and MODULE_TIERS.get(module, "fast") != "fast"
+            and "fast" not in TEST_TIERS.get(module, {}).values()):
+        return _NoFastTests.from_parent(parent, path=module_path)
     return None
 
 
