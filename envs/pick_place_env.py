@@ -69,8 +69,9 @@ class PickPlaceEnv(EnvBase):
     so the oracle's exact placements read under a millimetre for every set, screws included);
     toppled = the placed object's z axis tilts more than 25 deg.
 
-    **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin is empty or
-    after ``max_failed_grasps`` failed grasps in a row; a new place-bin episode then begins. With
+    **Self-supervised resets** (as on the real robot): bin roles swap when the grasp bin's heightmap
+    shows no object (:func:`~torchrl_pp.geometry.shows_object`: what a real cell's camera can tell,
+    not the simulator's object list) or after ``max_failed_grasps`` failed grasps in a row; a new place-bin episode then begins. With
     ``clear_place_bin`` (evaluation) the bins never swap: after every action the objects in the
     place bin go back into the grasp bin, so each goal is shown in an empty place bin and the
     grasp bin keeps its clutter, as in the paper's clutter experiments; every emptied place bin
@@ -553,7 +554,7 @@ class PickPlaceEnv(EnvBase):
         if self.clear_place_bin:
             if self._clear_place_bin():
                 self._new_bin_episode()
-        elif not self.cell.objects_in(self.grasp_bin) or self.failed_in_row >= self.max_failed_grasps:
+        elif not shows_object(self._images[self.grasp_bin]) or self.failed_in_row >= self.max_failed_grasps:
             self.grasp_bin, self.place_bin = self.place_bin, self.grasp_bin
             self._new_bin_episode()
             self.failed_in_row = 0

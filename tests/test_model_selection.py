@@ -15,9 +15,27 @@ class Scripted(BestModelSelector):
         self.scores = list(scores)
 
     def score(self, nets):
-        mm = self.scores.pop(0)
+        mm = self.scores.pop(0)  # the image-based error; the simulator's truth reads 10 mm minus it
         stat = {"n": 0 if mm is None else 2, "mean": float("nan") if mm is None else mm}
-        return {"translation_mm": stat, "rotation_deg": stat}
+        truth = {"n": stat["n"], "mean": float("nan") if mm is None else 10.0 - mm}
+        return {"image_translation_mm": stat, "image_rotation_deg": stat, "translation_mm": truth, "rotation_deg": truth}
+
+
+def test_selection_scores_the_image_based_error_by_default_and_logs_both(tmp_path):
+    """A real cell measures the image-based error: it selects by default; truth is the simulator's option."""
+    cfg = load_recipe("quickstart", ["policy.width=0.25"])
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    sel = Scripted(cfg, tmp_path / "image", placements=2, scores=[6.0, 4.0])
+    (tmp_path / "image").mkdir()
+    assert [sel(nets, step=a) for a in (100, 200)] == [6.0, 4.0]
+    line = json.loads((tmp_path / "image" / "selection.jsonl").read_text().splitlines()[-1])
+    assert line["measure"] == "image" and line["image_translation_mm"] == 4.0 and line["translation_mm"] == 6.0
+    assert load_model(tmp_path / "image" / "best_model.pt").info["actions"] == 200
+    (tmp_path / "truth").mkdir()
+    truth = Scripted(load_recipe("quickstart", ["policy.width=0.25", "checkpoint.select_measure=truth"]),
+                     tmp_path / "truth", placements=2, scores=[6.0, 4.0])
+    assert [truth(nets, step=a) for a in (100, 200)] == [4.0, 6.0]
+    assert load_model(tmp_path / "truth" / "best_model.pt").info["actions"] == 100
 
 
 def test_keeps_the_best_and_resumes_with_it(tmp_path):

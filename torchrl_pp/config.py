@@ -169,6 +169,7 @@ class CheckpointConfig:
     keep_last: int = _f(2, "Checkpoints kept in the run folder's rotation.")
     select_placements: int = _f(0, "At every checkpoint, score the model on this many held-out isolation placements and keep the best as best_model.pt, which the final evaluation then takes (0: off).")
     select_after_actions: int = _f(0, "Checkpoint selection starts at this many actions (earlier models are not candidates).")
+    select_measure: str = _f("image", "What checkpoint selection scores: image (the placement error measured from the result and goal heightmaps, as a real cell can) or truth (the simulator's object poses).")
     offline_select_every: int = _f(0, "Offline phase: every this many gradient steps (a multiple of train.offline_checkpoint_every) and at its end, score the model on checkpoint.select_placements held-out placements; the best is best_offline_model.pt, the run's model (0: off, the last step is).")
 
 

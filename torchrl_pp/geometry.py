@@ -342,11 +342,25 @@ OBJECT_MIN_HEIGHT = 0.006
 OBJECT_MIN_PIXELS = 3
 
 
+def bin_interior(size: int = CANVAS, *, margin: float = 0.005, pixel_size: float | None = None) -> torch.Tensor:
+    """``(size, size)`` bool: the pixels inside a bin's walls, ``margin`` metres clear of them.
+
+    The canvas (34.4 cm) is wider than the bin (24 cm): its border shows the walls' tops.
+    """
+    ps = PIXEL_SIZE * CANVAS / size if pixel_size is None else pixel_size
+    idx = torch.arange(size, dtype=torch.float32)
+    x, y = pixel_to_metric(idx.view(-1, 1).expand(size, size), idx.view(1, -1).expand(size, size),
+                           size=size, pixel_size=ps)
+    lim = BIN_HALF_SIZE - margin
+    return (x.abs() < lim) & (y.abs() < lim)
+
+
 def shows_object(image, *, min_height: float = OBJECT_MIN_HEIGHT, min_pixels: int = OBJECT_MIN_PIXELS):
-    """Whether heightmaps show an object: at least ``min_pixels`` of channel 0 above ``min_height``.
+    """Whether bin heightmaps show an object: at least ``min_pixels`` of channel 0 above ``min_height``
+    inside the bin's walls (:func:`bin_interior`; the walls themselves do not count).
 
     Args:
-        image: ``(C, H, W)`` or ``(B, C, H, W)`` heightmaps (numpy or torch), metres.
+        image: ``(C, H, W)`` or ``(B, C, H, W)`` heightmaps of a whole bin (numpy or torch), metres.
         min_height: m above the bin floor.
         min_pixels: pixels needed (a stray noisy pixel is no object).
 
@@ -356,6 +370,7 @@ def shows_object(image, *, min_height: float = OBJECT_MIN_HEIGHT, min_pixels: in
     Examples:
         >>> import torch
         >>> img = torch.zeros(1, 110, 110)
+        >>> img[0, :, :8] = 0.05  # a wall
         >>> shows_object(img)
         False
         >>> img[0, 50:55, 50:55] = 0.02
@@ -365,6 +380,7 @@ def shows_object(image, *, min_height: float = OBJECT_MIN_HEIGHT, min_pixels: in
     t = torch.as_tensor(image)
     single = t.dim() == 3
     t = t.reshape(1, *t.shape) if single else t
-    count = (t[:, 0] > min_height).flatten(1).sum(1)
+    inside = bin_interior(t.shape[-1])
+    count = ((t[:, 0] > min_height) & inside).flatten(1).sum(1)
     out = count >= int(min_pixels)
     return bool(out[0]) if single else out

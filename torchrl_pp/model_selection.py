@@ -1,5 +1,9 @@
 """Keep a run's best model by a held-out placement error, measured at every checkpoint.
 
+The error is the one a real cell can measure (``checkpoint.select_measure=image``, the default):
+the placed object's offset between the place result's heightmap and the demonstrated goal's
+(:mod:`torchrl_pp.placement_error`), not the simulator's object poses (``truth``). Both are logged.
+
 Measured on the ``paper`` runs: the placement error in isolation swings from one checkpoint to
 the next (6.6 mm at 4,500 actions, 12.0 mm 100 actions earlier; 46.6 mm after 2,000 more), so
 the last checkpoint is a poor choice of model. The authors selected by a validation split;
@@ -50,11 +54,17 @@ class BestModelSelector:
         model_file, log_file: where the best model and the scores go, in ``run_dir``.
         step_key: what a step counts, the name it has in the log (``actions`` while
             collecting, ``offline_updates`` in the offline phase).
+        measure: ``"image"`` (the image-based placement error) or ``"truth"``; defaults to the
+            recipe's ``checkpoint.select_measure``.
     """
 
     def __init__(self, cfg, run_dir, *, placements: int, seed: int = SELECTION_SEED,
-                 model_file: str = BEST_MODEL_FILE, log_file: str = "selection.jsonl", step_key: str = "actions"):
+                 model_file: str = BEST_MODEL_FILE, log_file: str = "selection.jsonl", step_key: str = "actions",
+                 measure: str | None = None):
         self.cfg, self.placements, self.seed = cfg, int(placements), int(seed)
+        self.measure = getattr(cfg.checkpoint, "select_measure", "image") if measure is None else measure
+        if self.measure not in ("image", "truth"):
+            raise ValueError(f"checkpoint.select_measure must be image or truth, got {self.measure!r}")
         self.path = Path(run_dir) / model_file
         self.log = Path(run_dir) / log_file
         self.step_key = step_key
@@ -65,8 +75,12 @@ class BestModelSelector:
             lines = [json.loads(x) for x in self.log.read_text().splitlines() if x.strip()]
             self.scored = {int(x[step_key]) for x in lines}
             if self.path.exists():
-                self.best = min((x["translation_mm"] for x in lines if x["translation_mm"] is not None),
-                                default=math.inf)
+                key = self._log_key
+                self.best = min((x[key] for x in lines if x.get(key) is not None), default=math.inf)
+
+    @property
+    def _log_key(self) -> str:
+        return "image_translation_mm" if self.measure == "image" else "translation_mm"
 
     def score(self, nets) -> dict:
         """Placement stats of ``nets`` (the default system, greedy) on the selection scenes."""
@@ -97,8 +111,9 @@ class BestModelSelector:
         """
         r = self.score(nets)
         self.scored.add(int(step))
-        t = r["translation_mm"]
+        t = r["image_translation_mm" if self.measure == "image" else "translation_mm"]
         mm = t["mean"] if t["n"] else math.inf
+        truth, image = r["translation_mm"], r["image_translation_mm"]
         better = mm < self.best
         if better:
             from torchrl_pp.model_io import save_model
@@ -106,11 +121,14 @@ class BestModelSelector:
             self.best = mm
             save_model(self.path, nets, recipe=self.cfg.to_dict(),
                        info={**(info or {}), self.step_key: step, "selection_translation_mm": mm,
-                             "selection_n": t["n"]})
+                             "selection_measure": self.measure, "selection_n": t["n"]})
         with open(self.log, "a") as f:
-            f.write(json.dumps({self.step_key: step, "translation_mm": mm if math.isfinite(mm) else None,
-                                "rotation_deg": r["rotation_deg"]["mean"] if t["n"] else None, "n": t["n"],
-                                "best": better}) + "\n")
+            f.write(json.dumps({self.step_key: step, "measure": self.measure,
+                                "translation_mm": truth["mean"] if truth["n"] else None,
+                                "rotation_deg": r["rotation_deg"]["mean"] if truth["n"] else None,
+                                "image_translation_mm": image["mean"] if image["n"] else None,
+                                "image_rotation_deg": r["image_rotation_deg"]["mean"] if image["n"] else None,
+                                "n": t["n"], "best": better}) + "\n")
         return mm
 
     def close(self) -> None:

@@ -151,6 +151,40 @@ def _w(c: int, width: float) -> int:
     return max(1, int(round(c * width)))
 
 
+class Dropout(nn.Dropout):
+    """Element-wise dropout with the mask drawn from 16-bit random integers.
+
+    The same layer as :class:`torch.nn.Dropout` (each element zeroed with probability ``p``,
+    the others scaled by ``1 / (1 - p)``, identity in eval mode; no parameters, so state dicts
+    are unchanged), with ``p`` rounded to a multiple of 1/32768. Why: on the CPU, torch's
+    Bernoulli draw makes dropout cost as much as the convolutions of a training step
+    (measured with ``bench/bench_train.py``); one ``int32`` draw gives two 15-bit uniforms,
+    a mask, a compare and a multiply make the mask, several times faster.
+
+    Examples:
+        >>> import torch
+        >>> d = Dropout(0.35).train()
+        >>> x = torch.ones(100_000)
+        >>> y = d(x)
+        >>> round(float((y == 0).float().mean()), 2), round(float(y.max()), 4)
+        (0.35, 1.5385)
+        >>> bool((d.eval()(x) == x).all())
+        True
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if self.p >= 1.0:
+            return x * 0.0
+        n = x.numel()
+        # random_() fills an int32 with 31 random bits: its two 16-bit halves hold 15 uniform bits each
+        bits = torch.empty((n + 1) // 2, dtype=torch.int32, device=x.device).random_()
+        u15 = bits.view(torch.int16)[:n].view(x.shape).bitwise_and(0x7FFF)
+        threshold = int(round(self.p * 32768))
+        return x * (u15 >= threshold) * (32768 / (32768 - threshold))
+
+
 class ConvBlock(nn.Sequential):
     """The authors' block: ``k x k`` valid conv -> LeakyReLU -> BatchNorm -> Dropout.
 
@@ -165,7 +199,7 @@ class ConvBlock(nn.Sequential):
             nn.Conv2d(cin, cout, kernel_size, stride=stride),
             nn.LeakyReLU(negative_slope),
             nn.BatchNorm2d(cout),
-            nn.Dropout(dropout),
+            Dropout(dropout),
         )
 
 
@@ -334,7 +368,7 @@ class MergeNet(nn.Module):
         for h in cfg.merge_hidden:
             h = _w(h, cfg.width)
             layers += [nn.Linear(cin, h), nn.LeakyReLU(cfg.negative_slope), nn.BatchNorm1d(h),
-                       nn.Dropout(cfg.merge_dropout)]
+                       Dropout(cfg.merge_dropout)]
             cin = h
         layers.append(nn.Linear(cin, 1))
         self.mlp = nn.Sequential(*layers)

@@ -581,6 +581,9 @@ def check_run_config(cfg: RecipeConfig) -> None:
     """One-line errors for what the recipe loader cannot see: a bad mix, jiggle range, averaging
     decay or offline selection (before a run folder exists or a resume rewrites its config)."""
     make_training_sampler(cfg, None)
+    if cfg.checkpoint.select_measure not in ("image", "truth"):
+        raise UserError(f"checkpoint.select_measure must be image or truth, got {cfg.checkpoint.select_measure!r}.",
+                        "use image (what a real cell can measure) or truth (the simulator's poses)")
     check_offline_selection(cfg)
     check_offline_nets(cfg)
     make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
