@@ -27,6 +27,11 @@ def test_composing_example_runs(tmp_path, monkeypatch):
     code = re.search(r"```python\n(.*?)```", _section("Composing it yourself"), re.S).group(1)
     monkeypatch.chdir(tmp_path)
     namespace = {}
-    exec(compile(code, "README.md", "exec"), namespace)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        exec(compile(code, "README.md", "exec"), namespace)
+    assert not [w for w in caught if "InitTracker" in str(w.message)], "TorchRL's InitTracker warning"
     assert len(namespace["store"]) == 32
     assert namespace["loss"].isfinite()

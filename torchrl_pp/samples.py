@@ -352,12 +352,15 @@ class TransitionIndex:
         if storage is not None and not isinstance(src, TensorDictBase):
             src = storage  # a replay buffer
         if isinstance(src, TensorDictBase):
-            return src
+            return src.reshape(-1) if len(src.batch_size) > 1 else src
         inner = getattr(src, "_storage", None)  # TorchRL TensorStorage: a TensorDict of memmaps
         if isinstance(inner, TensorDictBase):
             # slicing a memmap TensorDict is a view: nothing is read until indexed
-            return inner[: len(src)]
-        return src[: len(src)]
+            out = inner[: len(src)]
+        else:
+            out = src[: len(src)]
+        # a batched env's transitions ([N, envs]) are read as one flat list of transitions
+        return out.reshape(-1) if len(out.batch_size) > 1 else out
 
     def __len__(self) -> int:
         return 0 if self.episode is None else self.episode.shape[0]
@@ -575,7 +578,22 @@ class SampleTransform(Transform):
 
     # -- Transform API ---------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Turn a batch of transitions into samples of this type (written into ``tensordict``)."""
+        """Turn a batch of transitions into samples of this type (written into ``tensordict``).
+
+        Any leading batch shape is accepted (a batched env's ``[N, envs]`` transitions, stored by a
+        collector with ``replay_buffer=``): the samples keep it.
+        """
+        if tensordict.get(self.tensor_keys.sample_type, None) is not None:
+            raise ValueError(
+                f"{type(self).__name__} got samples another sample-type transform already wrote: a buffer holds "
+                "one sample type per transform stack; to mix types use torchrl_pp.sample_mix.SampleMix({...}) "
+                "or torchrl_pp.buffer.TrainingSampler")
+        shape = tensordict.batch_size
+        if len(shape) == 0:
+            raise ValueError(f"{type(self).__name__} needs a batch of transitions, got a TensorDict without a batch "
+                             "dimension: unsqueeze(0) it")
+        if len(shape) > 1:
+            return self.forward(tensordict.reshape(-1)).reshape(shape)
         td = self._write_samples(tensordict)
         if self.half_turn > 0:
             self._turn_half(td)
