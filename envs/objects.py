@@ -128,7 +128,7 @@ def _ngon(n, r, phase=0.0, cx=0.0, cy=0.0):
     return np.c_[cx + r * np.cos(a), cy + r * np.sin(a)]
 
 
-def _hull2d(pts: np.ndarray) -> np.ndarray:
+def hull_2d(pts: np.ndarray) -> np.ndarray:
     """Monotone-chain convex hull of 2D points, counter-clockwise."""
     pts = np.unique(np.round(pts, 9), axis=0)
     if len(pts) < 3:
@@ -151,7 +151,7 @@ def _hull2d(pts: np.ndarray) -> np.ndarray:
 
 
 def _inside_hull(xy: np.ndarray, q: np.ndarray, margin: float = 0.0) -> bool:
-    h = _hull2d(xy)
+    h = hull_2d(xy)
     if len(h) < 3:
         return False
     for i in range(len(h)):

@@ -46,7 +46,7 @@ import numpy as np
 
 from torchrl_pp.geometry import BIN_HALF_SIZE
 
-from .objects import ObjectSpec, _hull2d
+from .objects import ObjectSpec, hull_2d
 
 __all__ = ["PegBoard", "Hole", "HOLE_OBJECTS", "HOLE_CENTERS", "convex_difference"]
 
@@ -165,7 +165,7 @@ def _square(cx, cy, h):
 
 def footprint_polygons(spec: ObjectSpec) -> list:
     """The object's footprint as convex counter-clockwise polygons (one per convex part), object frame."""
-    polys = [_hull2d(np.asarray(p)[:, :2]) for p in spec.parts]
+    polys = [hull_2d(np.asarray(p)[:, :2]) for p in spec.parts]
     return [p for p in polys if len(p) >= 3]
 
 

@@ -130,7 +130,7 @@ class PickPlaceEnv(EnvBase):
         in_hand_look: after the lift, raise the hand to :data:`IN_HAND_LOOK_Z` and take a picture of the
             held object from under it (:class:`~torchrl_pp.envs.camera.InHandCamera`), and move the
             place by laying its silhouette onto the goal's object
-            (:func:`~torchrl_pp.in_hand_alignment.refine_place_in_hand`: images only, no ground truth;
+            (:func:`~torchrl_pp.envs.in_hand_alignment.refine_place_in_hand`: images only, no ground truth;
             ours, the paper's cell has no such camera). The refinement reads the fine pictures where
             there are some (``fine_images``). The look's noise has a stream of its own: the env's draws are the
             same with or without (the place, and so what follows, may differ); the action's
@@ -158,7 +158,7 @@ class PickPlaceEnv(EnvBase):
         reject_height: with ``in_hand_look``, also set back an object whose height differs from the
             goal's object's by more than this (m; 0, the default: not): the look's silhouette does not
             tell undersides alike (a triangular prism on its side and a cube, a hexagon and a cylinder),
-            their heights do (:func:`~torchrl_pp.in_hand_alignment.held_height`, images and the TCP's
+            their heights do (:func:`~torchrl_pp.envs.in_hand_alignment.held_height`, images and the TCP's
             height only; measured on the shipped model's clutter insertion, the goal's objects within
             1.8 mm, 4 of the 5 others the silhouette passes 4.8 mm or more off); ours, for evaluation,
             as ``reject_mismatch``.
@@ -167,6 +167,10 @@ class PickPlaceEnv(EnvBase):
             place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
             observations are the same with or without them.
         device: torch device of the outputs.
+
+    The cell's options of ours (``in_hand_look``, ``place_search``, ``reject_mismatch``, ``reject_height``,
+    ``fine_images``) are also fields of a :class:`~torchrl_pp.profile.Profile` (in mm and percent):
+    :meth:`from_profile` takes them from one, as ``PickPlacePolicy.from_profile`` does the inference's.
 
     Examples:
         >>> from torchrl_pp.envs import PickPlaceEnv, OraclePolicy
@@ -225,6 +229,22 @@ class PickPlaceEnv(EnvBase):
         self._built = False
         self.last_diag: dict | None = None
         self.last_in_hand: tuple | None = None
+
+    @classmethod
+    def from_profile(cls, profile=None, **kwargs) -> "PickPlaceEnv":
+        """A cell with the options of ``profile`` (:class:`~torchrl_pp.profile.Profile`, a shipped name such as
+        ``"full"``, a YAML file or a dict of fields): the look under the hand, the guarded place, the set-backs
+        and the fine pictures its readers need (:meth:`Profile.env_kwargs <torchrl_pp.profile.Profile.env_kwargs>`);
+        ``kwargs`` are the other keywords and override the profile's.
+
+        Examples:
+            >>> env = PickPlaceEnv.from_profile("full", num_objects=1, seed=0)  # doctest: +SKIP
+            >>> env.in_hand_look, env.place_search, env.fine_images  # doctest: +SKIP
+            (True, 0.0028, 3)
+        """
+        from torchrl_pp.profile import load_profile
+
+        return cls(**{**load_profile(profile).env_kwargs(), **kwargs})
 
     # ------------------------------------------------------------------ configuration
     def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,
@@ -673,7 +693,7 @@ class PickPlaceEnv(EnvBase):
         """``in_hand_look``: the place moved by the look under the hand (the plan where its fit fails,
         or where the moved place would put the jaws outside the bin), and the look's diagnostic
         (``contact_height``: the TCP's height in the grasp bin's frame when the jaws closed)."""
-        from torchrl_pp.in_hand_alignment import held_height, refine_place_in_hand
+        from .in_hand_alignment import held_height, refine_place_in_hand
 
         g = self.cell.gripper
         g.raise_to(IN_HAND_LOOK_Z)

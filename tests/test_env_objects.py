@@ -173,7 +173,7 @@ def test_symmetry_order(name, mesh, order):
 
 
 def test_mesh_non_convex_keeps_parts(user_set):
-    from torchrl_pp.envs.objects import _hull2d, _inside_hull
+    from torchrl_pp.envs.objects import hull_2d, _inside_hull
 
     assert len(user_set["box"].parts) == 1 and len(user_set["hexagon"].parts) == 1  # convex: one hull
     for name, notch in (("cross", (0.012, 0.012)), ("ell", (0.004, 0.004))):  # inside the hull, outside the shape
@@ -183,7 +183,7 @@ def test_mesh_non_convex_keeps_parts(user_set):
         assert not any(_inside_hull(p[:, :2], np.array(notch), margin=-0.001) for p in spec.parts), name  # ... the parts do not
         hull_area = 0.0
         for p in spec.parts:  # and the parts' footprints add up to about the shape's area, not its hull's
-            h = _hull2d(p[:, :2])
+            h = hull_2d(p[:, :2])
             hull_area += 0.5 * abs(np.dot(h[:, 0], np.roll(h[:, 1], 1)) - np.dot(h[:, 1], np.roll(h[:, 0], 1)))
         area = {"cross": 2 * 0.040 * 0.014 - 0.014 ** 2, "ell": 0.040 * 0.015 + 0.015 * 0.025}[name]
         assert hull_area == pytest.approx(area, rel=0.25), name

@@ -1,4 +1,4 @@
-"""The place refined from a look at the held object (torchrl_pp.in_hand_alignment): synthetic
+"""The place refined from a look at the held object (torchrl_pp.envs.in_hand_alignment): synthetic
 silhouettes with known in-hand poses, and the real cell (a perturbed oracle place, refined)."""
 import math
 
@@ -9,7 +9,7 @@ import torch
 from test_place_alignment import _l_block
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.in_hand_alignment import fingers_mask, refine_place_in_hand
+from torchrl_pp.envs.in_hand_alignment import fingers_mask, refine_place_in_hand
 
 FINE = geo.PIXEL_SIZE / 3
 LOOK = round(geo.IN_HAND_SPAN / FINE)

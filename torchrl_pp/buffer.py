@@ -57,7 +57,7 @@ from torchrl_pp.samples import (
     GoalSample,
     SampleTransform,
     TransitionIndex,
-    _generator,
+    make_generator,
     type_log_p,
     check_share,
 )
@@ -320,7 +320,7 @@ class TrainingSampler(torch.nn.Module):
         self.mix = _positive_weights(DEFAULT_MIX if mix is None else mix)
         self.batch_size = int(batch_size)
         self.shuffle = shuffle
-        self.generator = _generator(seed)
+        self.generator = make_generator(seed)
         self._seed = seed
         self._options = {_as_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
         self.sample_transforms = torch.nn.ModuleDict()
@@ -363,9 +363,9 @@ class TrainingSampler(torch.nn.Module):
             True
         """
         self._seed = int(seed)
-        self.generator = _generator(self._seed)
+        self.generator = make_generator(self._seed)
         for k, tr in enumerate(self.sample_transforms.values()):
-            tr.generator = _generator(self._seed + 1 + k)
+            tr.generator = make_generator(self._seed + 1 + k)
 
     def set_mix(self, mix: Mapping[SampleType, float]) -> None:
         """Reweight the types drawn from now on (e.g. for an offline phase).

@@ -47,7 +47,7 @@ OPENINGS = (0.025, 0.050, 0.070, 0.086)  # m: pre-shaped openings, one per grasp
 FINGER_THICKNESS = 0.008  # m: finger extent along the closing direction, outside the opening
 FINGER_WIDTH = 0.020      # m: finger extent across the closing direction
 # The in-hand picture (a look up at the held object from under the hand, ``PickPlaceEnv(in_hand_look=True)``,
-# :mod:`torchrl_pp.in_hand_alignment`): a heightmap in the hand frame (centre = TCP, row 0 = the hand's +y,
+# :mod:`torchrl_pp.envs.in_hand_alignment`): a heightmap in the hand frame (centre = TCP, row 0 = the hand's +y,
 # column 0 = its -x, as a top-down picture of the held object would be), each pixel the depth of the
 # lowest surface below a plane IN_HAND_PLANE above the fingertips (0: nothing below that plane).
 IN_HAND_PLANE = 0.05  # m above the fingertips (the palm's underside is 5.5 cm above them)
@@ -99,7 +99,7 @@ def _rotation(theta: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (..., 2, 2)
 
 
-def _sample(images: torch.Tensor, points: torch.Tensor, pixel_size: float, mode: str) -> torch.Tensor:
+def sample_points(images: torch.Tensor, points: torch.Tensor, pixel_size: float, mode: str) -> torch.Tensor:
     """Bilinear sample ``images (B, C, H, W)`` at metric ``points (B, h, w, 2)``; border replicated."""
     H, W = images.shape[-2:]
     grid = torch.stack(
@@ -148,7 +148,7 @@ def crop_windows(
     q = _offsets(size, pixel_size, images.device)  # (s, s, 2)
     R = _rotation(theta.float())  # (B, 2, 2)
     pts = torch.einsum("bij,hwj->bhwi", R, q) + torch.stack([x, y], -1).float()[:, None, None, :]
-    return _sample(images, pts, pixel_size, mode)
+    return sample_points(images, pts, pixel_size, mode)
 
 
 def rotate_images(
@@ -175,7 +175,7 @@ def rotate_images(
     R = _rotation(angles.float().to(images.device))  # (A, 2, 2)
     pts = torch.einsum("aij,hwj->ahwi", R, q)  # (A, H, W, 2)
     rep = images[:, None].expand(B, A, C, H, W).reshape(B * A, C, H, W)
-    out = _sample(rep, pts.repeat(B, 1, 1, 1), pixel_size, "bilinear")
+    out = sample_points(rep, pts.repeat(B, 1, 1, 1), pixel_size, "bilinear")
     return out.view(B, A, C, H, W)
 
 

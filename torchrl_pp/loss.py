@@ -51,7 +51,9 @@ from torchrl.objectives import LossModule
 
 from torchrl_pp import keys as K
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import PLACE_VALID, _flat as _col, _req, type_log_p
+from torchrl_pp.samples import PLACE_VALID, type_log_p
+from torchrl_pp.samples import require as _req
+from torchrl_pp.samples import scalars as _col
 
 __all__ = ["PickPlaceLoss", "DEFAULT_LR", "nce_logits"]
 

@@ -220,3 +220,17 @@ def save_png(path, picture: np.ndarray) -> str:
     if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(picture), cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {path}")
     return str(path)
+
+
+def before_goal_result(before, goal, result, *, scale: int = 3):
+    """A place-before | goal | result strip (RGB uint8), the paper's Fig. 2 layout."""
+    import numpy as np
+
+    top = float(max(goal[0].max(), result[0].max(), before[0].max(), 0.01))
+    panels = []
+    for name, img in (("place before", before), ("goal", goal), ("result", result)):
+        pic = depth_to_rgb(img, max_height=top)
+        pic = np.ascontiguousarray(np.kron(pic, np.ones((scale, scale, 1), np.uint8)))
+        panels.append(_label(pic, name))
+        panels.append(np.full((pic.shape[0], 4, 3), 255, np.uint8))
+    return np.concatenate(panels[:-1], 1)

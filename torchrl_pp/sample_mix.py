@@ -34,7 +34,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import SAMPLE_TRANSFORMS, TRAINING_KEYS, SampleTransform, TransitionIndex, _generator
+from torchrl_pp.samples import SAMPLE_TRANSFORMS, TRAINING_KEYS, SampleTransform, TransitionIndex, make_generator
 
 __all__ = ["SampleMix"]
 
@@ -70,7 +70,7 @@ class SampleMix(Transform):
             raise ValueError("SampleMix needs at least one sample type")
         self.index = None if source is None else (source if isinstance(source, TransitionIndex)
                                                    else TransitionIndex(source))
-        self.generator = _generator(seed)
+        self.generator = make_generator(seed)
         transforms, weights = [], []
         for k, (key, w) in enumerate(dict(mix).items()):
             if isinstance(w, bool) or not isinstance(w, (int, float)) or w <= 0:

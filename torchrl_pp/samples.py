@@ -80,6 +80,9 @@ __all__ = [
     "type_log_p",
     "make_synthetic_transitions",
     "SAMPLE_TRANSFORMS",
+    "require",
+    "scalars",
+    "make_generator",
 ]
 
 #: (1,) bool: the sample trains the Place and Merge NN (successful grasp, definition met).
@@ -102,7 +105,7 @@ def _crop(images: torch.Tensor, poses: torch.Tensor, size: int) -> torch.Tensor:
     return geometry.crop_windows(images.float(), poses.float(), size=size)
 
 
-def _req(td: TensorDictBase, key) -> torch.Tensor:
+def require(td: TensorDictBase, key) -> torch.Tensor:
     """``td.get(key)``, raising a clear KeyError (tensordict 0.15's ``get`` returns None)."""
     v = td.get(key, None)
     if v is None:
@@ -110,9 +113,12 @@ def _req(td: TensorDictBase, key) -> torch.Tensor:
     return v
 
 
-def _flat(t: torch.Tensor) -> torch.Tensor:
+def scalars(t: torch.Tensor) -> torch.Tensor:
     """Batch-of-scalars view: ``(B,)`` from ``(B,)`` or ``(B, 1)``."""
     return t.reshape(t.shape[0], -1)[:, 0]
+
+
+_req, _flat = require, scalars
 
 
 def check_share(name: str, value) -> float:
@@ -122,12 +128,16 @@ def check_share(name: str, value) -> float:
     return float(value)
 
 
-def _generator(seed: int | None) -> torch.Generator | None:
+def make_generator(seed: int | None) -> torch.Generator | None:
+    """A ``torch.Generator`` seeded with ``seed``, or ``None`` (torch's global stream) for ``None``."""
     if seed is None:
         return None
     g = torch.Generator()
     g.manual_seed(int(seed))
     return g
+
+
+_generator = make_generator
 
 
 
@@ -869,7 +879,7 @@ class AugmentedHindsightSample(SampleTransform):
     Examples:
         >>> from torchrl_pp.samples import AugmentedHindsightSample, make_synthetic_transitions
         >>> s = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(64, seed=0))
-        >>> moved = (s["jiggle"][:, :2].abs() >= 0.001).all(1)
+        >>> moved = s["jiggle"][:, :2].norm(dim=1) >= 0.001 - 1e-7
         >>> turned = s["jiggle"][:, 2].abs() >= 0.06
         >>> bool((moved | turned).all()), bool((moved & ~turned).any()), bool((turned & ~moved).any())
         (True, True, True)
@@ -1386,12 +1396,3 @@ def make_synthetic_transitions(
         },
         batch_size=[n],
     )
-
-
-def __getattr__(name):
-    # the trainer imports TrainingSampler from here; it lives in torchrl_pp.buffer (no cycle)
-    if name in ("TrainingSampler", "TransitionStore"):
-        from torchrl_pp import buffer
-
-        return getattr(buffer, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

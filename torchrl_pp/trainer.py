@@ -864,25 +864,9 @@ def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: Ru
                      "saved": datetime.now().isoformat(timespec="seconds")})
 
 
-def before_goal_result(before, goal, result, *, scale: int = 3):
-    """A place-before | goal | result strip (RGB uint8), the paper's Fig. 2 layout."""
-    import numpy as np
-
-    from torchrl_pp.pictures import _label, depth_to_rgb
-
-    top = float(max(goal[0].max(), result[0].max(), before[0].max(), 0.01))
-    panels = []
-    for name, img in (("place before", before), ("goal", goal), ("result", result)):
-        pic = depth_to_rgb(img, max_height=top)
-        pic = np.ascontiguousarray(np.kron(pic, np.ones((scale, scale, 1), np.uint8)))
-        panels.append(_label(pic, name))
-        panels.append(np.full((pic.shape[0], 4, 3), 255, np.uint8))
-    return np.concatenate(panels[:-1], 1)
-
-
 def _log_pictures(logger, run_dir: Path, model_policy, batch, step: int) -> None:
     """Heatmaps with proposals on the latest observation, and a before / goal / result triple."""
-    from torchrl_pp.pictures import inference_picture
+    from torchrl_pp.pictures import before_goal_result, inference_picture
 
     last = batch[-1]
     imgs = [last[k].float() for k in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)]
@@ -901,6 +885,8 @@ def _log_pictures(logger, run_dir: Path, model_policy, batch, step: int) -> None
 def log_episode_video(logger, run_dir: Path, batch, step: int, *, fps: int = 2) -> Path:
     """An MP4 of the batch's actions, one before / goal / result strip per frame (wandb: a Video)."""
     import cv2
+
+    from torchrl_pp.pictures import before_goal_result
 
     frames = [before_goal_result(t[K.PLACE_IMAGE], t[K.GOAL_IMAGE], t["next", K.RESULT_IMAGE], scale=2) for t in batch]
     path = run_dir / "pictures" / f"episode-{step:07d}.mp4"

@@ -96,45 +96,43 @@ def seed_scene(env, system: System, seed: int) -> None:
 
 
 def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
-                 names=("default", "separated", "random", "oracle"), place_rotations: int = 0,
-                 rerank_top: int = 0, rerank_merge_weight: float = 0.0, align_place: bool = False,
-                 align_candidates: int = 1, avoid_failed_grasp: float = 0.0, avoid_memory: int = 1,
-                 goal_prior: float = 0.0, scene_seeded: bool = True) -> list:
-    """The compared systems: ``default`` (N proposals, greedy), ``separated`` (N = 1), ``random``, ``oracle``.
+                 names=("default", "separated", "random", "oracle"), profile=None, scene_seeded: bool = True,
+                 **policy_kwargs) -> list:
+    """The compared systems: ``default`` (N proposals), ``separated`` (N = 1, greedy), ``random``, ``oracle``.
 
     Args:
         nets: the trained :class:`~torchrl_pp.nets.PickPlaceNets`.
         rotations: rotations of the inference (the recipe's).
-        place_rotations: the place's angles over the full turn (0: the grasp's; the recipe's).
-        rerank_top, rerank_merge_weight: the Window Match NN's re-ranking
-            (:class:`~torchrl_pp.inference.PickPlacePolicy`; 0: off).
-        align_place: the models' greedy places are refined by :mod:`torchrl_pp.place_alignment`.
-        align_candidates: with it, the grasps tried until one fits (:class:`~torchrl_pp.inference.PickPlacePolicy`).
-        avoid_failed_grasp: the models' next grasp keeps this far (m) from a failed one (0: off; the same).
-        avoid_memory: from the last this many failed ones since a success (:class:`~torchrl_pp.inference.PickPlacePolicy`).
-        goal_prior: the models' grasps kept this close (m) to the goal's object's best match (0: off; the same).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
         names: which systems, in order.
+        profile: how the two model systems act (:class:`~torchrl_pp.profile.Profile`, a shipped name or a dict of
+            fields; ``None``: the paper's cell): its selection (the separated system's is always greedy), re-ranking,
+            alignment, goal prior and avoided grasps. Its cell options are the env's
+            (:meth:`PickPlaceEnv.from_profile <torchrl_pp.envs.PickPlaceEnv.from_profile>`).
         scene_seeded: the experiments reseed each policy's draws per scene (:class:`System`).
+        policy_kwargs: :class:`~torchrl_pp.inference.PickPlacePolicy` keywords over the profile's (in metres),
+            e.g. ``place_rotations=81``.
 
     Examples:
         >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
-        >>> [s.name for s in make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0)]
-        ['default', 'separated', 'random', 'oracle']
+        >>> systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0, profile="aligned")
+        >>> [s.name for s in systems], systems[0].policy.align_candidates, systems[1].policy.num_proposals
+        (['default', 'separated', 'random', 'oracle'], 8, 1)
     """
     from torchrl_pp.envs import OraclePolicy
     from torchrl_pp.exploration import RandomPickPlacePolicy
     from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.profile import load_profile
+
+    kwargs = {**load_profile(profile).policy_kwargs(), **policy_kwargs}
+    kwargs.pop("num_proposals", None)
 
     def model(n):
-        return PickPlacePolicy(nets, rotations=rotations, place_rotations=place_rotations, num_proposals=n,
-                               selection="greedy", keep_maps=True, rerank_top=rerank_top,
-                               rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                               align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp,
-                               avoid_memory=avoid_memory, goal_prior=goal_prior,
-                               generator=torch.Generator().manual_seed(seed))
+        selection = kwargs.get("selection", "greedy") if n > 1 else "greedy"  # N = 1 greedy: the separated system
+        return PickPlacePolicy(nets, rotations=rotations, **{**kwargs, "selection": selection}, num_proposals=n,
+                               keep_maps=True, generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
             "random": lambda: RandomPickPlacePolicy(seed=seed), "oracle": OraclePolicy}
@@ -171,7 +169,7 @@ class PictureRecorder:
             return
         self.count[tag] = k + 1
         from torchrl_pp.pictures import inference_picture, save_png
-        from torchrl_pp.trainer import before_goal_result
+        from torchrl_pp.pictures import before_goal_result
 
         self.dir.mkdir(parents=True, exist_ok=True)
         name = tag.replace("/", "_")

@@ -61,7 +61,7 @@ import numpy as np
 import torch
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.place_alignment import _carried, _goal_template, _search, _valid
+from torchrl_pp.silhouette import carried_pose, goal_template, search_fit, valid_pixels
 
 __all__ = ["refine_place_in_hand", "held_height", "fingers_mask"]
 
@@ -88,7 +88,7 @@ def _underside(look: torch.Tensor, *, jaw_width: float, seen_below: float, pixel
     them that are the held object's (``seen``), and its underside's ``core``: off its rim (edge
     pixels mix depths) and 3 pixels off the pads."""
     size = look.shape[-1]
-    valid = _valid(look) & ~fingers_mask(size, jaw_width=jaw_width, pixel_size=pixel_size)
+    valid = valid_pixels(look) & ~fingers_mask(size, jaw_width=jaw_width, pixel_size=pixel_size)
     seen = (look > seen_below) & valid
     core = seen & ~fingers_mask(size, jaw_width=jaw_width, pixel_size=pixel_size, margin=3)
     core = torch.from_numpy(cv2.erode(core.numpy().astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool))
@@ -145,7 +145,7 @@ def refine_place_in_hand(in_hand_image: torch.Tensor, goal_image: torch.Tensor, 
     xp, yp = float(plan[0]), float(plan[1])
     unchanged = dict(aligned=False, mismatch=math.nan, plan_mismatch=math.nan, turn_deg=0.0, shift_mm=0.0,
                      tilt_deg=math.nan, goal_height=math.nan)
-    template = _goal_template(goal_image, place_image, (xp, yp), threshold=threshold, ring=ring, max_gap=max_gap,
+    template = goal_template(goal_image, place_image, (xp, yp), threshold=threshold, ring=ring, max_gap=max_gap,
                               pixel_size=pixel_size)
     if template is None:
         return place_pose.clone(), unchanged
@@ -171,12 +171,12 @@ def refine_place_in_hand(in_hand_image: torch.Tensor, goal_image: torch.Tensor, 
     held = torch.stack([_SEEN * seen.float(), valid.float()])[None]
     hand = [0.0, 0.0, 0.0, 0.0]  # the picture's frame is the hand's: the TCP at its centre, unturned
     # every turn is about the held object's centre as the look sees it
-    cost, plan_cost, _, turn, shift, pivot = _search(held, template, hand, plan, turn_deg=turn_deg,
+    cost, plan_cost, _, turn, shift, pivot = search_fit(held, template, hand, plan, turn_deg=turn_deg,
                                                      pixel_size=pixel_size, pivot=(float(x.mean()), float(y.mean())),
                                                      turn_prior=_TURN_PRIOR)
     if cost > max_mismatch * _SEEN:
         return place_pose.clone(), dict(unchanged, mismatch=cost / _SEEN, plan_mismatch=plan_cost / _SEEN, tilt_deg=tilt)
-    tx, ty, theta = _carried(hand, template, turn, shift, pivot)
+    tx, ty, theta = carried_pose(hand, template, turn, shift, pivot)
     pose = place_pose.clone()
     pose[0], pose[1], pose[3] = tx, ty, float(geo.wrap_angle(theta))
     return pose, dict(unchanged, aligned=True, mismatch=cost / _SEEN, plan_mismatch=plan_cost / _SEEN, tilt_deg=tilt,
