@@ -1,6 +1,10 @@
 # paper: the paper's schedule (§III-E) at the paper's inference size (37 rotations, N = 200,
 # full-width nets), scaled in actions to fit about 2 hours on a 2-core CPU. The real robot
 # collected 25,000 actions in 120 h; raise collect.total_actions on a bigger machine.
+# What the simulation gives this loop that a real cell would not have: the paper starts from "a given
+# grasping policy", here the simulator's oracle grasps for the bootstrap actions (exploration.bootstrap_grasp);
+# a person's work is done by the cell (stray objects put back, the curriculum's object counts). Everything the
+# nets learn from and checkpoint selection scores are the cameras' heightmaps (README, differences from the paper).
 run:
   name: paper
   threads: 1                # learner; the collector process takes the other core

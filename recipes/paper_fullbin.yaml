@@ -1,9 +1,9 @@
 # paper_fullbin: the paper recipe with two changes. Its last curriculum stage holds 6 to 25 objects in the
 # grasp bin (a count drawn at each bin reset) instead of 6, so that training reaches the evaluation's 25-object
 # clutter while the buffer keeps the earlier stages' data; and an offline phase ends it: 2,000 gradient steps on
-# the whole buffer from the selected checkpoint, with other-grasp negatives a third of each batch. Its model ships
-# as models/paper_fullbin.pt (87 + 34 min on a 2-core CPU, 2026-12-16): against models/paper.pt, better in
-# isolation, on unknown objects and at selection (README, Results).
+# the whole buffer from the selected checkpoint, with other-grasp negatives a third of each batch. About 2 hours
+# plus 35 minutes offline on a 2-core CPU. The bootstrap's grasps are the simulator's oracle (the paper's "given
+# grasping policy"); all else the loop reads is what a real cell's cameras and gripper report.
 run:
   name: paper_fullbin
   threads: 1
