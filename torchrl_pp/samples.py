@@ -1076,6 +1076,7 @@ class GoalSample(SampleTransform):
         before = _crop(_req(td, tk.place_image), poses, self.window)
         goal = _crop(_req(td, tk.goal_image), poses, self.window)
         valid = ~self.is_excluded(_req(td, tk.bin_episode), _req(td, tk.bin_step))
+        valid &= geometry.shows_object(_req(td, tk.goal_image))  # an empty bin is nothing to place
         return before, goal, valid
 
 
