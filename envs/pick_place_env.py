@@ -231,20 +231,19 @@ class PickPlaceEnv(EnvBase):
         self.last_in_hand: tuple | None = None
 
     @classmethod
-    def from_profile(cls, profile=None, **kwargs) -> "PickPlaceEnv":
-        """A cell with the options of ``profile`` (:class:`~torchrl_pp.profile.Profile`, a shipped name such as
-        ``"full"``, a YAML file or a dict of fields): the look under the hand, the guarded place, the set-backs
+    def from_profile(cls, profile, **kwargs) -> "PickPlaceEnv":
+        """A cell with the options of ``profile``, a :class:`~torchrl_pp.profile.Profile` (``load_profile("full")``
+        makes one from a shipped name or a YAML file): the look under the hand, the guarded place, the set-backs
         and the fine pictures its readers need (:meth:`Profile.env_kwargs <torchrl_pp.profile.Profile.env_kwargs>`);
         ``kwargs`` are the other keywords and override the profile's.
 
         Examples:
-            >>> env = PickPlaceEnv.from_profile("full", num_objects=1, seed=0)  # doctest: +SKIP
+            >>> from torchrl_pp.profile import load_profile
+            >>> env = PickPlaceEnv.from_profile(load_profile("full"), num_objects=1, seed=0)  # doctest: +SKIP
             >>> env.in_hand_look, env.place_search, env.fine_images  # doctest: +SKIP
             (True, 0.0028, 3)
         """
-        from torchrl_pp.profile import load_profile
-
-        return cls(**{**load_profile(profile).env_kwargs(), **kwargs})
+        return cls(**{**profile.env_kwargs(), **kwargs})
 
     # ------------------------------------------------------------------ configuration
     def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,

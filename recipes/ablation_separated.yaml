@@ -1,5 +1,7 @@
 # ablation_separated: the paper's "separated" baseline as its own training run: N = 1, so the
 # best grasp and the best place are chosen independently and the Merge NN is never consulted.
+# purpose: the separated system trained end to end (N = 1), at the quickstart's sizes.
+# time: not measured alone; the quickstart's sizes take about 4 to 8 min on a 2-core CPU.
 run:
   name: ablation-separated
 curriculum:

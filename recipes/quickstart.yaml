@@ -1,6 +1,9 @@
 # quickstart: the README's main job. From an empty folder to a trained model and an evaluation
-# table against the random and separated baselines and the oracle, in about 15 minutes on a
-# 2-core CPU. Small on purpose: fewer rotations and proposals than the paper, one object.
+# table against the random and separated baselines and the oracle. Small on purpose: fewer rotations
+# and proposals than the paper, one object. The table ends with the shipped model and profile to use next.
+# purpose: the first run: 600 actions, 9 rotations, N = 50, half-width nets, one object at a time; ends with
+#   a placement table of the model against the separated system, random actions and the oracle.
+# time: about 4 to 8 min on a 2-core CPU, its evaluation included.
 run:
   name: quickstart
 curriculum:
@@ -24,7 +27,10 @@ train:
   updates_per_batch: 25
   min_transitions: 100
 eval:
-  episodes: 10
+  # 30 placements per system (each type of the set three or four times): with 10, one or two gross misses of
+  # a 600-action model decide which system reads better
+  episodes: 30
+profile: paper            # the final table: the paper's cell, the nets alone, as the paper compares them
 logger:
   backend: wandb
   mode: offline

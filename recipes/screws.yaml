@@ -3,6 +3,9 @@
 # oracle's and random grasps of the bootstrap train the Grasp NN through the grasp_only samples.
 # Sized to about 20 minutes on a 2-core CPU beside another job (half the paper's rotations and
 # proposals, half-width nets); raise them and collect.total_actions on a bigger machine.
+# purpose: the screws model (models/screws.pt): RGBD, M10x60 screws, 5 then a 40-screw pile, 1,500 actions;
+#   its model acts with the aligned profile.
+# time: about 19 min on a 2-core CPU without its evaluation (--no-eval).
 run:
   name: screws
   threads: 1
@@ -34,3 +37,4 @@ eval:
   episodes: 10
 checkpoint:
   every_actions: 100
+profile: aligned          # the model acts with it by default: the place alignment, up to 8 grasps tried

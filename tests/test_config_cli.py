@@ -30,15 +30,18 @@ def test_documented_experiment_recipes_load_and_match_their_models():
     for path in paths:
         cfg = load_recipe(str(path))
         assert cfg.collect.total_actions > 0 and cfg.stages()
-        initial_weights(cfg)  # a UserError if its init_model is gone or has other nets (run from the repo root)
+        if cfg.train.init_model and not Path(cfg.train.init_model).exists():
+            continue  # a model that left the tree (git history keeps it): the experiment's record, not a recipe to run
+        initial_weights(cfg)  # a UserError if its init_model has other nets (run from the repo root)
 
 
-def test_a_paper_model_trains_on_with_a_wider_merge_input_but_not_another_embedding():
-    from pathlib import Path
+def test_a_paper_model_trains_on_with_a_wider_merge_input_but_not_another_embedding(tmp_path):
+    from torchrl_pp.model_io import save_model
+    from torchrl_pp.nets import PickPlaceNets
+    from torchrl_pp.trainer import initial_weights, net_config
 
-    from torchrl_pp.trainer import initial_weights
-
-    model = str(Path(__file__).parent.parent / "models" / "quickstart.pt")
+    cfg = load_recipe("quickstart")
+    model = str(save_model(tmp_path / "quickstart.pt", PickPlaceNets(net_config(cfg)), recipe=cfg.to_dict()))
     weights = initial_weights(load_recipe("quickstart", [f"train.init_model={model}", "policy.merge_input=concat"]))
     assert weights["merge.mlp.0.weight"].shape[1] == 48  # MergeNet widens it as it loads
     with pytest.raises(UserError, match="embedding_size 48 .recipe: 32."):
@@ -112,8 +115,8 @@ CLI_ERRORS = [
     (["train", "no_such_recipe"], "unknown recipe 'no_such_recipe'"),
     (["train", "quickstart", "train.batch_size=big"], "'train.batch_size' must be int"),
     (["resume", "/nonexistent/run"], "run folder"),
-    (["eval", "models/quickstart.pt", "--counts", "selection=many"], "--counts item 'selection=many'"),
-    (["eval", "models/quickstart.pt", "--counts", "dancing=3"], "--counts item 'dancing=3'"),
+    (["eval", "TINY", "--counts", "selection=many"], "--counts item 'selection=many'"),
+    (["eval", "TINY", "--counts", "dancing=3"], "--counts item 'dancing=3'"),
     (["train", "quickstart", "train.jiggle_mode=[0.002, 0.002]", "--run-dir", "/nonexistent/x"], "three components"),
     (["train", "quickstart", "train.jiggle_turn_only=2", "--run-dir", "/nonexistent/x"], "turn_only must be a share"),
     (["train", "quickstart", "train.half_turn=1.5", "--run-dir", "/nonexistent/x"], "half_turn must be a share"),
@@ -122,15 +125,25 @@ CLI_ERRORS = [
     (["train", "quickstart", "policy.place_rotations=-3"], "policy.place_rotations must be >= 0"),
     (["train", "quickstart", "policy.merge_input=sum"], "policy.merge_input 'sum' is not one of"),
     (["train", "quickstart", "policy.rerank_top=50"], "policy.rerank_top=50 needs a count >= 0 and, above 0, policy.window_match=true"),
-    (["eval", "models/quickstart.pt", "--rerank-top", "20"], "has no Window Match NN"),
+    (["eval", "TINY", "profile.rerank_top=20"], "profile.rerank_top=20: the model has no Window Match NN"),
     (["train", "quickstart", "policy.align_fine=0"], "policy.align_fine=0 is not a factor >= 1"),
-    (["eval", "models/quickstart.pt", "--align-place", "--align-fine", "0"], "--align-fine 0 is not a factor >= 1"),
+    (["eval", "TINY", "--profile", "aligned", "profile.align_fine=0"], "profile.align_fine=0 is not a factor in 1..8"),
     (["train", "quickstart", "policy.align_candidates=0"], "policy.align_candidates=0 tries no grasp"),
-    (["eval", "models/quickstart.pt", "--align-place", "--align-candidates", "0"], "--align-candidates 0 tries no grasp"),
-    (["infer", "models/quickstart.pt", "--grasp", "a.npy", "--place", "a.npy", "--goal", "a.npy", "--align-place",
-      "--align-candidates", "0"], "--align-candidates 0 tries no grasp"),
-    (["infer", "models/quickstart.pt", "--grasp", "a.npy", "--place", "a.npy", "--goal", "a.npy", "--rerank-top", "-2"],
-     "--rerank-top -2: needs a count >= 0"),
+    (["eval", "TINY", "profile.align_place=true", "profile.align_candidates=0"], "profile.align_candidates=0 is below 1"),
+    (["infer", "TINY", "--grasp", "a.npy", "--place", "a.npy", "--goal", "a.npy", "profile.align_place=true",
+      "profile.align_candidates=0"], "profile.align_candidates=0 is below 1"),
+    (["infer", "TINY", "--grasp", "a.npy", "--place", "a.npy", "--goal", "a.npy", "profile.rerank_top=-2"],
+     "profile.rerank_top=-2 is below 0"),
+    (["eval", "TINY", "--align-place", "--align-candidates", "8"], "--align-place is a profile field now"),
+    (["eval", "TINY", "--goal-prior", "20"], "write profile.goal_prior_mm=MM"),
+    (["infer", "TINY", "--grasp", "a.npy", "--place", "a.npy", "--goal", "a.npy", "--selection", "sample"],
+     "write profile.selection=NAME"),
+    (["eval", "TINY", "--profile", "fastest"], "unknown profile 'fastest'"),
+    (["eval", "TINY", "--profile", "/nonexistent/p.yaml"], "profile file '/nonexistent/p.yaml' does not exist"),
+    (["eval", "TINY", "profile.goal_prior=20"], "unknown profile field 'profile.goal_prior'"),
+    (["eval", "TINY", "--only", "placement", "profile.reject_height_mm=3"], "needs profile.in_hand_look=true"),
+    (["eval", "TINY", "profile.align_place=maybe"], "'profile.align_place' must be bool"),
+    (["train", "quickstart", "profile=fastest"], "unknown profile 'fastest'"),
     (["train", "quickstart", "train.ema_decay=1.5", "--run-dir", "/nonexistent/x"], "train.ema_decay must be in [0, 1)"),
     (["train", "quickstart", "checkpoint.offline_select_every=100", "--run-dir", "/nonexistent/x"],
      "checkpoint.offline_select_every needs placements to score"),
@@ -138,21 +151,27 @@ CLI_ERRORS = [
       "--run-dir", "/nonexistent/x"], "is not a multiple of train.offline_checkpoint_every=100"),
     (["train", "quickstart", "train.offline_sample_mix={turn_jigle: 1}", "--run-dir", "/nonexistent/x"],
      "bad train.offline_sample_mix: unknown sample type 'turn_jigle'"),
-    (["train", "quickstart", "train.init_model=models/paper.pt", "--run-dir", "/nonexistent/x"], "has other nets: width 1.0 (recipe: 0.5)"),
+    (["train", "quickstart", "train.init_model=models/general.pt", "--run-dir", "/nonexistent/x"], "has other nets: width 1.0 (recipe: 0.5)"),
     (["train", "quickstart", "train.init_model=/nonexistent/m.pt", "--run-dir", "/nonexistent/x"], "'/nonexistent/m.pt' does not exist"),
     (["train", "quickstart", "train.offline_nets=[match, hand]", "--run-dir", "/nonexistent/x"],
      "train.offline_nets names unknown nets ['hand']"),
     (["train", "quickstart", "train.offline_nets=[match]", "--run-dir", "/nonexistent/x"],
      "train.offline_nets has match, but the recipe's nets have no Window Match NN"),
-    (["train", "quickstart", "train.offline_from=models/paper.pt", "--run-dir", "/nonexistent/x"],
-     "train.offline_from 'models/paper.pt' has other nets: width 1.0 (recipe: 0.5)"),
+    (["train", "quickstart", "train.offline_from=models/general.pt", "--run-dir", "/nonexistent/x"],
+     "train.offline_from 'models/general.pt' has other nets: width 1.0 (recipe: 0.5)"),
 ]
 
 
 @pytest.fixture(scope="module")
-def cli_error_runs():
-    """Every command line of CLI_ERRORS, run once in one process."""
-    return dict(zip((tuple(a) for a, _ in CLI_ERRORS), _cli_batch([a for a, _ in CLI_ERRORS])))
+def cli_error_runs(tmp_path_factory):
+    """Every command line of CLI_ERRORS, run once in one process; ``TINY`` is an untrained tiny model file."""
+    from torchrl_pp.model_io import save_model
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    tiny = str(save_model(tmp_path_factory.mktemp("model") / "tiny.pt", PickPlaceNets(NetConfig(width=0.25)),
+                          recipe={"policy": {"rotations": 3, "proposals": 4}}))
+    runs = _cli_batch([[tiny if w == "TINY" else w for w in a] for a, _ in CLI_ERRORS])
+    return dict(zip((tuple(a) for a, _ in CLI_ERRORS), runs))
 
 
 @pytest.mark.parametrize("args,needle", CLI_ERRORS)
@@ -212,25 +231,27 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
         (["infer", str(tmp_path / "missing.pt"), "--grasp", str(good), "--place", str(good), "--goal", str(good)], "does not exist"),
         (["eval", str(tmp_path / "missing.pt"), "--quick"], "does not exist"),
         (["eval", str(stray_checkpoint), "--quick"], "is not inside a run folder"),
-        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--align-place",
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "profile.align_place=true",
           "--fine-grasp", str(fine), "--fine-place", str(fine)], "--fine-goal is missing"),
-        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--align-place",
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--profile", "aligned",
           "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(good)], "expected (1, F*110, F*110)"),
         (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good),
-          "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(fine)], "add --align-place"),
-        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--goal-prior", "-5"],
-         "--goal-prior -5 is not a distance"),
+          "--fine-grasp", str(fine), "--fine-place", str(fine), "--fine-goal", str(fine)], "add profile.align_place=true"),
+        (["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "profile.goal_prior_mm=-5"],
+         "profile.goal_prior_mm=-5 is not a distance"),
     ]
     ok = ["infer", str(model), "--grasp", str(good), "--place", str(good), "--goal", str(good), "--out", str(tmp_path / "i.png")]
-    ok_fine = ok[:-1] + [str(tmp_path / "f.png"), "--align-place", "--fine-grasp", str(fine), "--fine-place", str(fine),
+    ok_fine = ok[:-1] + [str(tmp_path / "f.png"), "--profile", "aligned", "--fine-grasp", str(fine), "--fine-place", str(fine),
                          "--fine-goal", str(fine)]
-    ok_prior = ok[:-1] + [str(tmp_path / "p.png"), "--goal-prior", "20", "--fine-grasp", str(fine), "--fine-place",
+    ok_prior = ok[:-1] + [str(tmp_path / "p.png"), "profile.goal_prior_mm=20", "--fine-grasp", str(fine), "--fine-place",
                           str(fine), "--fine-goal", str(fine)]  # the prior reads the fine pictures without the alignment
     *runs, r, r_fine, r_prior = _cli_batch([args for args, _ in cases] + [ok, ok_fine, ok_prior])
     for r_case, (_, needle) in zip(runs, cases):
         _assert_one_line_error(r_case, needle, fix=False)
     assert r.returncode == 0 and (tmp_path / "i.png").exists() and '"grasp"' in r.stdout
     assert r_fine.returncode == 0 and (tmp_path / "f.png").exists() and '"place"' in r_fine.stdout
+    assert '"profile": "aligned (proposals=4, align_place=true, align_candidates=8)"' in r_fine.stdout
+    assert '"profile": "recipe (proposals=4)"' in r.stdout  # the model carries none: its recipe's fields act
     assert r_prior.returncode == 0 and '"goal_match": null' in r_prior.stdout  # the goal adds nothing: no match
 
 

@@ -48,6 +48,10 @@ def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys)
     # toppled placements, and how many of those objects lay on a side before the grasp, beside the plan / release split
     assert f"| {oracle['toppled']} ({oracle['grasped_on_side']}) of {oracle['translation_mm']['n']} |" in md
     assert "report.md" in capsys.readouterr().out
+    # the model carries no profile: it acts with its recipe's fields over the paper's cell, and the report says so
+    assert res["profile"]["name"] == "recipe" and res["profile"]["proposals"] == 8 and not res["profile"]["align_place"]
+    assert "Profile `recipe`: the paper's cell" in md
+    assert "Next: a shipped model" in md and "`models/general.pt` (profile `full`)" in md  # not a shipped model
 
     class Logger:
         def __init__(self):
@@ -74,6 +78,36 @@ def test_clutter_cap_sets_the_clutter_object_count_and_the_report_says_so(tiny_m
         evaluate_model(tiny_model, quick=True, experiments=["placement"], clutter_cap=1, out_dir=tmp_path / "e2")
 
 
+def test_eval_profile_and_overrides_configure_the_models_and_the_cell(tiny_model, tmp_path, monkeypatch):
+    """``--profile full profile.goal_prior_mm=25``: the model systems plan with the profile's inference options
+    (metres), the cell every system acts in has its options, and the report records the profile resolved
+    against the model (its ``None`` fields from the recipe)."""
+    from torchrl_pp.cli import main
+    from torchrl_pp.envs import PickPlaceEnv
+
+    plans, cells = recorded_plans(monkeypatch), []
+    init = PickPlaceEnv.__init__
+
+    def recorded_env(self, **kw):
+        cells.append(kw)
+        init(self, **kw)
+
+    monkeypatch.setattr(PickPlaceEnv, "__init__", recorded_env)
+    out = tmp_path / "eval"
+    assert main(["eval", str(tiny_model), "--quick", "--only", "placement", "--objects", "primitives", "--no-clutter",
+                 "--no-baselines", "--no-progress", "--out", str(out), "--profile", "full", "profile.goal_prior_mm=25"]) == 0
+    res = json.loads((out / "report.json").read_text())
+    prof = res["profile"]
+    assert prof["name"] == "full" and prof["goal_prior_mm"] == 25.0 and prof["proposals"] == 8 and prof["rerank_top"] == 0
+    assert prof["in_hand_look"] and prof["place_search_mm"] == 2.8 and prof["grasp_retries"] == 2
+    assert cells[0]["in_hand_look"] is True and cells[0]["place_search"] == pytest.approx(0.0028)
+    assert cells[0]["reject_mismatch"] == pytest.approx(0.04) and cells[0]["fine_images"] == 3
+    assert plans and all(p["fine"] == [(1, 330, 330)] * 3 for p in plans)
+    assert all("goal_match" in p["plan"] and "planned_place_pose" in p["plan"] for p in plans)
+    md = (out / "report.md").read_text()
+    assert "Profile `full`: align_place=true, align_candidates=8, goal_prior_mm=25" in md
+
+
 def recorded_plans(monkeypatch) -> list:
     """Every plan the model systems make from here on, with the fine pictures they were given."""
     from torchrl_pp.inference import PickPlacePolicy
@@ -95,8 +129,8 @@ def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path,
 
     plans = recorded_plans(monkeypatch)
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
-                            clutter=False, place_rotations=6, out_dir=tmp_path / "eval", log=None)
-    assert report["results"]["place_rotations"] == 6
+                            clutter=False, overrides=["profile.place_rotations=6"], out_dir=tmp_path / "eval", log=None)
+    assert report["results"]["place_rotations"] == 6 and report["results"]["profile"]["place_rotations"] == 6
     cell = report["results"]["placement"]["primitives"]["default/isolation"]
     assert cell["steps"] == len(plans) >= 1 and cell["grasp_rate"]["n"] == cell["steps"]  # every action was the model's
     full_turn = geo.full_turn_rotations(6)
@@ -106,8 +140,9 @@ def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path,
         turn = (plan["place_pose"][3] - full_turn + math.pi) % (2 * math.pi) - math.pi
         assert turn.abs().min() < 1e-5, plan["place_pose"]  # the place is at one of the six angles
     assert any("heatmaps" in p.name for p in (tmp_path / "eval" / "pictures").glob("*.png"))
-    with pytest.raises(UserError, match="--place-rotations -1 is negative"):
-        evaluate_model(tiny_model, quick=True, experiments=["placement"], place_rotations=-1, out_dir=tmp_path / "e2")
+    with pytest.raises(UserError, match="profile.place_rotations=-1 is below 0"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], overrides=["place_rotations=-1"],
+                       out_dir=tmp_path / "e2")
 
 
 def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path, monkeypatch):
@@ -118,7 +153,8 @@ def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path, monkey
 
     plans = recorded_plans(monkeypatch)
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
-                            clutter=False, align_place=True, align_candidates=4, out_dir=tmp_path / "eval", log=None)
+                            clutter=False, overrides=["profile.align_place=true", "profile.align_candidates=4"],
+                            out_dir=tmp_path / "eval", log=None)
     assert report["results"]["align_place"] and report["results"]["align_fine"] == 3
     assert report["results"]["align_candidates"] == 4
     assert "place alignment on (ours; on 3x finer pictures, up to 4 grasps tried until one fits)" in report["markdown"]
@@ -127,43 +163,44 @@ def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path, monkey
     for p in plans:  # every plan was aligned on the three fine pictures, trying 1 to 4 grasps
         assert p["fine"] == [(1, 330, 330)] * 3
         assert "planned_place_pose" in p["plan"] and 1 <= int(p["plan"]["align_tries"]) <= 4
-    with pytest.raises(UserError, match="--align-fine 0 is not a factor"):
-        evaluate_model(tiny_model, quick=True, experiments=["placement"], align_place=True, align_fine=0,
-                       out_dir=tmp_path / "e2")
-    with pytest.raises(UserError, match="--align-candidates 0 tries no grasp"):
-        evaluate_model(tiny_model, quick=True, experiments=["placement"], align_place=True, align_candidates=0,
-                       out_dir=tmp_path / "e3")
+    with pytest.raises(UserError, match="profile.align_fine=0 is not a factor"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], profile="aligned",
+                       overrides=["profile.align_fine=0"], out_dir=tmp_path / "e2")
+    with pytest.raises(UserError, match="profile.align_candidates=0 is below 1"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], profile="aligned",
+                       overrides=["profile.align_candidates=0"], out_dir=tmp_path / "e3")
 
 
 def test_eval_avoid_failed_grasp_reaches_the_models_and_the_report(tiny_model, tmp_path):
-    """``--avoid-failed-grasp MM`` and ``--goal-prior MM``: the model systems get them in metres, the report says
+    """``avoid_failed_grasp_mm`` and ``goal_prior_mm``: the model systems get them in metres, the report says
     so; out of range is a one-line error."""
     from torchrl_pp.eval.common import make_systems
     from torchrl_pp.evaluate import evaluate_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
 
-    systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0, avoid_failed_grasp=0.015,
-                           goal_prior=0.02)
+    systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0,
+                           profile={"avoid_failed_grasp_mm": 15, "goal_prior_mm": 20})
     assert [s.policy.avoid_failed_grasp for s in systems[:2]] == [0.015, 0.015]
     assert [s.policy.goal_prior for s in systems[:2]] == [0.02, 0.02]
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
-                            avoid_failed_grasp_mm=15, goal_prior_mm=20, out_dir=tmp_path / "eval", log=None)
+                            overrides=["avoid_failed_grasp_mm=15", "goal_prior_mm=20"], out_dir=tmp_path / "eval", log=None)
     assert report["results"]["avoid_failed_grasp_mm"] == 15.0 and report["results"]["goal_prior_mm"] == 20.0
     assert "a failed grasp's next grasp kept 15 mm away (ours)" in report["markdown"]
     assert "grasps kept within 20 mm of the goal's object's best match in the grasp image (ours)" in report["markdown"]
-    with pytest.raises(UserError, match="--goal-prior -1 is not a distance"):
-        evaluate_model(tiny_model, quick=True, experiments=["placement"], goal_prior_mm=-1, out_dir=tmp_path / "e3")
-    with pytest.raises(UserError, match="--avoid-failed-grasp -1 is negative"):
-        evaluate_model(tiny_model, quick=True, experiments=["placement"], avoid_failed_grasp_mm=-1, out_dir=tmp_path / "e2")
+    with pytest.raises(UserError, match="profile.goal_prior_mm=-1 is not a distance"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], overrides=["goal_prior_mm=-1"], out_dir=tmp_path / "e3")
+    with pytest.raises(UserError, match="profile.avoid_failed_grasp_mm=-1 is not a distance"):
+        evaluate_model(tiny_model, quick=True, experiments=["placement"], overrides=["avoid_failed_grasp_mm=-1"],
+                       out_dir=tmp_path / "e2")
 
 
 def test_eval_in_hand_look_reaches_the_cell_and_the_report(tiny_model, tmp_path):
-    """``--in-hand-look``: the cell looks at every held object (the oracle's placements report the
+    """``in_hand_look``: the cell looks at every held object (the oracle's placements report the
     looks' moves), on the fine pictures even without the place alignment; the report says so."""
     from torchrl_pp.evaluate import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", clutter=False,
-                            in_hand_look=True, out_dir=tmp_path / "eval", log=None)
+                            overrides=["profile.in_hand_look=true"], out_dir=tmp_path / "eval", log=None)
     results = report["results"]
     assert results["in_hand_look"] and results["in_hand_fine"] == 3 and not results["align_place"]
     assert "every place refined by a look at the held object from under the hand (ours; 3x finer pictures)" in report["markdown"]
@@ -172,44 +209,47 @@ def test_eval_in_hand_look_reaches_the_cell_and_the_report(tiny_model, tmp_path)
 
 
 def test_eval_set_back_options_reach_the_cell_and_the_report(tiny_model, tmp_path):
-    """``--reject-mismatch`` and ``--reject-height``: the eval's cell sets back a held object the look
+    """``reject_mismatch_pct`` and ``reject_height_mm``: the eval's cell sets back a held object the look
     tells is another (the insertion cell counts them) and the report says by what; without
-    ``--in-hand-look``, or out of range, a one-line error."""
+    ``in_hand_look``, or out of range, a one-line error."""
     from torchrl_pp.errors import UserError
     from torchrl_pp.evaluate import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
-                            in_hand_look=True, reject_mismatch=0.04, reject_height_mm=3, grasp_retries=1,
-                            out_dir=tmp_path / "eval", log=None)
+                            overrides=["in_hand_look=true", "reject_mismatch_pct=4", "reject_height_mm=3",
+                                       "grasp_retries=1"], out_dir=tmp_path / "eval", log=None)
     results = report["results"]
     assert results["reject_mismatch"] == 0.04 and results["reject_height_mm"] == 3
+    assert results["profile"]["reject_mismatch_pct"] == 4 and results["profile"]["grasp_retries"] == 1
     assert ("a held object whose silhouette differs from the goal's on more than 4 % of its pixels or whose height "
             "differs from the goal's by more than 3 mm set back (ours)") in report["markdown"]
     cell = results["insertion"]["default/isolation"]
     assert 0 <= cell["rejected"] <= cell["actions"]["mean"] * cell["actions"]["n"]
-    for option, needle in ((dict(reject_height_mm=3), "--in-hand-look"), (dict(reject_mismatch=0.04), "--in-hand-look"),
-                           (dict(in_hand_look=True, reject_height_mm=-1), "0..100 mm")):
+    for option, needle in ((["reject_height_mm=3"], "needs profile.in_hand_look=true"),
+                           (["reject_mismatch_pct=4"], "needs profile.in_hand_look=true"),
+                           (["in_hand_look=true", "reject_height_mm=-1"], "0..100 mm")):
         with pytest.raises(UserError, match=needle):
-            evaluate_model(tiny_model, quick=True, experiments=["insertion"], log=None, **option)
+            evaluate_model(tiny_model, quick=True, experiments=["insertion"], log=None, overrides=option)
 
 
 def test_eval_place_search_reaches_the_cell_and_the_report(tiny_model, tmp_path):
-    """``--place-search MM``: the eval's cell places guarded (the insertion results count the tries that
-    searched) and the report says so; without ``--align-place``, or out of range, a one-line error."""
+    """``place_search_mm``: the eval's cell places guarded (the insertion results count the tries that
+    searched) and the report says so; without ``align_place``, or out of range, a one-line error."""
     from torchrl_pp.errors import UserError
     from torchrl_pp.evaluate import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
-                            align_place=True, place_search_mm=2.8, out_dir=tmp_path / "eval", log=None)
+                            profile="aligned", overrides=["place_search_mm=2.8"], out_dir=tmp_path / "eval", log=None)
     results = report["results"]
     assert results["place_search_mm"] == 2.8
     assert "a guarded place searching out to 2.8 mm where it stops above the expected height (ours)" in report["markdown"]
     cell = results["insertion"]["default/isolation"]
     assert 0 <= cell["searched_inserted"] <= cell["searched"] <= cell["success"]["n"]
-    with pytest.raises(UserError, match="--align-place"):
-        evaluate_model(tiny_model, quick=True, experiments=["insertion"], align_place=False, place_search_mm=2.8, log=None)
+    with pytest.raises(UserError, match="needs profile.align_place=true"):
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], overrides=["place_search_mm=2.8"], log=None)
     with pytest.raises(UserError, match="radius"):
-        evaluate_model(tiny_model, quick=True, experiments=["insertion"], align_place=True, place_search_mm=-1, log=None)
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], profile="aligned",
+                       overrides=["place_search_mm=-1"], log=None)
 
 
 def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path):
@@ -258,14 +298,14 @@ def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path
     with pytest.raises(ValueError, match="grasp_retries"):
         insertion_experiment([System("oracle", OraclePolicy())], tries=1, seed=0, grasp_retries=-1, log=None)
     report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
-                            grasp_retries=2, out_dir=tmp_path / "eval", log=None)
+                            overrides=["grasp_retries=2"], out_dir=tmp_path / "eval", log=None)
     cell = report["results"]["insertion"]["default/isolation"]
     assert report["results"]["grasp_retries"] == 2 and 1.0 <= cell["actions"]["mean"] <= 3.0
     assert "acted again, up to 2 more times (ours)" in report["markdown"]
     assert "| actions per try |" in report["markdown"]
     assert "| default | isolation | " in report["markdown"].split("What the actions did")[1]
-    with pytest.raises(UserError, match="--grasp-retries"):
-        evaluate_model(tiny_model, quick=True, experiments=["insertion"], grasp_retries=-1, log=None)
+    with pytest.raises(UserError, match="profile.grasp_retries=-1"):
+        evaluate_model(tiny_model, quick=True, experiments=["insertion"], overrides=["grasp_retries=-1"], log=None)
 
 
 def test_insertion_counts_each_actions_outcome_and_the_papers_success():

@@ -14,7 +14,8 @@ def test_wheel_layout(tmp_path):
     wheel = next(tmp_path.glob("torchrl_pp-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     assert "torchrl_pp/envs/pick_place_env.py" in names
-    assert "torchrl_pp/recipes/quickstart.yaml" in names
+    assert "torchrl_pp/recipes/quickstart.yaml" in names and "torchrl_pp/recipes/general.yaml" in names
+    assert {f"torchrl_pp/profiles/{n}.yaml" for n in ("paper", "aligned", "full")} <= set(names)
     tops = {n.split("/")[0] for n in names}
     assert tops <= {"torchrl_pp"} | {t for t in tops if t.endswith(".dist-info")}, tops
 
@@ -31,7 +32,7 @@ def test_every_shipped_model_loads_fits_20_mb_and_is_documented():
 
     doc = (ROOT / "models" / "README.md").read_text()
     models = sorted((ROOT / "models").glob("*.pt"))
-    assert {m.name for m in models} >= {"paper.pt", "paper_fullbin.pt", "quickstart.pt", "screws.pt"}
+    assert {m.name for m in models} == {"general.pt", "screws.pt"}  # named by purpose; models/manifest.yaml lists them
     for m in models:
         assert m.stat().st_size <= 20 * 2**20, m
         assert f"## `{m.name}`" in doc, f"{m.name} has no entry in models/README.md"

@@ -1,7 +1,8 @@
 """The ``torchrl-pp`` command (also ``python -m torchrl_pp``).
 
-Subcommands: ``train RECIPE [key=value ...]``, ``resume RUN_DIR``, ``eval CHECKPOINT``,
-``infer CHECKPOINT --grasp IMG --place IMG --goal IMG``, ``demo``, ``recipes``.
+Subcommands: ``train RECIPE [key=value ...]``, ``resume RUN_DIR``, ``eval CHECKPOINT [--profile NAME|FILE]
+[profile.FIELD=VALUE ...]``, ``infer CHECKPOINT --grasp IMG --place IMG --goal IMG``, ``demo``, ``curves``,
+``audit``, ``recipes``, ``models``.
 Bad input ends with a one-line ``torchrl-pp: error: <problem> Fix: <fix>`` and exit code 2,
 never a traceback; ``TORCHRL_PP_DEBUG=1`` shows the traceback too.
 """
@@ -14,20 +15,52 @@ import sys
 from torchrl_pp.errors import UserError
 
 
-def _train_epilog() -> str:
-    from torchrl_pp.config import help_lines, recipe_names
+def _train_epilog(recipe: str | None = None) -> str:
+    """``train --help``'s list of fields: with ``recipe``, each with that recipe's value, else the global defaults."""
+    from torchrl_pp.config import help_lines, load_recipe, recipe_names
 
-    return ("recipes: " + ", ".join(recipe_names()) + " (or a path to a YAML file)\n\n"
-            "overrides (key=value, dotted; values parsed as YAML):\n" + "\n".join(help_lines()))
+    head = "recipes: " + ", ".join(recipe_names()) + " (or a path to a YAML file; `torchrl-pp recipes` says what each is for)\n\n"
+    if recipe is None:
+        return head + "overrides (key=value, dotted; values parsed as YAML), with the defaults:\n" + "\n".join(help_lines())
+    try:
+        cfg = load_recipe(recipe)
+    except UserError as err:
+        return head + f"({err})\n\noverrides, with the defaults:\n" + "\n".join(help_lines())
+    return (head + f"overrides (key=value, dotted; values parsed as YAML), with the values of the recipe '{recipe}':\n"
+            + "\n".join(help_lines(values=cfg)))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _eval_epilog() -> str:
+    """``eval --help``'s profiles (purpose, the whole suite's time) and profile fields."""
+    from torchrl_pp.profile import profile_fields_help, profile_summaries
+
+    lines = ["profiles (--profile NAME; the time of the whole suite at the default counts, on a 2-core CPU):"]
+    for p in profile_summaries():
+        lines.append(f"  {p['name']}: {p['purpose']}")
+        lines.append(f"    suite: {p['suite']}")
+        lines.append(f"    fields: {p['profile'].describe()}")
+    lines += ["", "profile fields (profile.FIELD=VALUE; values parsed as YAML; default: the paper's cell):"]
+    lines += profile_fields_help()
+    return "\n".join(lines)
+
+
+def _train_help_recipe(argv) -> str | None:
+    """The recipe of ``train RECIPE ... --help`` (its values fill the field list), else ``None``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) < 2 or argv[0] != "train" or not ({"-h", "--help"} & set(argv)):
+        return None
+    words = [a for a in argv[1:] if not a.startswith("-") and "=" not in a]
+    return words[0] if words else None
+
+
+def build_parser(*, train_recipe: str | None = None) -> argparse.ArgumentParser:
+    """The command's parser; ``train_recipe``: ``train --help`` lists that recipe's values."""
     p = argparse.ArgumentParser(prog="torchrl-pp", description="Self-supervised precise pick-and-place (Berscheid et al. 2020) on TorchRL + SAPIEN.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
     t = sub.add_parser("train", help="Train from a recipe.", formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog=_train_epilog(), description="Run a recipe: collect with SAPIEN, train, checkpoint, evaluate.")
+                       epilog=_train_epilog(train_recipe), description="Run a recipe: collect with SAPIEN, train, checkpoint, evaluate.")
     t.add_argument("recipe", help="Recipe name (see below) or path to a YAML recipe.")
     t.add_argument("overrides", nargs="*", help="key=value overrides of recipe fields, e.g. collect.total_actions=200.")
     t.add_argument("--run-dir", default=None, help="Use this run folder instead of out_dir/name-<timestamp>.")
@@ -38,11 +71,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("overrides", nargs="*", help="key=value overrides, e.g. collect.total_actions=2000 to extend a run.")
     r.add_argument("--no-eval", action="store_true", help="Skip the final evaluation table.")
 
-    e = sub.add_parser("eval", help="Evaluate a checkpoint (placement error, selection, insertion, ...).")
-    e.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
+    e = sub.add_parser("eval", help="Evaluate a checkpoint (placement error, selection, insertion, ...).",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_eval_epilog(),
+                       description="The paper's experiments (§IV) in simulation, with the model acting as its profile says.")
+    e.add_argument("checkpoint", help="A model file, a run folder, its checkpoints/ folder, or one checkpoint.")
+    e.add_argument("overrides", nargs="*", metavar="profile.FIELD=VALUE",
+                   help="Profile fields over the profile, e.g. profile.goal_prior_mm=25 (the fields are below).")
+    e.add_argument("--profile", default=None, metavar="NAME|FILE",
+                   help="How the models act and what the cell does: paper, aligned, full (below) or a YAML file of "
+                        "fields (base: NAME starts it from one); default: the model's own (models/general.pt: full).")
     e.add_argument("--quick", action="store_true",
-                   help="A small version of every experiment (tests, CI): under a minute on a 2-core CPU "
-                        "(33-44 s measured with models/quickstart.pt).")
+                   help="A small version of every experiment (tests, CI): under a minute on a 2-core CPU with the "
+                        "quickstart's model (33-44 s measured); longer with the paper-size models/general.pt.")
     e.add_argument("--no-progress", action="store_true",
                    help="No progress bars (default: one per experiment on stderr, with counts and an ETA).")
     e.add_argument("--episodes", type=int, default=None, help="Scored placements per system, object set and setting (default 30; --quick 1).")
@@ -58,52 +98,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Placement and insertion in clutter only, on the same scenes as the whole suite's clutter cells.")
     e.add_argument("--clutter-cap", type=int, default=None, metavar="N",
                    help="At most N objects in a clutter grasp bin (default: the paper's 25 trained, 80 screws, 10 unknown).")
-    e.add_argument("--place-rotations", type=int, default=None, metavar="N",
-                   help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's policy.place_rotations.")
-    e.add_argument("--rerank-top", type=int, default=None, metavar="K",
-                   help="Re-rank the K best pairs with the model's Window Match NN (0: off); default: the recipe's policy.rerank_top.")
-    e.add_argument("--rerank-merge-weight", type=float, default=None, metavar="W",
-                   help="Re-ranked pairs score log psi + W log xi + log xi_w; default: the recipe's policy.rerank_merge_weight.")
-    e.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
-                   help="Refine the model's greedy places by laying the grasp image's heights onto the goal's object "
-                        "(ours, over every turn); default: the recipe's policy.align_place.")
-    e.add_argument("--align-fine", type=int, default=None, metavar="F",
-                   help="With --align-place, the cameras also render heights F times finer and the alignment reads "
-                        "those (1: the nets' 3.125 mm images); default: the recipe's policy.align_fine (3: 1.04 mm).")
-    e.add_argument("--align-candidates", type=int, default=None, metavar="K",
-                   help="With --align-place, where the chosen grasp's fit fails the alignment's check, try the next "
-                        "grasps, K in all, and take the first that fits (1: off); default: the recipe's "
-                        "policy.align_candidates.")
-    e.add_argument("--avoid-failed-grasp", type=float, default=0.0, metavar="MM",
-                   help="After a failed grasp, the models' next grasp keeps MM away from it (ours; 0: off, the paper): "
-                        "a failed grasp often leaves a pile as it was, and the nets would choose a like grasp again.")
-    e.add_argument("--avoid-memory", type=int, default=1, metavar="N",
-                   help="With --avoid-failed-grasp: keep away from each of the last N failed grasps since a successful "
-                        "one (1: the last only), so a try that sets several wrong objects back does not return to the first.")
-    e.add_argument("--goal-prior", type=float, default=0.0, metavar="MM",
-                   help="Keep the models' grasps within MM of where the goal's object's heights match best in the grasp "
-                        "image (ours; 0: off, the paper; e.g. 20); with --avoid-failed-grasp, a match near a remembered "
-                        "failed grasp gives way to the next: in a pile the nets often choose another object.")
-    e.add_argument("--in-hand-look", action="store_true",
-                   help="After the lift, look at the held object from under the hand and move the place so its "
-                        "silhouette lands on the goal's (ours: the paper's cell has no such camera; on the "
-                        "--align-fine pictures): the object's slide and turn between the closing jaws no longer count.")
-    e.add_argument("--place-search", type=float, default=0.0, metavar="MM",
-                   help="A guarded place (ours; 0: off, the paper's): the last 3 cm slower, stopping at a lighter touch, "
-                        "and where it stops 1.5 mm above the height the aligned plan expects (a rim, not the goal's "
-                        "surface), a spiral search out to MM for a point where it goes deeper (e.g. 2.8 for the peg board).")
-    e.add_argument("--grasp-retries", type=int, default=0, metavar="N",
-                   help="Insertion: a try whose grasp closes on nothing, or whose object the cell set back "
-                        "(--reject-mismatch, --reject-height), acts again on the new images, up to N times (ours; 0: one action per try). "
-                        "A wrong object placed stays a failure, as the paper counts it.")
-    e.add_argument("--reject-mismatch", type=float, default=0.0, metavar="SHARE",
-                   help="With --in-hand-look: where the held object's silhouette still differs from the goal's object on "
-                        "more than SHARE of its pixels (another object), set it back where it lay (ours; 0: off; e.g. "
-                        "0.04); with --grasp-retries the insertion then acts again.")
-    e.add_argument("--reject-height", type=float, default=0.0, metavar="MM",
-                   help="With --in-hand-look: also set back a held object whose height (its top before the grasp above "
-                        "the underside the look sees) differs from the goal's object's by more than MM (ours; 0: off; "
-                        "e.g. 3): undersides alike, such as a prism's and a cube's, differ in height.")
     e.add_argument("--proposal-seed", choices=("scene", "run"), default="scene",
                    help="scene (default): the policies' proposal draws are reseeded from each scene's seed, so every "
                         "experiment and cell reproduces alone; run: one stream through the whole evaluation, so each "
@@ -119,25 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--place", required=True, help="Place-bin heightmap (same formats).")
     i.add_argument("--goal", required=True, help="Goal heightmap of the place bin (same formats).")
     i.add_argument("--out", default="infer.png", help="Picture with heatmaps, proposals and the chosen actions.")
-    i.add_argument("--selection", default="greedy", choices=["greedy", "sample", "random"], help="Selection function.")
-    i.add_argument("--proposals", type=int, default=None, help="N proposals (1 = separated); default: the recipe's.")
-    i.add_argument("--place-rotations", type=int, default=None, metavar="N",
-                   help="Place angles over the full turn (0: the grasp's half turn); default: the recipe's.")
-    i.add_argument("--rerank-top", type=int, default=None, metavar="K",
-                   help="Greedy: re-rank the K best pairs with the model's Window Match NN (0: off); default: the recipe's.")
-    i.add_argument("--align-place", action=argparse.BooleanOptionalAction, default=None,
-                   help="Greedy: refine the place by laying the grasp image's heights onto the goal's object (ours); "
-                        "default: the recipe's policy.align_place.")
-    i.add_argument("--align-candidates", type=int, default=None, metavar="K",
-                   help="With --align-place, try up to K grasps until one's fit passes the alignment's check (1: off); "
-                        "default: the recipe's policy.align_candidates.")
-    i.add_argument("--goal-prior", type=float, default=0.0, metavar="MM",
-                   help="Keep the grasp within MM of where the goal's object's heights match best in the grasp image "
-                        "(ours; 0: off, the paper; e.g. 20).")
+    i.add_argument("--profile", default=None, metavar="NAME|FILE",
+                   help="Act as this profile says (paper, aligned, full, or a YAML file); default: the model's own.")
+    i.add_argument("overrides", nargs="*", metavar="profile.FIELD=VALUE",
+                   help="Profile fields over it, e.g. profile.goal_prior_mm=25 (`torchrl-pp eval --help` lists them).")
     for k in ("grasp", "place", "goal"):
         i.add_argument(f"--fine-{k}", default=None, metavar="FILE",
-                       help=f"With --align-place or --goal-prior: the {k} image's heights at F times the resolution (1 x F*110 x F*110, "
-                            "e.g. the camera's picture before it is scaled), read by the alignment instead.")
+                       help=f"With the profile's align_place or goal_prior_mm: the {k} image's heights at F times the resolution "
+                            "(1 x F*110 x F*110, e.g. the camera's picture before it is scaled), read by them instead.")
 
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
     d.add_argument("--out", default="demo", help="Folder for the pictures.")
@@ -157,7 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--seed", type=int, default=0, help="The draws' seed.")
     a.add_argument("--out", default=None, help="Folder for audit.json and samples.png (default: PATH/audit).")
 
-    sub.add_parser("recipes", help="List the shipped recipes.")
+    sub.add_parser("recipes", help="The shipped recipes: what each is for and how long it takes here.")
+    m = sub.add_parser("models", help="The shipped models: purpose, recipe, default profile, figures, size and sha256.")
+    m.add_argument("--json", action="store_true", help="Print the same as JSON.")
     return p
 
 
@@ -172,10 +157,17 @@ def _disk_full(err: BaseException) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(train_recipe=_train_help_recipe(argv))
     # argparse stops filling a positional list at the first option (`resume --no-eval DIR k=v`
     # leaves k=v unrecognised): hand the key=value words that follow an option to the overrides
     args, extra = parser.parse_known_args(argv)
+    if extra and args.command in ("eval", "infer"):
+        from torchrl_pp.profile import legacy_flag_error
+
+        err = legacy_flag_error(extra)
+        if err is not None:
+            print(f"torchrl-pp: error: {err}", file=sys.stderr)
+            return 2
     if extra:
         if hasattr(args, "overrides") and all("=" in e and not e.startswith("-") for e in extra):
             args.overrides = list(args.overrides) + extra
@@ -215,9 +207,17 @@ def main(argv: list[str] | None = None) -> int:
 
             audit_cli(args)
         elif args.command == "recipes":
-            from torchrl_pp.config import recipe_names
+            from torchrl_pp.config import recipe_summaries
 
-            print("\n".join(recipe_names()))
+            rows = recipe_summaries()
+            width = max(len(r["name"]) for r in rows)
+            for r in rows:
+                print(f"{r['name']:<{width}}  {r['purpose']}")
+                print(f"{'':<{width}}  time: {r['time']}")
+        elif args.command == "models":
+            from torchrl_pp.model_manifest import models_cli
+
+            models_cli(args)
     except UserError as err:
         if os.environ.get("TORCHRL_PP_DEBUG"):
             raise

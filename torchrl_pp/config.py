@@ -186,6 +186,7 @@ class RecipeConfig:
     eval: EvalConfig = field(default_factory=EvalConfig, metadata={"help": "Final evaluation."})
     logger: LoggerConfig = field(default_factory=LoggerConfig, metadata={"help": "Experiment tracking."})
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig, metadata={"help": "Checkpoints and resume."})
+    profile: str = _f("", "The trained model's default profile (torchrl_pp.profile): a name (paper, aligned, full) or a YAML file; eval, infer and the final evaluation act with it ('' : the paper's cell with the policy's align_* fields). Collection acts with policy.* alone.")
 
     def stages(self) -> list[CurriculumStage]:
         return [_build(CurriculumStage, s, "curriculum[]") for s in self.curriculum] or [CurriculumStage()]
@@ -323,6 +324,10 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.align_fine < 1:
         raise UserError(f"policy.align_fine={cfg.policy.align_fine} is not a factor >= 1.",
                         "write policy.align_fine=3 (1.04 mm pixels) or 1 (the nets' images)")
+    if cfg.profile:
+        from torchrl_pp.profile import load_profile
+
+        load_profile(cfg.profile)  # a one-line error now rather than at the final evaluation
     if cfg.policy.rerank_top < 0 or (cfg.policy.rerank_top and not cfg.policy.window_match):
         raise UserError(f"policy.rerank_top={cfg.policy.rerank_top} needs a count >= 0 and, above 0, policy.window_match=true.",
                         "write policy.rerank_top=0 (off), or add policy.window_match=true")
@@ -334,8 +339,14 @@ def config_from_dict(tree: dict) -> RecipeConfig:
     return _build(RecipeConfig, tree, "")
 
 
-def help_lines(cls=RecipeConfig, prefix: str = "") -> list[str]:
-    """``key (type, default): doc`` lines for every field, for ``--help``."""
+def help_lines(cls=RecipeConfig, prefix: str = "", *, values=None) -> list[str]:
+    """``key (type, default): doc`` lines for every field, for ``--help``; with ``values`` (a loaded recipe, e.g.
+    ``load_recipe("quickstart")``) ``key (type, value; default D): doc``, the recipe's own value first.
+
+    Examples:
+        >>> [l.strip() for l in help_lines(values=load_recipe("quickstart")) if "policy.rotations" in l][0][:44]
+        'policy.rotations (int, 9; default 37): Image'
+    """
     lines = []
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
@@ -343,13 +354,58 @@ def help_lines(cls=RecipeConfig, prefix: str = "") -> list[str]:
         key = prefix + f.name
         if dataclasses.is_dataclass(tp):
             lines.append(f"{key}: {f.metadata.get('help', '')}")
-            lines += help_lines(tp, key + ".")
+            lines += help_lines(tp, key + ".", values=None if values is None else getattr(values, f.name))
         else:
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            lines.append(f"  {key} ({_type_name(tp)}, default {default!r}): {f.metadata.get('help', '')}")
+            if values is None or key == "recipe":
+                shown = f"default {default!r}"
+            else:
+                value = getattr(values, f.name)
+                shown = f"{value!r}" + ("" if value == default else f"; default {default!r}")
+            lines.append(f"  {key} ({_type_name(tp)}, {shown}): {f.metadata.get('help', '')}")
             if key == "curriculum":
                 lines += ["    " + l.strip() for l in help_lines(CurriculumStage, "curriculum[].")]
     return lines
+
+
+def recipe_summaries() -> list[dict]:
+    """Each shipped recipe's ``name``, one-line ``purpose`` and the ``time`` it takes on a 2-core CPU, from its
+    header comment: the lines ``# purpose: ...`` and ``# time: ...`` where it has them, else the header's first
+    sentence and the first duration it names.
+
+    Examples:
+        >>> q = {r["name"]: r for r in recipe_summaries()}["quickstart"]
+        >>> bool(q["purpose"]), "min" in q["time"]
+        (True, True)
+    """
+    import re
+
+    out = []
+    for name in recipe_names():
+        raw = []
+        for line in (resources.files("torchrl_pp.recipes") / f"{name}.yaml").read_text().splitlines():
+            if not line.startswith("#"):
+                break
+            raw.append(line[1:])
+        lines = [r.strip() for r in raw]
+        fields, last = {}, None
+        for r, text in zip(raw, lines):
+            key, sep, rest = text.partition(":")
+            if sep and key in ("purpose", "time"):
+                fields[key], last = rest.strip(), key
+            elif last and r.startswith("   ") and text:  # an indented line continues the field
+                fields[last] += " " + text
+            else:
+                last = None
+        header = " ".join(lines)
+        if "purpose" not in fields:
+            body = header.split(":", 1)[1].strip() if header.startswith(f"{name}:") else header
+            fields["purpose"] = re.split(r"(?<=[.;])\s", body, maxsplit=1)[0].rstrip(".;")
+        if "time" not in fields:
+            found = re.search(r"\b(about [0-9][^.;]*?\b(?:min|minutes|hours?)\b[^.;]*)", header, re.IGNORECASE)
+            fields["time"] = found.group(1)[0].lower() + found.group(1)[1:] if found else "not measured"
+        out.append({"name": name, "purpose": fields["purpose"], "time": fields["time"]})
+    return out
 
 
 def align_candidates_option(value: int | None, policy: dict) -> int:

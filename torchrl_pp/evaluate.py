@@ -19,6 +19,10 @@ Compared systems: the model (``default``: N proposals, greedy), the **separated*
 carries n, mean and standard error; the seeds (default 10000 and up) are disjoint from
 training's small seeds.
 
+How the models act and what the cell does is one :class:`~torchrl_pp.profile.Profile`: the model's own
+(``models/general.pt`` carries ``full``), or ``profile="paper"`` (the paper's cell), ``"aligned"``, ``"full"``
+or a YAML file, with dotted overrides (``profile.goal_prior_mm=25``). The report records it, resolved.
+
 Outputs in ``out_dir``: ``report.json`` (every number), ``report.md`` (tables with the
 paper's figures beside ours), ``placement_error.png`` (Fig. 5), ``selection.png`` (Fig. 7),
 ``pictures/`` (example heatmaps and before / goal / result strips). With a TorchRL logger,
@@ -42,15 +46,15 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from torchrl_pp.config import align_candidates_option
 from torchrl_pp.errors import UserError
 from torchrl_pp.eval.common import PictureRecorder, bar_safe_log, log_results, make_systems, progress_bar
 from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment  # noqa: F401
 from torchrl_pp.eval.report import PAPER_PLACEMENT, placement_chart, report_markdown, selection_chart  # noqa: F401
 from torchrl_pp.model_io import load_model
+from torchrl_pp.profile import Profile, load_profile, model_profile
 
-__all__ = ["evaluate_model", "evaluate_cli", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS", "placement_experiment",
-           "make_systems", "report_markdown"]
+__all__ = ["evaluate_model", "evaluate_cli", "resolve_profile", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS",
+           "placement_experiment", "make_systems", "report_markdown", "next_steps"]
 
 EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "tolerance", "multistep", "sequence")
 # Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
@@ -61,7 +65,7 @@ FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 2
 QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "tolerance": 1, "multistep": 1,
                 "sequence": 1}
 # --quick also: clutter capped at 8 objects, 3 objects in the multi-object goal, 2 actions per placement run
-# Measured: `torchrl-pp eval models/quickstart.pt --quick` took 33-44 s on a 2-core CPU (OMP_NUM_THREADS=2, --threads 1).
+# Measured: `torchrl-pp eval --quick` of the quickstart's model took 33-44 s on a 2-core CPU (OMP_NUM_THREADS=2, --threads 1).
 QUICK_OPTIONS = {"clutter_cap": 8, "multistep_objects": 3, "budget": 2.0, "attempts": 1}
 FULL_OPTIONS = {"clutter_cap": None, "multistep_objects": 6, "budget": 3.0, "attempts": 2}
 
@@ -85,20 +89,24 @@ def _resolve_objects(objects):
     return str(p)
 
 
-def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool = True, out_dir=None, logger=None,
-                   quick: bool = False, objects: str | None = None, seed: int = 10_000, noise: bool = True,
-                   clutter: bool | None = None, isolation: bool = True, clutter_cap: int | None = None, experiments=None,
-                   counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
-                   place_rotations: int | None = None, rerank_top: int | None = None,
-                   rerank_merge_weight: float | None = None, align_place: bool | None = None,
-                   align_fine: int | None = None, align_candidates: int | None = None, proposal_seed: str = "scene",
-                   avoid_failed_grasp_mm: float = 0.0, in_hand_look: bool = False, place_search_mm: float = 0.0,
-                   grasp_retries: int = 0, reject_mismatch: float = 0.0, reject_height_mm: float = 0.0,
-                   avoid_memory: int = 1, goal_prior_mm: float = 0.0, log=print, progress: bool | None = False) -> dict:
+def evaluate_model(model_path, *, profile=None, overrides=(), episodes: int | None = None, baselines: bool = True,
+                   out_dir=None, logger=None, quick: bool = False, objects: str | None = None, seed: int = 10_000,
+                   noise: bool = True, clutter: bool | None = None, isolation: bool = True, clutter_cap: int | None = None,
+                   experiments=None, counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
+                   proposal_seed: str = "scene", log=print, progress: bool | None = False) -> dict:
     """Run the evaluation suite on a model and write the report.
+
+    How the models act (the proposals, the re-ranking, the place alignment, the goal prior, the avoided grasps,
+    the look under the hand, the guarded place, the set-backs, the insertion's retries) is one
+    :class:`~torchrl_pp.profile.Profile`: the model's own (:func:`~torchrl_pp.profile.model_profile`) unless
+    ``profile`` names another, with ``overrides`` on top. It configures the model systems (``default`` and
+    ``separated``) and the cell every system acts in; the report records it, resolved against the model.
 
     Args:
         model_path: a ``model.pt``, a run folder or its ``checkpoints/`` folder.
+        profile: ``"paper"``, ``"aligned"``, ``"full"``, a YAML file of profile fields, a dict or a
+            :class:`~torchrl_pp.profile.Profile` (default: the model's own).
+        overrides: dotted ``profile.FIELD=VALUE`` strings on top of it, e.g. ``["profile.goal_prior_mm=25"]``.
         episodes: scored placements per system, object set and setting (default: 30, quick 1).
         baselines: also run the separated, random and oracle systems.
         out_dir: report folder (default: the model's folder ``/eval-<timestamp>``).
@@ -116,39 +124,6 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
         experiments: names from :data:`EXPERIMENTS` (default all).
         counts: per-experiment episode counts overriding :data:`FULL_COUNTS` / :data:`QUICK_COUNTS`.
         pictures: example pictures saved per experiment and system.
-        place_rotations: place angles over the full turn (0: the grasp's half turn; default:
-            the recipe's ``policy.place_rotations``).
-        rerank_top: pairs re-ranked by the model's Window Match NN (0: off; default: the
-            recipe's ``policy.rerank_top``).
-        rerank_merge_weight: the Merge NN's weight in the re-ranked score (default: the recipe's).
-        align_place: refine the models' greedy places by :mod:`torchrl_pp.place_alignment`
-            (default: the recipe's ``policy.align_place``).
-        align_fine: with ``align_place``, the cameras also render heights this many times finer and
-            the alignment reads those (1: the nets' images; default: the recipe's ``policy.align_fine``,
-            3 where it has none).
-        align_candidates: with ``align_place``, the grasps tried until one's fit passes the
-            alignment's check (1: the chosen one only; default: the recipe's ``policy.align_candidates``).
-        avoid_failed_grasp_mm: after a failed grasp the models' next grasp keeps this far (mm) from it
-            (0: off, the paper; ``PickPlacePolicy(avoid_failed_grasp=...)``, ours).
-        avoid_memory: with it, from each of the last this many failed grasps since a successful one
-            (1: the last only; ``PickPlacePolicy(avoid_memory=...)``).
-        goal_prior_mm: the models' grasps are kept this close (mm) to where the goal's object's heights
-            match best in the grasp image (``PickPlacePolicy(goal_prior=...)``, on ``align_fine`` times finer
-            pictures; ours; 0: off, the paper's nets alone choose the object).
-        in_hand_look: every system's place is refined in the cell by a look at the held object from
-            under the hand (``PickPlaceEnv(in_hand_look=True)``, on ``align_fine`` times finer
-            pictures; ours, the paper's cell has no such camera).
-        place_search_mm: a guarded place in the cell searching out to this radius (mm) where the
-            descent stops well above the height the images expect (``PickPlaceEnv(place_search=...)``;
-            ours; 0: off, the paper's place). Only the models' aligned places say what to expect.
-        grasp_retries: in the insertion experiment, a try whose grasp closes on nothing, or whose object
-            the cell set back (``reject_mismatch``), acts again on the new images, at most this many times
-            (ours; 0: one action per try). A wrong object placed stays a failure, as the paper counts it.
-        reject_mismatch: with ``in_hand_look``, the cell sets an object back where the look's fit differs
-            from the goal's object on more than this share of the pixels (``PickPlaceEnv(reject_mismatch=...)``;
-            ours; 0: off); with ``grasp_retries`` the insertion then acts again.
-        reject_height_mm: with ``in_hand_look``, the cell also sets an object back whose height differs from
-            the goal's object's by more than this (mm; ``PickPlaceEnv(reject_height=...)``; ours; 0: off).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
             baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
             run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
@@ -164,13 +139,14 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
             With bars on, ``log``'s lines print above them. The bars change no result and no random stream.
 
     Returns:
-        ``{"results": dict, "markdown": str, "out_dir": str}``.
+        ``{"results": dict, "markdown": str, "out_dir": str}``; ``results["profile"]`` is the resolved profile.
 
     Raises:
-        UserError: missing model, missing or empty ``objects`` folder, unknown experiment.
+        UserError: missing model, missing or empty ``objects`` folder, unknown experiment, a bad profile.
 
     Examples:
         >>> evaluate_model("runs/quickstart-x", experiments=["selection"], counts={"selection": 20})  # doctest: +SKIP
+        >>> evaluate_model("models/general.pt", profile="paper", overrides=["profile.align_place=true"])  # doctest: +SKIP
     """
     import torch
 
@@ -179,26 +155,33 @@ def evaluate_model(model_path, *, episodes: int | None = None, baselines: bool =
     if threads:
         torch.set_num_threads(int(threads))
     try:
-        return _evaluate(model_path, episodes=episodes, baselines=baselines, out_dir=out_dir, logger=logger, quick=quick,
-                         objects=objects, seed=seed, noise=noise, clutter=clutter, isolation=isolation,
-                         clutter_cap=clutter_cap,
-                         experiments=experiments, counts=counts, pictures=pictures, place_rotations=place_rotations,
-                         rerank_top=rerank_top, rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                         align_fine=align_fine, align_candidates=align_candidates, proposal_seed=proposal_seed,
-                         avoid_failed_grasp_mm=avoid_failed_grasp_mm, in_hand_look=in_hand_look,
-                         place_search_mm=place_search_mm, grasp_retries=grasp_retries,
-                         reject_mismatch=reject_mismatch, reject_height_mm=reject_height_mm, avoid_memory=avoid_memory,
-                         goal_prior_mm=goal_prior_mm, log=bar_safe_log(log) if progress is not False else log,
-                         progress=progress)
+        return _evaluate(model_path, profile=profile, overrides=overrides, episodes=episodes, baselines=baselines,
+                         out_dir=out_dir, logger=logger, quick=quick, objects=objects, seed=seed, noise=noise,
+                         clutter=clutter, isolation=isolation, clutter_cap=clutter_cap, experiments=experiments,
+                         counts=counts, pictures=pictures, proposal_seed=proposal_seed,
+                         log=bar_safe_log(log) if progress is not False else log, progress=progress)
     finally:
         torch.set_num_threads(old_threads)
 
 
-def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, objects, seed, noise, clutter, isolation,
-              clutter_cap,
-              experiments, counts, pictures, place_rotations, rerank_top, rerank_merge_weight, align_place,
-              align_fine, align_candidates, proposal_seed, avoid_failed_grasp_mm, in_hand_look, place_search_mm,
-              grasp_retries, reject_mismatch, reject_height_mm, avoid_memory, goal_prior_mm, log, progress) -> dict:
+def resolve_profile(loaded, profile=None, overrides=()) -> Profile:
+    """The profile an evaluation or an inference of ``loaded`` (:class:`~torchrl_pp.model_io.LoadedModel`) acts
+    with: ``profile`` (default: the model's own) with ``overrides``, resolved against the model's recipe.
+
+    Examples:
+        >>> from torchrl_pp.model_io import LoadedModel
+        >>> from torchrl_pp.nets import NetConfig, PickPlaceNets
+        >>> m = LoadedModel(PickPlaceNets(NetConfig(width=0.25)), recipe={"policy": {"proposals": 8}})
+        >>> p = resolve_profile(m, "aligned", ["profile.goal_prior_mm=20"])
+        >>> p.name, p.proposals, p.align_candidates, p.goal_prior_mm
+        ('aligned', 8, 8, 20.0)
+    """
+    chosen = load_profile(profile, overrides, default=model_profile(loaded))
+    return chosen.resolve(loaded.recipe, window_match=getattr(loaded.nets, "match", None) is not None)
+
+
+def _evaluate(model_path, *, profile, overrides, episodes, baselines, out_dir, logger, quick, objects, seed, noise,
+              clutter, isolation, clutter_cap, experiments, counts, pictures, proposal_seed, log, progress) -> dict:
     from torchrl_pp.eval.insertion import insertion_count, insertion_experiment, insertion_tolerance, tolerance_count
     from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
     from torchrl_pp.eval.placement import run_placement
@@ -212,57 +195,12 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         raise UserError(f"proposal_seed {proposal_seed!r} is not a choice.", "give 'scene' or 'run'")
     objects = _resolve_objects(objects)
     loaded = load_model(model_path)
+    prof = resolve_profile(loaded, profile, overrides)
     recipe = loaded.recipe or {}
     policy_cfg, env_cfg = recipe.get("policy", {}), recipe.get("env", {})
     trained = env_cfg.get("object_set", "primitives")
     rgb = bool(env_cfg.get("rgb", False))
     rotations = int(policy_cfg.get("rotations", 37))
-    proposals = int(policy_cfg.get("proposals", 200))
-    if place_rotations is None:
-        place_rotations = int(policy_cfg.get("place_rotations", 0))
-    if place_rotations < 0:
-        raise UserError(f"--place-rotations {place_rotations} is negative.", "give 0 (the half turn) or a count, e.g. 81")
-    rerank_top = int(policy_cfg.get("rerank_top", 0)) if rerank_top is None else int(rerank_top)
-    if rerank_merge_weight is None:
-        rerank_merge_weight = float(policy_cfg.get("rerank_merge_weight", 0.0))
-    if rerank_top < 0:
-        raise UserError(f"--rerank-top {rerank_top} is negative.", "give 0 (off) or a count of pairs, e.g. 200")
-    if rerank_top and loaded.nets.match is None:
-        raise UserError(f"--rerank-top {rerank_top}: the model '{model_path}' has no Window Match NN.",
-                        "train one (policy.window_match=true) or drop --rerank-top")
-    align_place = bool(policy_cfg.get("align_place", False)) if align_place is None else bool(align_place)
-    align_fine = int(policy_cfg.get("align_fine", 3)) if align_fine is None else int(align_fine)
-    if align_fine < 1:
-        raise UserError(f"--align-fine {align_fine} is not a factor >= 1.", "give 3 (1.04 mm pixels) or 1 (the nets' images)")
-    align_candidates = align_candidates_option(align_candidates, policy_cfg)
-    avoid_failed_grasp_mm = float(avoid_failed_grasp_mm or 0.0)
-    if avoid_failed_grasp_mm < 0:
-        raise UserError(f"--avoid-failed-grasp {avoid_failed_grasp_mm:g} is negative.", "give 0 (off) or a distance in mm, e.g. 15")
-    place_search_mm = float(place_search_mm or 0.0)
-    if not 0 <= place_search_mm <= 10:
-        raise UserError(f"--place-search {place_search_mm:g} is not a radius in 0..10 mm.", "give 0 (off) or e.g. 2.8")
-    if place_search_mm and not align_place:
-        raise UserError("--place-search without --align-place: only the aligned plan says how high the object should rest.",
-                        "add --align-place")
-    grasp_retries = int(grasp_retries or 0)
-    if grasp_retries < 0:
-        raise UserError(f"--grasp-retries {grasp_retries} is negative.", "give 0 (one action per try) or a count, e.g. 2")
-    goal_prior_mm = float(goal_prior_mm or 0.0)
-    if not 0 <= goal_prior_mm <= 100:
-        raise UserError(f"--goal-prior {goal_prior_mm:g} is not a distance in 0..100 mm.", "give 0 (off) or e.g. 20")
-    avoid_memory = int(avoid_memory or 1)
-    if avoid_memory < 1:
-        raise UserError(f"--avoid-memory {avoid_memory} is not a count >= 1.", "give 1 (the last failed grasp) or e.g. 4")
-    reject_mismatch = float(reject_mismatch or 0.0)
-    if not 0 <= reject_mismatch < 1:
-        raise UserError(f"--reject-mismatch {reject_mismatch:g} is not a share in 0..1.", "give 0 (off) or e.g. 0.04")
-    reject_height_mm = float(reject_height_mm or 0.0)
-    if not 0 <= reject_height_mm <= 100:
-        raise UserError(f"--reject-height {reject_height_mm:g} is not a height in 0..100 mm.", "give 0 (off) or e.g. 3")
-    for flag, on in (("--reject-mismatch", reject_mismatch), ("--reject-height", reject_height_mm)):
-        if on and not in_hand_look:
-            raise UserError(f"{flag} without --in-hand-look: only the look under the hand sees which object is held.",
-                            "add --in-hand-look")
     n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
     if episodes:
         n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
@@ -274,12 +212,8 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         opt["clutter_cap"] = int(clutter_cap)
     out_dir = Path(out_dir) if out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
     out_dir.mkdir(parents=True, exist_ok=True)
-    systems = make_systems(loaded.nets, rotations=rotations, proposals=proposals, seed=seed, baselines=baselines,
-                           place_rotations=place_rotations, rerank_top=rerank_top,
-                           rerank_merge_weight=rerank_merge_weight, align_place=align_place,
-                           align_candidates=align_candidates, avoid_failed_grasp=avoid_failed_grasp_mm / 1000,
-                           avoid_memory=avoid_memory, goal_prior=goal_prior_mm / 1000,
-                           scene_seeded=proposal_seed == "scene")
+    systems = make_systems(loaded.nets, rotations=rotations, proposals=prof.proposals, seed=seed, baselines=baselines,
+                           scene_seeded=proposal_seed == "scene", **_system_kwargs(prof))
     models = [s for s in systems if s.name in ("default", "separated", "oracle")]
     record = PictureRecorder(out_dir, per_tag=pictures)
     place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
@@ -289,23 +223,16 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         raise UserError("--no-isolation with --no-clutter leaves no setting to evaluate.", "drop one of them")
 
     results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
-               "rotations": rotations, "place_rotations": place_rotations,
-               "rerank_top": rerank_top, "rerank_merge_weight": rerank_merge_weight, "align_place": align_place,
-               "align_fine": align_fine if align_place else None,
-               "align_candidates": align_candidates if align_place else None,
-               "proposal_seed": proposal_seed, "avoid_failed_grasp_mm": avoid_failed_grasp_mm,
-               "in_hand_look": bool(in_hand_look), "in_hand_fine": align_fine if in_hand_look else None,
-               "place_search_mm": float(place_search_mm), "grasp_retries": grasp_retries,
-               "reject_mismatch": reject_mismatch, "reject_height_mm": reject_height_mm, "avoid_memory": avoid_memory,
-               "goal_prior_mm": goal_prior_mm, "proposals": proposals, "counts": n, "episodes": n["placement"],
+               "rotations": rotations, "proposals": prof.proposals, "profile": prof.to_dict(),
+               **_profile_keys(prof), "proposal_seed": proposal_seed, "counts": n, "episodes": n["placement"],
                "experiments": experiments, "settings": list(settings), "options": dict(opt), "timing_s": {}}
+    if not _shipped(loaded.path):
+        results["next"] = next_steps()
     t_all = time.time()
     from torchrl_pp.envs import PickPlaceEnv
 
     env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
-                       fine_images=align_fine if (align_place or in_hand_look or goal_prior_mm) else 1, in_hand_look=bool(in_hand_look),
-                       place_search=place_search_mm / 1000, reject_mismatch=reject_mismatch,
-                       reject_height=reject_height_mm / 1000)
+                       **prof.env_kwargs())
 
     def timed(name, fn, total: int, unit: str):
         """Run one experiment under its progress bar (``total`` ``unit`` s) and time it."""
@@ -337,7 +264,7 @@ def _evaluate(model_path, *, episodes, baselines, out_dir, logger, quick, object
         timed("insertion", lambda bar: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000,
                                                             noise=noise, rgb=rgb, settings=settings, record=record,
                                                             log=log, clutter_cap=opt["clutter_cap"],
-                                                            grasp_retries=grasp_retries, env=env, progress=bar),
+                                                            grasp_retries=prof.grasp_retries, env=env, progress=bar),
               insertion_count(len(models), tries=n["insertion"], settings=settings), "try")
     if "tolerance" in experiments:  # the oracle's place perturbed: what the holes ask (quick: two perturbations)
         grid = {"shifts_mm": (0.0, 3.0), "turns_deg": ()} if quick else {}
@@ -390,33 +317,102 @@ def parse_counts(items) -> dict:
     return out
 
 
-def evaluate_cli(args) -> None:
-    """``torchrl-pp eval CHECKPOINT [--quick] [--objects PATH] [--only EXP ...] [--counts EXP=N ...] [--no-progress] ...``.
+def split_overrides(args) -> list:
+    """The CLI's profile overrides: its positional ``key=value`` words, and those that ``--only`` or ``--counts``
+    swallowed (``--only placement profile.align_place=true``), taken out of those lists.
 
-    A progress bar per experiment on stderr unless ``--no-progress``.
+    Examples:
+        >>> from types import SimpleNamespace
+        >>> a = SimpleNamespace(overrides=["goal_prior_mm=25"], only=["placement", "profile.align_place=true"],
+        ...                     counts=["selection=20"])
+        >>> split_overrides(a), a.only, a.counts
+        (['goal_prior_mm=25', 'profile.align_place=true'], ['placement'], ['selection=20'])
     """
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(Profile)}
+    out = list(getattr(args, "overrides", None) or [])
+    for name in ("only", "counts"):
+        items = getattr(args, name, None)
+        if not items:
+            continue
+        keep = []
+        for item in items:
+            key = item.split("=", 1)[0]
+            if "=" in item and (name == "only" or key.startswith("profile.") or (key in fields and key not in FULL_COUNTS)):
+                out.append(item)
+            else:
+                keep.append(item)
+        setattr(args, name, keep)
+    return out
+
+
+def evaluate_cli(args) -> None:
+    """``torchrl-pp eval CHECKPOINT [--profile NAME|FILE] [profile.FIELD=VALUE ...] [--quick] [--only EXP ...] ...``.
+
+    The model's own profile unless ``--profile``; a progress bar per experiment on stderr unless ``--no-progress``.
+    """
+    overrides = split_overrides(args)
     counts = parse_counts(getattr(args, "counts", None))
-    report = evaluate_model(args.checkpoint, episodes=args.episodes, quick=args.quick, objects=args.objects, counts=counts or None,
+    report = evaluate_model(args.checkpoint, profile=getattr(args, "profile", None), overrides=overrides,
+                            episodes=args.episodes, quick=args.quick, objects=args.objects, counts=counts or None,
                             out_dir=args.out, seed=args.seed, noise=not args.no_noise,
                             experiments=getattr(args, "only", None) or None,
                             baselines=not getattr(args, "no_baselines", False),
                             clutter=not getattr(args, "no_clutter", False),
                             isolation=not getattr(args, "no_isolation", False), clutter_cap=getattr(args, "clutter_cap", None),
-                            threads=getattr(args, "threads", 1), place_rotations=getattr(args, "place_rotations", None),
-                            rerank_top=getattr(args, "rerank_top", None),
-                            rerank_merge_weight=getattr(args, "rerank_merge_weight", None),
-                            align_place=getattr(args, "align_place", None),
-                            align_fine=getattr(args, "align_fine", None),
-                            align_candidates=getattr(args, "align_candidates", None),
-                            proposal_seed=getattr(args, "proposal_seed", "scene"),
-                            avoid_failed_grasp_mm=getattr(args, "avoid_failed_grasp", 0.0),
-                            grasp_retries=getattr(args, "grasp_retries", 0),
-                            reject_mismatch=getattr(args, "reject_mismatch", 0.0),
-                            reject_height_mm=getattr(args, "reject_height", 0.0),
-                            avoid_memory=getattr(args, "avoid_memory", 1),
-                            goal_prior_mm=getattr(args, "goal_prior", 0.0),
-                            in_hand_look=getattr(args, "in_hand_look", False),
-                            place_search_mm=getattr(args, "place_search", 0.0),
+                            threads=getattr(args, "threads", 1), proposal_seed=getattr(args, "proposal_seed", "scene"),
                             progress=not getattr(args, "no_progress", False))
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")
+
+
+def _system_kwargs(prof: Profile) -> dict:
+    """The profile's inference options as :func:`~torchrl_pp.eval.common.make_systems` keywords (metres), those at
+    the policy's defaults left out."""
+    kw = prof.policy_kwargs()
+    kw.pop("num_proposals", None)
+    defaults = {"selection": "greedy", "align_turn_deg": 180.0, "goal_prior_matches": 3}
+    return {k: v for k, v in kw.items() if k not in defaults or v != defaults[k]}
+
+
+def _profile_keys(prof: Profile) -> dict:
+    """The resolved profile's options under the report's flat keys (``report.json`` readers and the report's header)."""
+    return {"place_rotations": prof.place_rotations, "rerank_top": prof.rerank_top,
+            "rerank_merge_weight": prof.rerank_merge_weight, "align_place": prof.align_place,
+            "align_fine": prof.align_fine if prof.align_place else None,
+            "align_candidates": prof.align_candidates if prof.align_place else None,
+            "avoid_failed_grasp_mm": prof.avoid_failed_grasp_mm, "avoid_memory": prof.avoid_memory,
+            "goal_prior_mm": prof.goal_prior_mm, "in_hand_look": prof.in_hand_look,
+            "in_hand_fine": prof.align_fine if prof.in_hand_look else None, "place_search_mm": prof.place_search_mm,
+            "reject_mismatch": prof.reject_mismatch_pct / 100, "reject_height_mm": prof.reject_height_mm,
+            "grasp_retries": prof.grasp_retries}
+
+
+def _shipped(path) -> bool:
+    """Whether ``path`` is one of the shipped models (``models/manifest.yaml``)."""
+    from torchrl_pp.model_manifest import shipped_paths
+
+    try:
+        return Path(path).resolve() in shipped_paths()
+    except UserError:
+        return False
+
+
+def next_steps() -> str:
+    """The report's last paragraph for a model that is not a shipped one: which model and profile to use next.
+
+    Examples:
+        >>> "models/general.pt" in next_steps()
+        True
+    """
+    from torchrl_pp.model_manifest import load_manifest
+
+    try:
+        models = load_manifest()
+    except UserError:
+        return ""
+    uses = "; ".join(f"`models/{m['file']}` (profile `{m['profile']}`): {m['use']}" for m in models)
+    first = models[0]["file"] if models else "general.pt"
+    return (f"Next: a shipped model (`torchrl-pp models`), each with the profile it acts with by default: {uses}. "
+            f"`torchrl-pp eval models/{first} --only placement` measures one; `--profile paper` gives the paper's cell.")

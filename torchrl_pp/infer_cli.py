@@ -5,38 +5,30 @@ import json
 
 import torch
 
-from torchrl_pp.config import align_candidates_option
 from torchrl_pp.errors import UserError
 from torchrl_pp.images import load_heightmap
 from torchrl_pp.model_io import load_model
 
 
 def infer_cli(args) -> None:
+    """``torchrl-pp infer CHECKPOINT --grasp G --place P --goal Q [--profile NAME|FILE] [profile.FIELD=VALUE ...]``.
+
+    The plan acts as the model's profile says (``--profile`` another, with overrides): its proposals, selection,
+    re-ranking, alignment, goal prior; the cell's options (the look under the hand, the guarded place, the
+    set-backs) and the avoided grasps need a cell and act in ``eval``, not in one plan.
+    """
+    from torchrl_pp.evaluate import resolve_profile
     from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.pictures import inference_picture, save_png
 
     model = load_model(args.checkpoint)
     channels = model.nets.config.in_channels
     pol_cfg = model.recipe.get("policy", {})
-    rerank = args.rerank_top if getattr(args, "rerank_top", None) is not None else int(pol_cfg.get("rerank_top", 0))
-    if rerank < 0 or (rerank and model.nets.match is None):
-        raise UserError(f"--rerank-top {rerank}: needs a count >= 0 and, above 0, a model with a Window Match NN.",
-                        "drop --rerank-top, or use a model trained with policy.window_match=true")
-    tries = align_candidates_option(getattr(args, "align_candidates", None), pol_cfg)
-    prior_mm = float(getattr(args, "goal_prior", 0.0) or 0.0)
-    if not 0 <= prior_mm <= 100:
-        raise UserError(f"--goal-prior {prior_mm:g} is not a distance in 0..100 mm.", "give 0 (off) or e.g. 20")
+    profile = resolve_profile(model, getattr(args, "profile", None), getattr(args, "overrides", None) or [])
     imgs = [load_heightmap(getattr(args, k), channels=channels, what=f"--{k}") for k in ("grasp", "place", "goal")]
-    policy = PickPlacePolicy(model.nets, rotations=int(pol_cfg.get("rotations", 37)),
-                             place_rotations=args.place_rotations if args.place_rotations is not None
-                             else int(pol_cfg.get("place_rotations", 0)),
-                             num_proposals=args.proposals or int(pol_cfg.get("proposals", 200)),
-                             alpha=float(pol_cfg.get("alpha", 6.0)), selection=args.selection, keep_maps=True,
-                             rerank_top=rerank, rerank_merge_weight=float(pol_cfg.get("rerank_merge_weight", 0.0)),
-                             align_place=args.align_place if getattr(args, "align_place", None) is not None
-                             else bool(pol_cfg.get("align_place", False)),
-                             align_candidates=tries, goal_prior=prior_mm / 1000,
-                             generator=torch.Generator().manual_seed(0))
+    policy = PickPlacePolicy.from_profile(model.nets, profile, rotations=int(pol_cfg.get("rotations", 37)),
+                                          alpha=float(pol_cfg.get("alpha", 6.0)), keep_maps=True,
+                                          generator=torch.Generator().manual_seed(0))
     fine = _fine_pictures(args, policy.align_place or policy.goal_prior > 0)
     plan = policy.plan(*imgs, fine_images=fine)
     save_png(args.out, inference_picture(plan, *imgs, policy=policy))
@@ -46,12 +38,13 @@ def infer_cli(args) -> None:
         "place": {"x": p[0], "y": p[1], "z": p[2], "theta": p[3]},
         **({"goal_match": _goal_match(plan["goal_match"])} if "goal_match" in plan else {}),
         "psi": float(plan["psi"][0]), "xi": float(plan["xi"][0]), "score": float(plan["score"][0]),
+        "profile": profile.describe(),
         "units": "metres and radians in each bin's frame (torchrl_pp.geometry)", "picture": str(args.out),
     }, indent=2))
 
 
 def _goal_match(xy):
-    """``--goal-prior``'s match the grasp was kept near, ``None`` where there was none (NaN)."""
+    """The goal prior's match the grasp was kept near, ``None`` where there was none (NaN)."""
     x, y = (float(v) for v in xy)
     return None if x != x else {"x": x, "y": y}
 
@@ -68,8 +61,8 @@ def _fine_pictures(args, read: bool):
         raise UserError(f"--fine-grasp, --fine-place and --fine-goal go together: {missing} is missing.",
                         "give all three fine pictures, or none")
     if not read:
-        raise UserError("the fine pictures are read by the place alignment and the goal prior only, both off.",
-                        "add --align-place or --goal-prior MM")
+        raise UserError("the fine pictures are read by the place alignment and the goal prior only, both off in the profile.",
+                        "add profile.align_place=true or profile.goal_prior_mm=MM, or drop the fine pictures")
     fine = tuple(load_heightmap(p, size=None, what=f"--fine-{k}") for k, p in zip(names, paths))
     if len({f.shape for f in fine}) != 1:
         raise UserError(f"the fine pictures differ in size ({', '.join(str(tuple(f.shape)) for f in fine)}).",

@@ -170,6 +170,11 @@ class PickPlacePolicy(TensorDictModuleBase):
     the BatchNorm-folded copies are rebuilt whenever a weight or statistic has changed
     (tensor version counters), so the policy never acts on stale weights.
 
+    The inference options of ours and the paper's choices among them (proposals, selection, re-ranking,
+    alignment, goal prior, avoided grasps) are also one :class:`~torchrl_pp.profile.Profile`:
+    ``PickPlacePolicy.from_profile(nets, "full")`` (:meth:`from_profile`) takes them from it, in mm and degrees;
+    the keywords below stay for code that sets them one by one (the training loop does).
+
     Args:
         nets: a :class:`~torchrl_pp.nets.PickPlaceNets` (or any module with ``grasp``,
             ``place``, ``merge`` FCNN-like nets: ``trunk``/``reward``/``embedding``,
@@ -375,6 +380,27 @@ class PickPlacePolicy(TensorDictModuleBase):
         self.info_keys = (psi_key, xi_p_key, xi_key, score_key)
         self.in_keys = list(self.image_keys)
         self.out_keys = list(self.action_keys) + list(self.info_keys)
+
+    @classmethod
+    def from_profile(cls, nets, profile=None, **kwargs) -> "PickPlacePolicy":
+        """A policy acting as ``profile`` says (:class:`~torchrl_pp.profile.Profile`, a shipped name such as
+        ``"full"``, a YAML file or a dict of fields; ``None``: the paper's cell); ``kwargs`` are the other
+        keywords (``rotations``, ``generator``, ...) and override the profile's.
+
+        The profile's ``None`` fields (``proposals``, ``place_rotations``, ``rerank_top``,
+        ``rerank_merge_weight``) keep this class's defaults; :meth:`Profile.resolve
+        <torchrl_pp.profile.Profile.resolve>` sets them from a model's recipe. The cell's options go to
+        :meth:`PickPlaceEnv.from_profile <torchrl_pp.envs.PickPlaceEnv.from_profile>` with the same profile.
+
+        Examples:
+            >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
+            >>> policy = PickPlacePolicy.from_profile(PickPlaceNets(NetConfig(width=0.25)), "aligned", rotations=3)
+            >>> policy.align_place, policy.align_candidates, policy.goal_prior
+            (True, 8, 0.0)
+        """
+        from torchrl_pp.profile import load_profile
+
+        return cls(nets, **{**load_profile(profile).policy_kwargs(), **kwargs})
 
     # -- masks ---------------------------------------------------------------------------------
 

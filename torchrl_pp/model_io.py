@@ -1,7 +1,10 @@
 """Saving and loading trained models: one ``model.pt`` that ``eval`` and ``infer`` take.
 
 A model file holds the nets' config and weights (:meth:`PickPlaceNets.checkpoint`), the
-resolved recipe it was trained with, and a few facts about the run (actions, wall time).
+resolved recipe it was trained with, a few facts about the run (actions, wall time) and, where it was
+given one, its default profile (:mod:`torchrl_pp.profile`): how ``eval`` and ``infer`` act with it unless
+told ``--profile``. A file without one (written before profiles, or by a training run) acts with its
+recipe's inference fields over the paper's cell (:func:`~torchrl_pp.profile.recipe_profile`).
 ``load_model`` accepts a model file, a run folder (its ``model.pt``), a run's
 ``checkpoints/`` folder, or one checkpoint in it (to evaluate any of them), and turns every
 problem into a one-line :class:`UserError`.
@@ -13,6 +16,11 @@ Examples:
     >>> p = save_model(os.path.join(d, "model.pt"), PickPlaceNets(NetConfig(width=0.25)), recipe={})
     >>> load_model(p).nets.config.width
     0.25
+    >>> from torchrl_pp.profile import load_profile, model_profile
+    >>> q = save_model(os.path.join(d, "aligned.pt"), PickPlaceNets(NetConfig(width=0.25)), recipe={},
+    ...                profile=load_profile("aligned"))
+    >>> model_profile(load_model(q)).name, model_profile(load_model(p)).name
+    ('aligned', 'recipe')
 """
 from __future__ import annotations
 
@@ -31,18 +39,37 @@ MODEL_FILE = "model.pt"
 
 @dataclass
 class LoadedModel:
+    """A loaded model: its nets (eval mode), recipe, run facts, file and default profile (a dict of
+    :class:`~torchrl_pp.profile.Profile` fields; ``None``: the file carries none,
+    :func:`~torchrl_pp.profile.model_profile` then derives one from the recipe)."""
+
     nets: PickPlaceNets
     recipe: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
     path: Path | None = None
+    profile: dict | None = None
 
 
-def save_model(path, nets: PickPlaceNets, *, recipe: dict, info: dict | None = None) -> Path:
-    """Write ``nets`` (config + weights), the recipe and run facts to ``path`` atomically."""
+def save_model(path, nets: PickPlaceNets, *, recipe: dict, info: dict | None = None, profile=None) -> Path:
+    """Write ``nets`` (config + weights), the recipe, run facts and the default profile to ``path`` atomically.
+
+    Args:
+        path: the model file.
+        nets: the nets.
+        recipe: the resolved recipe (``RecipeConfig.to_dict()``).
+        info: facts about the run.
+        profile: the model's default profile: a :class:`~torchrl_pp.profile.Profile`, a shipped name, a YAML
+            file or a dict of fields (checked here); ``None``: none, the recipe's inference fields then act.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    torch.save({"format": "torchrl-pp-model/1", **nets.checkpoint(), "recipe": recipe, "info": info or {}}, tmp)
+    extra = {}
+    if profile is not None:
+        from torchrl_pp.profile import load_profile
+
+        extra["profile"] = load_profile(profile).to_dict()
+    torch.save({"format": "torchrl-pp-model/1", **nets.checkpoint(), "recipe": recipe, "info": info or {}, **extra}, tmp)
     tmp.replace(path)  # a kill during the write leaves the previous model intact
     return path
 
@@ -81,7 +108,8 @@ def load_model(path, *, map_location="cpu") -> LoadedModel:
         raise UserError(f"'{p}' does not match this version's nets ({str(e).splitlines()[0][:120]}).",
                         "use a model written by this version of torchrl-pp")
     nets.eval()
-    return LoadedModel(nets=nets, recipe=ckpt.get("recipe", {}), info=ckpt.get("info", {}), path=p)
+    return LoadedModel(nets=nets, recipe=ckpt.get("recipe", {}), info=ckpt.get("info", {}), path=p,
+                       profile=ckpt.get("profile"))
 
 
 def load_training_checkpoint(path) -> LoadedModel:
@@ -118,4 +146,4 @@ def load_training_checkpoint(path) -> LoadedModel:
                         "use another checkpoint of the run")
     info = {**base.info, "actions": int(manifest["metadata"].get("step", 0)), "from_checkpoint": str(p),
             "weights": weights}
-    return LoadedModel(nets=nets.eval(), recipe=base.recipe, info=info, path=p)
+    return LoadedModel(nets=nets.eval(), recipe=base.recipe, info=info, path=p, profile=base.profile)

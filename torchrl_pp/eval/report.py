@@ -264,6 +264,8 @@ def report_markdown(results: dict) -> str:
              f"{_cap_note(results)}{_draws_note(results)}{_align_note(results)}{_prior_note(results)}{_avoid_note(results)}"
              f"{_look_note(results)}{_search_note(results)}{_reject_note(results)}{_retry_note(results)}; "
              f"wall time {results.get('wall_time_s', 0):.0f} s. Paper: real robot (Berscheid et al. 2020, §IV).", ""]
+    if results.get("profile"):
+        lines += [_profile_line(results["profile"]), ""]
     if results.get("placement"):
         lines += _placement_md(results["placement"], results["noise"])
         lines += _grasp_md(results["placement"])
@@ -288,7 +290,37 @@ def report_markdown(results: dict) -> str:
         lines += _multi_md(results.get("multistep", {}), results.get("sequence", {}))
     if results.get("timing_s"):
         lines += ["", "Wall time per experiment: " + ", ".join(f"{k} {v:.0f} s" for k, v in results["timing_s"].items()) + "."]
+    if results.get("next"):
+        lines += ["", results["next"]]
     return "\n".join(lines) + "\n"
+
+
+def _profile_line(profile: dict) -> str:
+    """The report's line naming the resolved profile (:mod:`torchrl_pp.profile`) and what differs from the paper's cell.
+
+    Examples:
+        >>> _profile_line({"name": "aligned", "align_place": True, "align_candidates": 8, "rerank_top": 0})
+        "Profile `aligned`: align_place=true, align_candidates=8; the paper's cell otherwise (`torchrl-pp eval --help` lists the fields)."
+        >>> _profile_line({"name": "paper", "rerank_top": 200})
+        "Profile `paper`: the paper's cell, re-ranking with the model's Window Match NN: rerank_top=200, rerank_merge_weight=0 (`torchrl-pp eval --help` lists the fields)."
+    """
+    from torchrl_pp.profile import Profile
+
+    def show(v):
+        return "true" if v is True else "false" if v is False else f"{v:g}" if isinstance(v, float) else str(v)
+
+    base = Profile()
+    model_fields = ("proposals", "place_rotations", "rerank_top", "rerank_merge_weight")  # the model's recipe's
+    changed = [f"{k}={show(v)}" for k, v in profile.items()
+               if k != "name" and k not in model_fields and hasattr(base, k) and v != getattr(base, k)]
+    text = f"Profile `{profile.get('name', 'custom')}`: "
+    text += ", ".join(changed) + "; the paper's cell otherwise" if changed else "the paper's cell"
+    if profile.get("rerank_top"):
+        text += (f", re-ranking with the model's Window Match NN: rerank_top={profile['rerank_top']}, "
+                 f"rerank_merge_weight={show(profile.get('rerank_merge_weight') or 0.0)}")
+    if profile.get("place_rotations"):
+        text += f", place_rotations={profile['place_rotations']}"
+    return text + " (`torchrl-pp eval --help` lists the fields)."
 
 
 # --------------------------------------------------------------------------------------------- charts
