@@ -43,7 +43,7 @@ models:
     purpose: >-
       M10×60 screws, alone or picked from a pile: the paper's specialised screws model (RGBD, half-width nets,
       18 rotations, N = 100).
-    use: screws (--objects screws)
+    use: screws (`--objects screws`)
     recipe: recipes/screws.yaml
     made_by: torchrl-pp train screws --no-eval (about 19 min)
     profile: aligned
