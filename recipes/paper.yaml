@@ -5,6 +5,9 @@
 # grasping policy", here the simulator's oracle grasps for the bootstrap actions (exploration.bootstrap_grasp);
 # a person's work is done by the cell (stray objects put back, the curriculum's object counts). Everything the
 # nets learn from and checkpoint selection scores are the cameras' heightmaps (README, differences from the paper).
+# purpose: the paper's schedule at the paper's inference size (37 rotations, N = 200, full-width nets):
+#   4,500 actions, 1 then 3 then 6 objects.
+# time: about 80 min on a 2-core CPU without its evaluation.
 run:
   name: paper
   threads: 1                # learner; the collector process takes the other core

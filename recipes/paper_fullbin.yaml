@@ -4,6 +4,8 @@
 # the whole buffer from the selected checkpoint, with other-grasp negatives a third of each batch. About 2 hours
 # plus 35 minutes offline on a 2-core CPU. The bootstrap's grasps are the simulator's oracle (the paper's "given
 # grasping policy"); all else the loop reads is what a real cell's cameras and gripper report.
+# purpose: the paper recipe up to 25-object piles, with checkpoint selection and an offline phase.
+# time: about 2 hours of collection and 35 min of offline phase on a 2-core CPU.
 run:
   name: paper_fullbin
   threads: 1
