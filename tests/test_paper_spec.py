@@ -253,3 +253,30 @@ def test_proposals_are_drawn_proportional_to_psi_to_the_sixth():
     for alpha in (1.0, 3.0):
         mean, se = predicted(alpha)
         assert abs(observed - mean) > 10 * max(se, se6), (alpha, observed, mean)
+
+
+@pytest.mark.e2e
+def test_the_shipped_general_model_stays_above_its_floor(tmp_path):
+    """The shipped general model with the paper's cell (nets alone, one action per try), on fixed scenes:
+    placement in isolation and 1-of-5 selection stay above a floor well beyond chance (measured on these
+    scenes: 1.8 mm and 6 of 6; a random-weight model reads tens of millimetres and about 1 in 5)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("sapien")
+    model = Path(__file__).resolve().parents[1] / "models" / "general.pt"
+    out = tmp_path / "eval"
+    proc = subprocess.run([sys.executable, "-m", "torchrl_pp", "eval", str(model), "--profile", "paper", "--only",
+                           "placement", "selection", "--no-baselines", "--no-clutter", "--objects", "primitives",
+                           "--episodes", "6", "--counts", "selection=6", "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["profile"] == "paper"
+    iso = report["placement"]["primitives"]["default/isolation"]
+    assert iso["translation_mm"]["n"] == 6 and iso["translation_mm"]["mean"] < 6.0
+    assert iso["rotation_deg"]["mean"] < 20.0
+    selection = report["selection"]["primitives"]["systems"]["default"]["success"]
+    assert selection["n"] == 6 and selection["mean"] >= 4 / 6
