@@ -274,7 +274,7 @@ def test_the_shipped_general_model_stays_above_its_floor(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     report = json.loads((out / "report.json").read_text())
-    assert report["profile"] == "paper"
+    assert report["profile"]["name"] == "paper"  # the resolved profile, recorded
     iso = report["placement"]["primitives"]["default/isolation"]
     assert iso["translation_mm"]["n"] == 6 and iso["translation_mm"]["mean"] < 6.0
     assert iso["rotation_deg"]["mean"] < 20.0
