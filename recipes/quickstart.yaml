@@ -6,6 +6,7 @@
 # time: about 4 to 8 min on a 2-core CPU, its evaluation included.
 run:
   name: quickstart
+  threads: 1            # the learner; the collector process takes the other core (two threads here oversubscribe 2 cores)
 curriculum:
   - {until_actions: 0, num_objects: 1}
 policy:

@@ -26,6 +26,7 @@ from torchrl_pp.samples import (  # noqa: E402
     GoalSample,
     HindsightSample,
     TransitionIndex,
+    jiggle_poses,
 )
 
 ORACLE = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE)
@@ -110,10 +111,12 @@ def test_an_emptied_place_bin_begins_a_new_episode():
     assert not out[PLACE_VALID].any()
 
 
-def test_augmented_hindsight_has_near_misses(real):
-    """The paper: jiggles of at least 1 mm *or* 3 deg; pure turns and small moves must occur."""
+def test_augmented_hindsight_can_draw_near_misses(real):
+    """The paper: jiggles of at least 1 mm *or* 3 deg. The options give pure turns and small moves; the
+    default stays the authors' draws (every jiggle moves and turns), which measured better."""
     big = real[torch.arange(len(real)).repeat(6)]
-    out = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(big.clone())
+    out = AugmentedHindsightSample(turn_only=1 / 3, move_only=1 / 3, log_uniform=True, jiggle_key="jiggle",
+                                   seed=0)(big.clone())
     jig = out["jiggle"]
     move_mm = jig[:, :2].norm(dim=1) * 1000
     turn_deg = jig[:, 2].abs().rad2deg()
@@ -124,6 +127,11 @@ def test_augmented_hindsight_has_near_misses(real):
     assert float(pure_turn.float().mean()) > 0.03  # centred but turned by a few degrees
     pure_move = (turn_deg == 0) & (move_mm < 5)
     assert float(pure_move.float().mean()) > 0.03
+    # both kinds of pair are cut at their jiggled pose, as every augmented-hindsight pair
+    torch.testing.assert_close(out[K.TARGET_WINDOW], crop(big["next", K.RESULT_IMAGE],
+                                                          jiggle_poses(big[K.PLACE_POSE], jig)))
+    default = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(big.clone())["jiggle"]
+    assert (default[:, :2].abs() >= 0.001 - 1e-7).all() and (default[:, 2].abs() >= 0.06 - 1e-7).all()
 
 
 def test_log_p_is_the_share_among_place_valid_samples(real, tmp_path):

@@ -204,7 +204,7 @@ def test_augmented_hindsight_turn_only_share_turns_without_moving(data):
     # off (the authors' code), every jiggle moves and turns, and the stream is sample_jiggle's alone
     a = AugmentedHindsightSample(turn_only=0.0, move_only=0.0, log_uniform=False, jiggle_key="jiggle",
                                  seed=3)(data.clone())["jiggle"]
-    b = sample_jiggle(len(data), mode=(0.003, 0.003, 0.1), generator=torch.Generator().manual_seed(3))
+    b = sample_jiggle(len(data), generator=torch.Generator().manual_seed(3))
     torch.testing.assert_close(a, b)
     assert (a[:, :2].abs() >= 0.001 - 1e-7).all() and (a[:, 2].abs() >= 0.06 - 1e-7).all()
     for bad in (-0.1, 1.5, "half"):

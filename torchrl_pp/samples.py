@@ -855,15 +855,16 @@ class AugmentedHindsightSample(SampleTransform):
     object was not placed at, which is what the place reward must score low at inference
     (where before and goal windows are cut at the same candidate pose).
 
-    The paper's "1 mm *or* 3 deg": a share ``turn_only`` of the jiggles only turns, a share
-    ``move_only`` only moves, and the rest do both. With ``log_uniform`` (the default) a move is
-    a displacement of log-uniform length between 1 mm and 5 cm in a uniform direction and a turn
-    is log-uniform between 0.06 rad (3.4 deg) and 1.5 rad, so near misses are as common as far
-    ones on a log scale (a move under 5 mm in 41 % of moves, a turn under 10 deg in a third of
-    turns): a place centred but turned by a few degrees, or turned right but a few millimetres
-    off. The authors' code (``turn_only=move_only=0``, ``log_uniform=False`` and the
-    triangular ``mode`` 6 mm / 0.32 rad) moved and turned every jiggle, by 28 mm and 33 deg at
-    the median: the offset alone rejects such a negative, and none teaches the rotation.
+    The defaults are the authors' code's: each of ``dx, dy, dtheta`` triangular with minimum 1 mm /
+    0.06 rad, mode 6 mm / 0.32 rad and maximum 5 cm / 1.5 rad, so every jiggle both moves and turns, by
+    28 mm and 33 deg at the median. The paper asks only for "1 mm *or* 3 deg": ``turn_only`` and
+    ``move_only`` give a share of jiggles that only turn or only move, and ``log_uniform`` draws
+    log-uniform magnitudes between ``minimum`` and ``maximum`` (the move's length in a uniform
+    direction), so that near misses are common: a place centred but turned by a few degrees, or turned
+    right but a few millimetres off. Measured at the quickstart's scale (30 isolation placements per
+    model, ``docs/experiments/2026-12-19-training-sample-defects.md``): a third of each kind, with either
+    magnitude law, made the default system's placement 3-4 times worse than the authors' jiggles, which
+    stay the default.
 
     Args:
         minimum, mode, maximum: jiggle magnitudes per component (m, m, rad).
@@ -878,7 +879,8 @@ class AugmentedHindsightSample(SampleTransform):
 
     Examples:
         >>> from torchrl_pp.samples import AugmentedHindsightSample, make_synthetic_transitions
-        >>> s = AugmentedHindsightSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(64, seed=0))
+        >>> s = AugmentedHindsightSample(turn_only=1 / 3, move_only=1 / 3, log_uniform=True, jiggle_key="jiggle",
+        ...                              seed=0)(make_synthetic_transitions(64, seed=0))
         >>> moved = s["jiggle"][:, :2].norm(dim=1) >= 0.001 - 1e-7
         >>> turned = s["jiggle"][:, 2].abs() >= 0.06
         >>> bool((moved | turned).all()), bool((moved & ~turned).any()), bool((turned & ~moved).any())
@@ -904,9 +906,9 @@ class AugmentedHindsightSample(SampleTransform):
         return torch.stack([r * torch.cos(phi), r * torch.sin(phi), sign * turn], -1).float()
 
     def __init__(self, *, minimum: Sequence[float] = (0.001, 0.001, 0.06),
-                 mode: Sequence[float] = (0.003, 0.003, 0.1),
+                 mode: Sequence[float] = (0.006, 0.006, 0.32),
                  maximum: Sequence[float] = (0.05, 0.05, 1.5),
-                 turn_only: float = 1 / 3, move_only: float = 1 / 3, log_uniform: bool = True,
+                 turn_only: float = 0.0, move_only: float = 0.0, log_uniform: bool = False,
                  jiggle_key: NestedKey | None = None, **kwargs):
         super().__init__(**kwargs)
         self.log_uniform = bool(log_uniform)
