@@ -10,7 +10,9 @@ both see the same machine; the ratio is what the issue of a faster loop asks for
     python bench/bench_paper_loop.py --actions 40 collect.workers=2   # an override for both sides
 
 The baseline is a folder holding another version of this project (e.g. a ``git worktree`` of
-main); it runs with ``PYTHONPATH`` pointing at it, in the same virtual environment.
+main); it runs in the same virtual environment, its ``torchrl_pp`` package first on ``PYTHONPATH``
+with its own ``envs/`` and ``recipes/`` as ``torchrl_pp.envs`` and ``torchrl_pp.recipes`` (a
+temporary folder of links lays that out, as the installed package does).
 """
 from __future__ import annotations
 
@@ -27,6 +29,18 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parents[1]
 
 
+def package_path(code: Path, into: Path) -> Path:
+    """A folder where ``torchrl_pp`` is ``code``'s package with its ``envs/`` and ``recipes/`` inside it."""
+    pkg = into / "torchrl_pp"
+    pkg.mkdir(parents=True)
+    for item in (code / "torchrl_pp").iterdir():
+        if item.name not in ("envs", "recipes", "__pycache__"):
+            (pkg / item.name).symlink_to(item)
+    (pkg / "envs").symlink_to(code / "envs")
+    (pkg / "recipes").symlink_to(code / "recipes")
+    return into
+
+
 def one_run(code: Path, args, extra: list[str]) -> float:
     """Wall seconds of one training run of ``args.actions`` actions with the code in ``code``."""
     overrides = [f"collect.total_actions={args.actions}", "exploration.bootstrap_actions=0",
@@ -34,12 +48,13 @@ def one_run(code: Path, args, extra: list[str]) -> float:
                  f"train.min_transitions={args.batch}", "logger.backend=none", "logger.picture_every=1000000",
                  "checkpoint.every_actions=1000000", "checkpoint.select_placements=0", "train.offline_updates=0",
                  *extra]
-    env = dict(os.environ, PYTHONPATH=str(code))
     with tempfile.TemporaryDirectory() as d:
+        where = package_path(code, Path(d) / "code")
+        env = dict(os.environ, PYTHONPATH=str(where))
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "torchrl_pp", "train", args.recipe, *overrides, "--run-dir", f"{d}/run",
                         "--no-eval"], env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       cwd=str(code))
+                       cwd=str(where))  # python -m puts the working folder first on sys.path
         return time.perf_counter() - t0
 
 
