@@ -41,6 +41,7 @@ MODULE_TIERS = {
     "test_env_cell": "sim",
     "test_env_objects": "sim",        # imports torchrl_pp.envs, hence SAPIEN
     "test_env_pick_place": "sim",
+    "test_in_hand_alignment": "sim",  # the look under the hand lives in envs/, whose package imports SAPIEN
     "test_curriculum_env": "sim",
     "test_evaluate": "sim",
     "test_eval_progress": "sim",
@@ -62,7 +63,6 @@ TEST_TIERS = {
         "test_insertion_counts_each_actions_outcome_and_the_papers_success": "fast",
         "test_goal_matches_count_the_objects_pixels_not_its_neighbours": "fast",
     },
-    "test_in_hand_alignment": {"test_the_cell_looks_at_the_held_object_and_corrects_a_place_that_is_off": "sim"},
     "test_packaging": {"test_wheel_layout": "e2e"},
     "test_place_alignment": {"test_alignment_corrects_a_turned_place_in_the_cell": "sim"},
     "test_readme": {"test_composing_example_runs": "e2e"},
