@@ -212,6 +212,8 @@ def test_audit_reads_a_store_and_counts_what_the_paper_asks(real, tmp_path, caps
     assert types["goal"]["goal_shows_object"] == types["goal"]["goals"] > 0
     aug = types["augmented_hindsight"]
     assert aug["differ"] == aug["negatives"] > 0
+    other = types["other_grasp"]  # its negative is in the grasp window: another action's grasp
+    assert other["differ"] == other["negatives"] > 0
     sheet = tmp_path / "store" / "audit" / "samples.png"
     assert sheet.stat().st_size > 1000
     # a store whose keys repeat (two resets of the old env numbering) says so

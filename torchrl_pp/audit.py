@@ -9,8 +9,8 @@ folder), and counts, per sample type:
   :data:`~torchrl_pp.samples.KEPT_SHARE` of what the source's own place added there
   (:func:`~torchrl_pp.samples.placed_object_kept`);
 * negatives that differ from their positive: the place pair is not the source's real
-  hindsight pair (both windows within 1 mm of it everywhere would make the same input both a
-  positive and a negative);
+  hindsight pair, or the grasp window not its executed grasp's (all three windows within 1 mm of
+  them everywhere would make the same input both a positive and a negative);
 * goal negatives whose goal shows an object (:func:`~torchrl_pp.geometry.shows_object`);
 * samples whose grasp label comes from a grasp that was tried (``action_safe``).
 
@@ -53,6 +53,8 @@ def _open(path: Path):
     from torchrl_pp.buffer import TrainingSampler, TransitionStore
 
     path = Path(path)
+    if not (path / "config.yaml").is_file() and (path.parent / "config.yaml").is_file():
+        path = path.parent  # a run's buffer/ folder: audit it with the run's own sampler
     run_cfg = path / "config.yaml"
     buffer = path / "buffer" if run_cfg.is_file() else path
     if not (buffer / "buffer_metadata.json").is_file():
@@ -91,13 +93,16 @@ def _find(tree, key):
 
 
 def _source_windows(index, rows: torch.Tensor):
-    """The sources' real hindsight pair, cut at their executed place poses."""
+    """The sources' real samples: the hindsight pair at the executed place pose, the grasp window at
+    the executed grasp pose, and the goal image."""
     data = index.data()
     pose = torch.as_tensor(data.get(K.PLACE_POSE)[rows]).float()
     before = geometry.crop_windows(torch.as_tensor(data.get(K.PLACE_IMAGE)[rows]).float(), pose)
     result = geometry.crop_windows(torch.as_tensor(data.get(("next", K.RESULT_IMAGE))[rows]).float(), pose)
+    grasp = geometry.crop_windows(torch.as_tensor(data.get(K.GRASP_IMAGE)[rows]).float(),
+                                  torch.as_tensor(data.get(K.GRASP_POSE)[rows]).float())
     goal = torch.as_tensor(data.get(K.GOAL_IMAGE)[rows]).float()
-    return before, result, goal
+    return before, result, grasp, goal
 
 
 def audit_store(path, *, batches: int = 8, batch_size: int = 128, seed: int = 0) -> dict:
@@ -123,14 +128,17 @@ def audit_store(path, *, batches: int = 8, batch_size: int = 128, seed: int = 0)
         b = sampler.sample(batch_size)
         kept_batches.append(b)
         rows = b.get("index").long()
-        before, result, goal = _source_windows(index, rows)
+        before, result, grasp, goal = _source_windows(index, rows)
         stype = b.get(K.SAMPLE_TYPE).long()
         valid = b.get(K.PLACE_VALID).reshape(-1).bool()
         gvalid = b.get(K.GRASP_VALID, torch.ones_like(valid)).reshape(-1).bool()
         place_w, target_w = b.get(K.PLACE_WINDOW), b.get(K.TARGET_WINDOW)
         kept = placed_object_kept(before, result, target_w)
+        # a negative differs from its source's positive in the place pair or, for the types that change
+        # the grasp side (other grasp, grasp jiggle), in the grasp window
         same_pair = (((place_w - before).abs().amax((1, 2, 3)) < _SAME_PAIR)
-                     & ((target_w - result).abs().amax((1, 2, 3)) < _SAME_PAIR))
+                     & ((target_w - result).abs().amax((1, 2, 3)) < _SAME_PAIR)
+                     & ((b.get(K.GRASP_WINDOW) - grasp).abs().amax((1, 2, 3)) < _SAME_PAIR))
         goal_shown = geometry.shows_object(goal)
         total += len(b)
         valid_total += int(valid.sum())
