@@ -1,8 +1,8 @@
 """Audit a run's training samples against the paper's definitions (§III-C): ``torchrl-pp audit``.
 
 Draws batches from a run's transition store with the run's own sampler (the recipe's mix,
-jiggles and options, read from ``config.yaml``; or the default sampler for a bare buffer
-folder), and counts, per sample type:
+jiggles and options, read from ``config.yaml``; for a store without a run, the recipes' default
+sampler), and counts, per sample type:
 
 * its share of the batch and of the place-valid samples (the ones the NCE terms of eq. 1 see);
 * positives that show the object at its place pose: the target window keeps at least
@@ -20,7 +20,8 @@ Only the stored pictures, poses and labels are read, so a store recorded on a re
 audited the same way.
 
 Examples:
-    >>> import tempfile
+    >>> import logging, tempfile
+    >>> logging.getLogger("torchrl").setLevel(logging.WARNING)  # no storage notes in the example's output
     >>> from torchrl_pp.buffer import TransitionStore
     >>> from torchrl_pp.samples import make_synthetic_transitions
     >>> folder = tempfile.mkdtemp()
@@ -50,7 +51,7 @@ _SAME_PAIR = 0.001  # m: windows this close everywhere are the same picture up t
 
 def _open(path: Path):
     """The run's store and sampler: ``(store, sampler, what)``."""
-    from torchrl_pp.buffer import TrainingSampler, TransitionStore
+    from torchrl_pp.buffer import TransitionStore
 
     path = Path(path)
     if not (path / "config.yaml").is_file() and (path.parent / "config.yaml").is_file():
@@ -69,7 +70,11 @@ def _open(path: Path):
 
         cfg = load_recipe(str(run_cfg), [])
         return store, make_training_sampler(cfg, store.buffer), f"run {path.name} (recipe {cfg.run.name})"
-    return store, TrainingSampler(store.buffer), f"buffer {buffer}"
+    from torchrl_pp.config import RecipeConfig
+    from torchrl_pp.trainer import make_training_sampler
+
+    # no recipe beside it: the sampler every recipe starts from (train.sample_mix's default)
+    return store, make_training_sampler(RecipeConfig(), store.buffer), f"buffer {buffer} (the default sample mix)"
 
 
 def _capacity(buffer: Path) -> int:
