@@ -24,6 +24,7 @@ import json
 import math
 import time
 from collections import deque
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -278,11 +279,9 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     Returns:
         the run folder.
     """
-    from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer, StopOnSignal
-    from tqdm import tqdm
+    from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer
 
     from torchrl_pp.buffer import TransitionStore
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.loss import PickPlaceLoss
 
     # 1. run folder --------------------------------------------------------------------------
@@ -310,22 +309,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
     # it gets the learner's weights after every training phase.
     policy_nets = copy.deepcopy(nets).eval()
-    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations,
-                                   place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
-                                   alpha=cfg.policy.alpha, selection="sample",
-                                   rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
-                                   align_place=cfg.policy.align_place, align_candidates=cfg.policy.align_candidates,
-                                   generator=torch.Generator().manual_seed(cfg.run.seed))
-    grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
-    if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
-        raise UserError(f"unknown exploration.bootstrap_grasp '{cfg.exploration.bootstrap_grasp}'.", "use oracle or random")
-    bootstrap = RandomPickPlacePolicy(primitives=cfg.policy.primitives, grasp_from=grasp_from, seed=cfg.run.seed,
-                                      grasp_from_share=cfg.exploration.bootstrap_grasp_share,
-                                      info_keys=model_policy.info_keys)
-    policy = PickPlaceExploration(model_policy, bootstrap, bootstrap_actions=cfg.exploration.bootstrap_actions,
-                                  eps_start=cfg.exploration.eps_start, eps_end=cfg.exploration.eps_end,
-                                  eps_decay_actions=cfg.exploration.eps_decay_actions,
-                                  greedy_after=cfg.exploration.greedy_after, seed=cfg.run.seed)
+    model_policy, policy = make_exploration(cfg, policy_nets)
 
     # 3. transition store and the sampler of the paper's sample types -------------------------
     store = TransitionStore(run_dir / "buffer", capacity=cfg.collect.buffer_size)
@@ -355,116 +339,13 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
             # the model the run starts from competes too: best_model.pt is never worse on these scenes
             selector(nets, step=0)
 
-    # 4. collector -------------------------------------------------------------------------------
-    done_before = state.actions
-    if done_before >= cfg.collect.total_actions:
-        print(f"run {run_dir} already collected {done_before} actions (collect.total_actions={cfg.collect.total_actions})")
+    # 4. collector, learner, checkpoints (5a-5d) ------------------------------------------------------
+    if state.actions >= cfg.collect.total_actions:
+        print(f"run {run_dir} already collected {state.actions} actions (collect.total_actions={cfg.collect.total_actions})")
     else:
-        def on_restart(err, count):
-            tqdm.write(f"collector failed ({type(err).__name__}: {str(err)[:200]}); restart {count}, "
-                       f"continuing from action {state.actions}")
-            if logger is not None:
-                logger.log_scalar("collector_restarts", float(count), step=state.actions)
-
-        # A new collector continues from the run's current count, with a fresh seed per restart.
-        collector = RestartingCollector(
-            lambda: make_collector(cfg, policy, start_actions=state.actions,
-                                   seed=cfg.run.seed + state.actions + 7919 * collector.restarts),
-            max_restarts=cfg.collect.max_restarts, on_restart=on_restart)
-        recent = deque(maxlen=200)
-        last_loss = float("nan")
-        next_picture = (state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every
-        t0, samples_trained = time.time(), 0
-        t_wall = t0  # state.wall_time holds the time up to here; every checkpoint carries it on
-        bar = tqdm(total=cfg.collect.total_actions, initial=state.actions, unit="act", dynamic_ncols=True,
-                   desc=f"train {cfg.run.name}")
-        disk_checked = False
-        try:
-            with StopOnSignal() as stop:
-                for batch in collector:
-                    check_run_dir(lock, run_dir)
-                    # 5a. store: memmapped on disk as soon as extend returns. The collector rounds its
-                    # total up to whole batches: the run keeps exactly collect.total_actions.
-                    batch = batch.reshape(-1)[: max(0, cfg.collect.total_actions - state.actions)]
-                    n = batch.numel()
-                    if n == 0:
-                        break
-                    store.extend(batch)
-                    if not disk_checked:  # the first extend tells a transition's size
-                        disk_checked = True
-                        warn_if_disk_short(store, total_actions=cfg.collect.total_actions, say=tqdm.write)
-                    policy.step(n)
-                    state.actions += n
-                    success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
-                    recent.extend(success.tolist())
-
-                    # 5b. learn on the paper's sample types
-                    loss_td = None
-                    if len(store) >= cfg.train.min_transitions:
-                        nets.train()
-                        set_learning_rate(optim, learning_rate_at(cfg, state.actions))
-                        for _ in range(cfg.train.updates_per_batch):
-                            loss_td, total = gradient_step(loss_fn, optim, sampler, state, ema=ema)
-                            samples_trained += cfg.train.batch_size
-                        last_loss = total
-                        if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
-                            sampler.apply_confident_learning(graph, threshold=cfg.train.confident_threshold)
-
-                    # 5c. new weights (and the schedule's state) to the collectors
-                    policy_nets.load_state_dict(nets.state_dict())
-                    collector.update_policy_weights_()
-
-                    # 5d. log and checkpoint
-                    elapsed = time.time() - t0
-                    metrics = {
-                        "grasp_success": sum(recent) / max(1, len(recent)),
-                        "epsilon": float(policy.eps),
-                        "curriculum_stage": float(_stage_index(cfg, state.actions)),
-                        "actions_per_s": (state.actions - done_before) / max(elapsed, 1e-6),
-                        "train_samples_per_s": samples_trained / max(elapsed, 1e-6),
-                        "buffer": float(len(store)),
-                        "lr": float(optim.param_groups[0]["lr"]),
-                    }
-                    err = batch["next", K.PLACE_ERROR_MM].reshape(-1)
-                    err = err[torch.isfinite(err)]
-                    if err.numel():
-                        metrics["place_error_mm"] = float(err.mean())
-                    if loss_td is not None:
-                        for k, v in loss_td.items():
-                            if isinstance(k, str) and v.numel() == 1:
-                                metrics[k] = float(v.detach())
-                    if logger is not None:
-                        for k, v in metrics.items():
-                            logger.log_scalar(k, v, step=state.actions)
-                    with open(run_dir / "metrics.jsonl", "a") as f:  # logger-independent history (curves)
-                        f.write(json.dumps({"actions": state.actions, **metrics}) + "\n")
-                    if state.actions >= next_picture:
-                        _log_pictures(logger, run_dir, model_policy, batch, state.actions)
-                        next_picture += cfg.logger.picture_every
-                    bar.update(n)
-                    bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
-                                    loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
-                    state.wall_time, t_wall = state.wall_time + time.time() - t_wall, time.time()
-                    if runner.save(state.actions) is not None:
-                        _save_model(run_dir, served(nets, ema), cfg, state)
-                        if selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
-                            # the last checkpoint is not the best one (model_selection)
-                            mm = selector(served(nets, ema), step=state.actions)
-                            if logger is not None and math.isfinite(mm):
-                                logger.log_scalar("selection_translation_mm", mm, step=state.actions)
-                    if stop.requested:
-                        print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
-                        break
-                    if state.actions >= cfg.collect.total_actions:
-                        break
-        finally:
-            bar.close()
-            collector.shutdown()
-            state.wall_time += time.time() - t_wall
-            if holds_run_dir(lock, run_dir, say=tqdm.write):  # a folder deleted under the run gets nothing
-                runner.save(state.actions, force=True)
-                _save_model(run_dir, served(nets, ema), cfg, state)
-                store.flush()
+        collect_and_learn(cfg, run_dir=run_dir, lock=lock, state=state, policy=policy, model_policy=model_policy,
+                          policy_nets=policy_nets, learner=Learner(nets, graph, loss_fn, optim, ema), sampler=sampler,
+                          store=store, runner=runner, logger=logger, selector=selector)
 
     if selector is not None:
         if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
@@ -474,50 +355,230 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
 
     # 5e. offline phase: more gradient steps on everything collected ---------------------------
     if state.actions >= cfg.collect.total_actions and state.offline_updates < cfg.train.offline_updates:
-        if len(store) < cfg.train.min_transitions:
-            raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
-                            "collect more (raise collect.total_actions) before an offline phase")
-        start = start_offline_from_selected(cfg, run_dir, nets=nets, optim=optim, ema=ema) if state.offline_updates == 0 else None
-        if start is not None:
-            print(f"offline phase: from {start}" + ("" if cfg.train.offline_from else ", the selected model"))
-        if cfg.train.offline_nets:
-            print(f"offline phase: training {', '.join(cfg.train.offline_nets)} only; the other nets stay as they are")
-        if cfg.train.offline_sample_mix:
-            sampler.set_mix(cfg.train.offline_sample_mix)
-        if cfg.train.offline_half_turn != -1:  # also on a resume: the transforms are built with train.half_turn
-            sampler.set_half_turn(cfg.train.offline_half_turn)
-        if state.offline_updates == 0 and cfg.train.offline_seed >= 0:  # a resumed phase keeps its restored streams
-            sampler.reseed(cfg.train.offline_seed)
-            torch.manual_seed(cfg.train.offline_seed)
-            print(f"offline phase: draws reseeded with train.offline_seed={cfg.train.offline_seed}")
-        offline_selector = None
-        if cfg.checkpoint.offline_select_every > 0:
-            from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE, BestModelSelector
-
-            offline_selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements,
-                                                 model_file=BEST_OFFLINE_MODEL_FILE,
-                                                 log_file="offline_selection.jsonl", step_key="offline_updates")
-        try:
-            train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler,
-                          state=state, runner=runner, logger=logger, lock=lock, ema=ema, selector=offline_selector)
-        finally:
-            if offline_selector is not None:
-                offline_selector.close()
+        run_offline_phase(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, store=store,
+                          state=state, runner=runner, logger=logger, lock=lock, ema=ema)
 
     # 6. evaluation ------------------------------------------------------------------------------------
     if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
-        from torchrl_pp.evaluate import evaluate_model
-
-        model_path = final_model_path(cfg, run_dir)
-        print(f"evaluating {model_path}")
-        report = evaluate_model(model_path, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
-                                out_dir=run_dir / "eval", logger=logger, experiments=list(cfg.eval.experiments),
-                                clutter=cfg.eval.clutter, objects=cfg.env.object_set)
-        print(report["markdown"])
+        final_evaluation(cfg, run_dir, logger)
     if logger is not None and hasattr(logger, "experiment") and type(logger).__name__ == "WandbLogger":
         logger.experiment.finish()
     print(f"run folder: {run_dir}")
     return run_dir
+
+
+@dataclass
+class Learner:
+    """What trains: the nets, their training graph, the loss, the optimiser and the weight average (or ``None``)."""
+
+    nets: PickPlaceNets
+    graph: object
+    loss_fn: object
+    optim: torch.optim.Optimizer
+    ema: object = None
+
+
+def collect_and_learn(cfg: RecipeConfig, *, run_dir: Path, lock, state: RunState, policy, model_policy, policy_nets,
+                      learner: Learner, sampler, store, runner, logger, selector) -> None:
+    """Collect until ``collect.total_actions`` with a (restarting) TorchRL collector, store every batch,
+    train on the paper's sample types after each, send the weights back, log and checkpoint; a stop signal
+    or a crash checkpoints what was reached (5a-5d of :func:`train`)."""
+    from torchrl.checkpoint import StopOnSignal
+    from tqdm import tqdm
+
+    nets, optim, ema = learner.nets, learner.optim, learner.ema
+    done_before = state.actions
+    def on_restart(err, count):
+        tqdm.write(f"collector failed ({type(err).__name__}: {str(err)[:200]}); restart {count}, "
+                   f"continuing from action {state.actions}")
+        if logger is not None:
+            logger.log_scalar("collector_restarts", float(count), step=state.actions)
+
+    # A new collector continues from the run's current count, with a fresh seed per restart.
+    collector = RestartingCollector(
+        lambda: make_collector(cfg, policy, start_actions=state.actions,
+                               seed=cfg.run.seed + state.actions + 7919 * collector.restarts),
+        max_restarts=cfg.collect.max_restarts, on_restart=on_restart)
+    recent = deque(maxlen=200)
+    last_loss = float("nan")
+    next_picture = (state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every
+    t0, samples_trained = time.time(), 0
+    t_wall = t0  # state.wall_time holds the time up to here; every checkpoint carries it on
+    bar = tqdm(total=cfg.collect.total_actions, initial=state.actions, unit="act", dynamic_ncols=True,
+               desc=f"train {cfg.run.name}")
+    disk_checked = False
+    try:
+        with StopOnSignal() as stop:
+            for batch in collector:
+                check_run_dir(lock, run_dir)
+                # 5a. store: memmapped on disk as soon as extend returns. The collector rounds its
+                # total up to whole batches: the run keeps exactly collect.total_actions.
+                batch = batch.reshape(-1)[: max(0, cfg.collect.total_actions - state.actions)]
+                n = batch.numel()
+                if n == 0:
+                    break
+                store.extend(batch)
+                if not disk_checked:  # the first extend tells a transition's size
+                    disk_checked = True
+                    warn_if_disk_short(store, total_actions=cfg.collect.total_actions, say=tqdm.write)
+                policy.step(n)
+                state.actions += n
+                success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
+                recent.extend(success.tolist())
+
+                # 5b. learn on the paper's sample types
+                loss_td = None
+                if len(store) >= cfg.train.min_transitions:
+                    loss_td, last_loss = learn_after_batch(cfg, learner, sampler, state)
+                    samples_trained += cfg.train.updates_per_batch * cfg.train.batch_size
+
+                # 5c. new weights (and the schedule's state) to the collectors
+                policy_nets.load_state_dict(nets.state_dict())
+                collector.update_policy_weights_()
+
+                # 5d. log and checkpoint
+                elapsed = max(time.time() - t0, 1e-6)
+                metrics = {
+                    "grasp_success": sum(recent) / max(1, len(recent)),
+                    "epsilon": float(policy.eps),
+                    "curriculum_stage": float(_stage_index(cfg, state.actions)),
+                    "actions_per_s": (state.actions - done_before) / elapsed,
+                    "train_samples_per_s": samples_trained / elapsed,
+                    "buffer": float(len(store)),
+                    "lr": float(optim.param_groups[0]["lr"]),
+                    **batch_metrics(batch, loss_td),
+                }
+                if logger is not None:
+                    for k, v in metrics.items():
+                        logger.log_scalar(k, v, step=state.actions)
+                with open(run_dir / "metrics.jsonl", "a") as f:  # logger-independent history (curves)
+                    f.write(json.dumps({"actions": state.actions, **metrics}) + "\n")
+                if state.actions >= next_picture:
+                    _log_pictures(logger, run_dir, model_policy, batch, state.actions)
+                    next_picture += cfg.logger.picture_every
+                bar.update(n)
+                bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
+                                loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
+                state.wall_time, t_wall = state.wall_time + time.time() - t_wall, time.time()
+                if runner.save(state.actions) is not None:
+                    _save_model(run_dir, served(nets, ema), cfg, state)
+                    if selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
+                        # the last checkpoint is not the best one (model_selection)
+                        mm = selector(served(nets, ema), step=state.actions)
+                        if logger is not None and math.isfinite(mm):
+                            logger.log_scalar("selection_translation_mm", mm, step=state.actions)
+                if stop.requested:
+                    print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
+                    break
+                if state.actions >= cfg.collect.total_actions:
+                    break
+    finally:
+        bar.close()
+        collector.shutdown()
+        state.wall_time += time.time() - t_wall
+        if holds_run_dir(lock, run_dir, say=tqdm.write):  # a folder deleted under the run gets nothing
+            runner.save(state.actions, force=True)
+            _save_model(run_dir, served(nets, ema), cfg, state)
+            store.flush()
+
+
+def learn_after_batch(cfg: RecipeConfig, learner: Learner, sampler, state: RunState):
+    """One training phase: ``train.updates_per_batch`` gradient steps at the schedule's learning rate, then
+    confident learning once it is due. Returns the last step's loss terms and total."""
+    learner.nets.train()
+    set_learning_rate(learner.optim, learning_rate_at(cfg, state.actions))
+    for _ in range(cfg.train.updates_per_batch):
+        loss_td, total = gradient_step(learner.loss_fn, learner.optim, sampler, state, ema=learner.ema)
+    if cfg.train.confident_after_updates and state.updates >= cfg.train.confident_after_updates:
+        sampler.apply_confident_learning(learner.graph, threshold=cfg.train.confident_threshold)
+    return loss_td, total
+
+
+def batch_metrics(batch, loss_td) -> dict:
+    """A collected batch's mean placement error (where it has one) and the last step's scalar loss terms."""
+    out = {}
+    err = batch["next", K.PLACE_ERROR_MM].reshape(-1)
+    err = err[torch.isfinite(err)]
+    if err.numel():
+        out["place_error_mm"] = float(err.mean())
+    if loss_td is not None:
+        for k, v in loss_td.items():
+            if isinstance(k, str) and v.numel() == 1:
+                out[k] = float(v.detach())
+    return out
+
+
+def make_exploration(cfg: RecipeConfig, policy_nets: PickPlaceNets):
+    """The collectors' policy: the model's (sampling, the recipe's inference sizes) behind the recipe's
+    bootstrap, epsilon-sample and epsilon-greedy schedule. Returns ``(model_policy, exploration)``."""
+    from torchrl_pp.inference import PickPlacePolicy
+
+    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations,
+                                   place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
+                                   alpha=cfg.policy.alpha, selection="sample",
+                                   rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
+                                   align_place=cfg.policy.align_place, align_candidates=cfg.policy.align_candidates,
+                                   generator=torch.Generator().manual_seed(cfg.run.seed))
+    if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
+        raise UserError(f"unknown exploration.bootstrap_grasp '{cfg.exploration.bootstrap_grasp}'.", "use oracle or random")
+    # the paper's "given grasping policy": in simulation, the oracle's grasps
+    grasp_from = (K.ORACLE_GRASP_POSE, K.ORACLE_GRASP_PRIMITIVE) if cfg.exploration.bootstrap_grasp == "oracle" else None
+    bootstrap = RandomPickPlacePolicy(primitives=cfg.policy.primitives, grasp_from=grasp_from, seed=cfg.run.seed,
+                                      grasp_from_share=cfg.exploration.bootstrap_grasp_share,
+                                      info_keys=model_policy.info_keys)
+    policy = PickPlaceExploration(model_policy, bootstrap, bootstrap_actions=cfg.exploration.bootstrap_actions,
+                                  eps_start=cfg.exploration.eps_start, eps_end=cfg.exploration.eps_end,
+                                  eps_decay_actions=cfg.exploration.eps_decay_actions,
+                                  greedy_after=cfg.exploration.greedy_after, seed=cfg.run.seed)
+    return model_policy, policy
+
+
+def run_offline_phase(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sampler, store, state: RunState,
+                      runner, logger, lock, ema=None) -> None:
+    """The offline phase (ours): its start (the selected model, or ``train.offline_from``), its sample mix,
+    half turns and seed, its selector, then :func:`train_offline`."""
+    if len(store) < cfg.train.min_transitions:
+        raise UserError(f"the buffer holds {len(store)} transitions, fewer than train.min_transitions.",
+                        "collect more (raise collect.total_actions) before an offline phase")
+    start = start_offline_from_selected(cfg, run_dir, nets=nets, optim=optim, ema=ema) if state.offline_updates == 0 else None
+    if start is not None:
+        print(f"offline phase: from {start}" + ("" if cfg.train.offline_from else ", the selected model"))
+    if cfg.train.offline_nets:
+        print(f"offline phase: training {', '.join(cfg.train.offline_nets)} only; the other nets stay as they are")
+    if cfg.train.offline_sample_mix:
+        sampler.set_mix(cfg.train.offline_sample_mix)
+    if cfg.train.offline_half_turn != -1:  # also on a resume: the transforms are built with train.half_turn
+        sampler.set_half_turn(cfg.train.offline_half_turn)
+    if state.offline_updates == 0 and cfg.train.offline_seed >= 0:  # a resumed phase keeps its restored streams
+        sampler.reseed(cfg.train.offline_seed)
+        torch.manual_seed(cfg.train.offline_seed)
+        print(f"offline phase: draws reseeded with train.offline_seed={cfg.train.offline_seed}")
+    offline_selector = None
+    if cfg.checkpoint.offline_select_every > 0:
+        from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE, BestModelSelector
+
+        offline_selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements,
+                                             model_file=BEST_OFFLINE_MODEL_FILE,
+                                             log_file="offline_selection.jsonl", step_key="offline_updates")
+    try:
+        train_offline(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler,
+                      state=state, runner=runner, logger=logger, lock=lock, ema=ema, selector=offline_selector)
+    finally:
+        if offline_selector is not None:
+            offline_selector.close()
+
+
+def final_evaluation(cfg: RecipeConfig, run_dir: Path, logger) -> dict:
+    """The recipe's evaluation table of the run's model (:func:`final_model_path`), printed and returned."""
+    from torchrl_pp.evaluate import evaluate_model
+
+    model_path = final_model_path(cfg, run_dir)
+    print(f"evaluating {model_path}")
+    report = evaluate_model(model_path, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
+                            out_dir=run_dir / "eval", logger=logger, experiments=list(cfg.eval.experiments),
+                            clutter=cfg.eval.clutter, objects=cfg.env.object_set)
+    print(report["markdown"])
+    return report
 
 
 def final_model_path(cfg: RecipeConfig, run_dir: Path) -> Path:
