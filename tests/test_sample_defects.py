@@ -84,7 +84,7 @@ def test_further_hindsight_positives_show_the_placed_object(real):
         before = crop(real[K.PLACE_IMAGE][valid], real[K.PLACE_POSE][valid])
         placed = ((result - before)[:, 0] > 0.003)
         same = ((out[K.TARGET_WINDOW][valid] - result).abs()[:, 0] < 0.003) & placed
-        assert (placed.flatten(1).sum(1) > 0).all()
+        assert (placed.flatten(1).sum(1) >= 16).all()  # an object, not a few pixels at the window's edge
         assert (same.flatten(1).sum(1) >= 0.5 * placed.flatten(1).sum(1)).all()
     assert valid_any.any()
     # the object taken away before every later step (a person, a put-back): no positive is left

@@ -147,6 +147,9 @@ PLACED_STEP = 0.003
 KEPT_TOLERANCE = 0.003
 #: share of the placed pixels a later picture must keep for the object to count as still in place.
 KEPT_SHARE = 0.8
+#: pixels a place must add at its pose to have put an object there (the smallest object, a screw lying down,
+#: adds about 50; a few pixels are an object that landed elsewhere, seen at the window's edge, or noise).
+PLACED_MIN_PIXELS = 16
 
 
 def placed_footprint(before: torch.Tensor, result: torch.Tensor, *, step: float = PLACED_STEP) -> torch.Tensor:
@@ -171,7 +174,7 @@ def placed_object_kept(before: torch.Tensor, result: torch.Tensor, later: torch.
     state of the same bin): at least ``share`` of the place's footprint
     (:func:`placed_footprint`) keeps the result's height within ``tolerance``. Only the
     pictures are read, so a real cell's data is checked the same way. A place that added
-    nothing (a failed place, an object that fell elsewhere) keeps nothing.
+    nothing (a failed place, an object that fell elsewhere) or under :data:`PLACED_MIN_PIXELS` keeps nothing.
 
     Measured on simulator transitions (3 objects, depth noise on): objects still in place keep
     0.84-0.98 of their footprint, objects put back or moved 0-0.46, partly covered ones 0.5-0.65.
@@ -192,7 +195,7 @@ def placed_object_kept(before: torch.Tensor, result: torch.Tensor, later: torch.
     fp = placed_footprint(before, result, step=step)
     area = fp.flatten(1).sum(1)
     kept = (((later[:, 0] - result[:, 0]).abs() < tolerance) & fp).flatten(1).sum(1)
-    return (area >= geometry.OBJECT_MIN_PIXELS) & (kept >= share * area)
+    return (area >= PLACED_MIN_PIXELS) & (kept >= share * area)
 
 
 _KEY_MIX = -7046029254386353131  # 0x9E3779B97F4A7C15 as a signed int64 (the golden-ratio constant)
@@ -426,7 +429,7 @@ class TransitionIndex:
             pose = _req(part, self.place_pose_key)
             before = _crop(_req(part, self.place_image_key), pose, geometry.WINDOW)
             result = _crop(_req(part, self.result_image_key), pose, geometry.WINDOW)
-            placed[chunk] = placed_footprint(before, result).flatten(1).sum(1) >= geometry.OBJECT_MIN_PIXELS
+            placed[chunk] = placed_footprint(before, result).flatten(1).sum(1) >= PLACED_MIN_PIXELS
             g = part.get(self.goal_image_key, None)
             goal[chunk] = True if g is None else geometry.shows_object(torch.as_tensor(g))
         self.placed, self.goal_shown = placed, goal
