@@ -238,7 +238,8 @@ class TransitionStore:
         return self.buffer.storage[index]
 
 
-def _as_type(t) -> SampleType:
+def as_sample_type(t) -> SampleType:
+    """A :class:`~torchrl_pp.keys.SampleType` from itself, its value or its name (``"hindsight"``)."""
     if isinstance(t, str):
         try:
             return SampleType[t.upper()]
@@ -252,13 +253,13 @@ def _positive_weights(mix: Mapping) -> dict[SampleType, float]:
     bad = [f"{t}: {w!r}" for t, w in dict(mix).items() if isinstance(w, bool) or not isinstance(w, (int, float))]
     if bad:
         raise ValueError(f"mix weights must be numbers, got {', '.join(bad)}")
-    weights = {_as_type(t): float(w) for t, w in dict(mix).items() if float(w) > 0}
+    weights = {as_sample_type(t): float(w) for t, w in dict(mix).items() if float(w) > 0}
     if not weights:
         raise ValueError("the mix needs at least one type with a positive weight")
     return weights
 
 
-def _largest_remainder(weights: torch.Tensor, total: int) -> torch.Tensor:
+def largest_remainder(weights: torch.Tensor, total: int) -> torch.Tensor:
     """Integer counts summing to ``total``, proportional to ``weights`` (Hamilton's method)."""
     exact = weights / weights.sum() * total
     counts = exact.floor().long()
@@ -322,7 +323,7 @@ class TrainingSampler(torch.nn.Module):
         self.shuffle = shuffle
         self.generator = make_generator(seed)
         self._seed = seed
-        self._options = {_as_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
+        self._options = {as_sample_type(t): dict(kw) for t, kw in (transform_options or {}).items()}
         self.sample_transforms = torch.nn.ModuleDict()
         given = dict(transforms or {})
         for t in self.mix:
@@ -396,7 +397,7 @@ class TrainingSampler(torch.nn.Module):
         :meth:`set_mix` does this itself; a trainer calls it up front for a later phase's types, so
         that a checkpoint taken in that phase restores into a sampler that has them.
         """
-        for t in map(_as_type, types):
+        for t in map(as_sample_type, types):
             if t.name not in self.sample_transforms:
                 self._add_transform(t)
 
@@ -529,7 +530,7 @@ class TrainingSampler(torch.nn.Module):
         if not types:
             raise RuntimeError("no sample type has eligible transitions")
         w = torch.tensor([self.mix[t] for t in types])
-        counts = _largest_remainder(w, B)
+        counts = largest_remainder(w, B)
         data = self.index.data()
         parts = []
         self.last_counts = {}

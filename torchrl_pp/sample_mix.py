@@ -33,21 +33,10 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
-from torchrl_pp.keys import SampleType
+from torchrl_pp.buffer import as_sample_type, largest_remainder
 from torchrl_pp.samples import SAMPLE_TRANSFORMS, TRAINING_KEYS, SampleTransform, TransitionIndex, make_generator
 
 __all__ = ["SampleMix"]
-
-
-def _as_type(t) -> SampleType:
-    if isinstance(t, SampleType):
-        return t
-    if isinstance(t, str):
-        try:
-            return SampleType[t.upper()]
-        except KeyError:
-            raise ValueError(f"unknown sample type {t!r}; known: {[x.name.lower() for x in SampleType]}") from None
-    return SampleType(int(t))
 
 
 class SampleMix(Transform):
@@ -78,7 +67,7 @@ class SampleMix(Transform):
             if isinstance(key, SampleTransform):
                 tr = key
             else:
-                t = _as_type(key)
+                t = as_sample_type(key)
                 tr = SAMPLE_TRANSFORMS[t](seed=None if seed is None else seed + 1 + k)
             if hasattr(tr, "set_source"):
                 if self.index is None:
@@ -89,19 +78,11 @@ class SampleMix(Transform):
         self.sample_transforms = torch.nn.ModuleList(transforms)
         self.weights = torch.tensor(weights)
 
-    def _counts(self, n: int) -> torch.Tensor:
-        exact = self.weights / self.weights.sum() * n
-        counts = exact.floor().long()
-        rest = n - int(counts.sum())
-        if rest > 0:
-            counts[torch.argsort(exact - counts, descending=True, stable=True)[:rest]] += 1
-        return counts
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         shape = tensordict.batch_size
         flat = tensordict.reshape(-1) if len(shape) != 1 else tensordict
         n = flat.shape[0]
-        counts = self._counts(n)
+        counts = largest_remainder(self.weights, n)
         order = torch.randperm(n, generator=self.generator)
         if self.index is not None:
             self.index.refresh()
