@@ -1,6 +1,6 @@
 """Would batching inference across envs pay? Place-net cost per env, one env vs k envs per forward.
 
-The fast planner (:class:`torchrl_pp.inference.PickPlacePolicy`) already batches each env's
+The fast planner (:class:`torchrl_pp.policy.inference.PickPlacePolicy`) already batches each env's
 rotations: the 37 rotated crops go through the Place NN trunk in 4 buckets of ~9 images. Planning
 k envs together would make those batches k times larger. This bench times exactly that part (the
 Place NN trunk + reward head on one bucket of rotated crops at the paper's size, ~90 % of an

@@ -25,8 +25,8 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from torchrl_pp.inference import PickPlacePolicy
 from torchrl_pp.nets import NetConfig, PickPlaceNets
+from torchrl_pp.policy.inference import PickPlacePolicy
 
 
 def observation(size: int, channels: int, seed: int):
@@ -94,7 +94,7 @@ def main(argv=None):
     ap.add_argument("--rerank-top", type=int, default=0,
                     help="also time the fast path re-ranking this many pairs with a Window Match NN (0: no)")
     ap.add_argument("--align-place", action="store_true",
-                    help="also time the fast path followed by the place alignment (torchrl_pp.place_alignment)")
+                    help="also time the fast path followed by the place alignment (torchrl_pp.policy.place_alignment)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", default=None, help="also save the fast plan's picture (heatmaps, proposals, action)")
@@ -169,7 +169,7 @@ def main(argv=None):
               f"max |sigmoid map - dense| {max(err[k]):.2e}")
     print(f"load average at the end: {os.getloadavg()}")
     if args.png:
-        from torchrl_pp.pictures import inference_picture, save_png
+        from torchrl_pp.record.pictures import inference_picture, save_png
         pol = policies["fast fp32"]
         pol.keep_maps, pol.num_proposals = True, min(80, args.proposals)  # Fig. 6 shows N=80
         print("picture:", save_png(args.png, inference_picture(pol.plan(*imgs), *imgs, policy=pol)))

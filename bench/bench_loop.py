@@ -14,8 +14,8 @@ import tempfile
 import time
 from datetime import date
 
-from torchrl_pp.config import load_recipe
-from torchrl_pp.trainer import train
+from torchrl_pp.config.recipe import load_recipe
+from torchrl_pp.training.trainer import train
 
 
 def run(backend: str, workers: int, args) -> tuple[float, float]:

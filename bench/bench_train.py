@@ -1,9 +1,9 @@
 """Training throughput: samples/s at batch 64 on 32x32 windows, with and without the data pipeline.
 
-The pipeline is what the trainer runs: :class:`torchrl_pp.buffer.TrainingSampler` drawing a
+The pipeline is what the trainer runs: :class:`torchrl_pp.data.buffer.TrainingSampler` drawing a
 batch of the paper's sample types (default mix) from a memory-mapped
-:class:`torchrl_pp.buffer.TransitionStore` (index refresh, memmap gathers, window crops),
-then :class:`torchrl_pp.loss.PickPlaceLoss` forward/backward and an Adam step on the real
+:class:`torchrl_pp.data.buffer.TransitionStore` (index refresh, memmap gathers, window crops),
+then :class:`torchrl_pp.objectives.loss.PickPlaceLoss` forward/backward and an Adam step on the real
 nets. The same run also times the network step alone (on one fixed batch) and the sampling
 alone, interleaved iteration by iteration so load changes on a shared machine hit all three.
 
@@ -17,10 +17,15 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import torch
+
+# the synthetic transitions are the tests' fixture (tests/synthetic.py), not library code
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
 def main(argv=None):
@@ -35,10 +40,10 @@ def main(argv=None):
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    from torchrl_pp.buffer import TrainingSampler, TransitionStore
-    from torchrl_pp.loss import DEFAULT_LR, PickPlaceLoss
+    from torchrl_pp.data.buffer import TrainingSampler, TransitionStore
     from torchrl_pp.nets import NetConfig, PickPlaceNets, make_training_graph
-    from torchrl_pp.samples import make_synthetic_transitions
+    from torchrl_pp.objectives.loss import DEFAULT_LR, PickPlaceLoss
+    from synthetic import make_synthetic_transitions
 
     folder = tempfile.mkdtemp(prefix="bench_train_")
     store = TransitionStore(folder, capacity=max(1000, args.transitions))

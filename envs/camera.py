@@ -17,7 +17,7 @@ A camera made with ``fine=F`` also renders, from the same (jittered) pose, a hei
 times finer over the same span (:attr:`TopDownCamera.fine_picture`, with the same noise model on
 its own random stream, its shadow band ``F`` times as many pixels wide): a real camera's image
 before it is scaled to the nets' resolution, for the place alignment
-(:mod:`torchrl_pp.place_alignment`).
+(:mod:`torchrl_pp.policy.place_alignment`).
 """
 from __future__ import annotations
 

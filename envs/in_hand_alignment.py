@@ -3,7 +3,7 @@
 Whatever the plan assumed about where the object sits between the jaws, the object moves as they
 close: measured on the shipped model, a T-block turns 16 deg in the hand on average (up to 63), a
 semicircle slides up to 6 mm along the jaws, and the place alignment
-(:mod:`torchrl_pp.place_alignment`), which reads the heights before the grasp, cannot know. Once
+(:mod:`torchrl_pp.policy.place_alignment`), which reads the heights before the grasp, cannot know. Once
 the object is lifted, a depth camera under the hand (``PickPlaceEnv(in_hand_look=True)``: the
 picture of :data:`~torchrl_pp.geometry.IN_HAND_PLANE`, in the hand frame) sees it alone, as it
 is held. This module lays that silhouette onto the object the goal adds (``goal - place``, the

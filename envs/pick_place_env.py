@@ -141,7 +141,7 @@ class PickPlaceEnv(EnvBase):
         place_search: a guarded place out to this radius (m; 0, the default: the paper's place). Ours,
             for tight fits such as the peg board's holes: the place's last 3 cm are slower and stop at
             a lighter touch, and where the action says how much higher the object should rest than it
-            lay (``action.place_rise``, :class:`~torchrl_pp.inference.PickPlacePolicy` with
+            lay (``action.place_rise``, :class:`~torchrl_pp.policy.inference.PickPlacePolicy` with
             ``align_place``; images only) and the descent stops more than :data:`PLACE_SEARCH_MARGIN`
             above that (or above where the place image puts the jaws' pads,
             :func:`~torchrl_pp.geometry.pad_floor_height`, if that is higher), the hand searches a spiral around the place for a point where it goes deeper
@@ -164,12 +164,12 @@ class PickPlaceEnv(EnvBase):
             as ``reject_mismatch``.
         fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
             pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
-            place alignment (:mod:`torchrl_pp.place_alignment`); 1 (default): not. The other
+            place alignment (:mod:`torchrl_pp.policy.place_alignment`); 1 (default): not. The other
             observations are the same with or without them.
         device: torch device of the outputs.
 
     The cell's options of ours (``in_hand_look``, ``place_search``, ``reject_mismatch``, ``reject_height``,
-    ``fine_images``) are also fields of a :class:`~torchrl_pp.profile.Profile` (in mm and percent):
+    ``fine_images``) are also fields of a :class:`~torchrl_pp.config.profile.Profile` (in mm and percent):
     :meth:`from_profile` takes them from one, as ``PickPlacePolicy.from_profile`` does the inference's.
 
     Examples:
@@ -232,13 +232,13 @@ class PickPlaceEnv(EnvBase):
 
     @classmethod
     def from_profile(cls, profile, **kwargs) -> "PickPlaceEnv":
-        """A cell with the options of ``profile``, a :class:`~torchrl_pp.profile.Profile` (``load_profile("full")``
+        """A cell with the options of ``profile``, a :class:`~torchrl_pp.config.profile.Profile` (``load_profile("full")``
         makes one from a shipped name or a YAML file): the look under the hand, the guarded place, the set-backs
-        and the fine pictures its readers need (:meth:`Profile.env_kwargs <torchrl_pp.profile.Profile.env_kwargs>`);
+        and the fine pictures its readers need (:meth:`Profile.env_kwargs <torchrl_pp.config.profile.Profile.env_kwargs>`);
         ``kwargs`` are the other keywords and override the profile's.
 
         Examples:
-            >>> from torchrl_pp.profile import load_profile
+            >>> from torchrl_pp.config.profile import load_profile
             >>> env = PickPlaceEnv.from_profile(load_profile("full"), num_objects=1, seed=0)  # doctest: +SKIP
             >>> env.in_hand_look, env.place_search, env.fine_images  # doctest: +SKIP
             (True, 0.0028, 3)

@@ -32,10 +32,10 @@ import torch
 import torch.nn as nn
 
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import successful_rows
-from torchrl_pp.model_io import load_model
+from torchrl_pp.data.buffer import successful_rows
+from torchrl_pp.data.samples import HindsightSample
 from torchrl_pp.nets import make_training_graph
-from torchrl_pp.samples import HindsightSample
+from torchrl_pp.nets.model_io import load_model
 
 OBJECT_ID = ("next", K.OBJECT_ID)
 

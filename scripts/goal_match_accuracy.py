@@ -1,11 +1,11 @@
-"""Does the goal's template match the goal's object in a pile? A diagnostic of :mod:`torchrl_pp.goal_match`.
+"""Does the goal's template match the goal's object in a pile? A diagnostic of :mod:`torchrl_pp.policy.goal_match`.
 
 On the evaluation suite's clutter insertion scenes (the peg board's goal, 25 primitives in the grasp
 bin, the same seeds as ``torchrl-pp eval --only insertion``), no action is taken: the goal minus the
 place image is matched in the grasp image, and for each of the best few matches the script asks
 whether the object nearest it (the simulator's ground truth) is of the goal's type. Two matchers:
 
-- ``masked`` (the goal prior's, :func:`~torchrl_pp.goal_match.goal_matches`): the object's own pixels;
+- ``masked`` (the goal prior's, :func:`~torchrl_pp.policy.goal_match.goal_matches`): the object's own pixels;
 - ``whole`` (the paper's template-matching baseline's match, ``goal_matches(masked=False)``): the
   object and the empty floor around it.
 
@@ -46,7 +46,7 @@ def main(argv=None) -> None:
     from torchrl_pp.envs.peg_board import PegBoard
     from torchrl_pp.eval.common import scene_env
     from torchrl_pp.eval.insertion import insertion_scene
-    from torchrl_pp.goal_match import goal_matches
+    from torchrl_pp.policy.goal_match import goal_matches
 
     cat = make_object_set("primitives")
     names = [o.name for o in cat]

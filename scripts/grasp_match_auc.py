@@ -8,7 +8,7 @@ that sees both the grasp window and the place pair. This script scores held-out 
 - ``augmented_hindsight``: the place pair moved by >= 1 mm and 3.4 deg (precision);
 - ``other_hindsight``: another bin episode's result as target (the authors' negative);
 - ``other_grasp``: the real place pair with another episode's grasp window
-  (:class:`~torchrl_pp.samples.OtherGraspSample`): AUC 0.5 means the net ignores which
+  (:class:`~torchrl_pp.data.samples.OtherGraspSample`): AUC 0.5 means the net ignores which
   object is in the hand. ``xi_p`` sees no grasp, so it must read 0.5 there.
 
 Rows are split by the number of objects in the grasp bin at that action (isolation and
@@ -29,10 +29,10 @@ import argparse
 import torch
 
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import make_transition_buffer
-from torchrl_pp.model_io import load_model
+from torchrl_pp.data.buffer import make_transition_buffer
 from torchrl_pp.nets import make_training_graph
-from torchrl_pp.samples import (
+from torchrl_pp.nets.model_io import load_model
+from torchrl_pp.data.samples import (
     AugmentedHindsightSample,
     HindsightSample,
     OtherGraspSample,

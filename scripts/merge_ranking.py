@@ -31,7 +31,7 @@ from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
 from torchrl_pp.envs import PickPlaceEnv
 from torchrl_pp.eval.common import make_systems
-from torchrl_pp.model_io import load_model
+from torchrl_pp.nets.model_io import load_model
 
 
 def landing_errors(in_hand, poses, goal, symmetry):

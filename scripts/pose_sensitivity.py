@@ -32,9 +32,9 @@ import torch
 
 from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import successful_rows
-from torchrl_pp.model_io import load_model
+from torchrl_pp.data.buffer import successful_rows
 from torchrl_pp.nets import make_training_graph
+from torchrl_pp.nets.model_io import load_model
 
 OBJECT_ID = ("next", K.OBJECT_ID)
 
@@ -53,7 +53,7 @@ def sensitivity(model, spec: str, *, turns=(3.4, 5, 10, 20, 30), moves=(1, 2, 3,
     """``{perturbation: {net: (mean logit change, P(executed > perturbed))}}``, plus ``"n"``.
 
     Args:
-        model: a model file or anything :func:`~torchrl_pp.model_io.load_model` takes.
+        model: a model file or anything :func:`~torchrl_pp.nets.model_io.load_model` takes.
         spec: held-out buffer, ``PATH[:LO:HI]``.
         turns: rotations in degrees, each applied with a random sign.
         moves: translations in mm, each in a random direction.

@@ -4,7 +4,7 @@ Every command line of the one-line-error tests costs the imports of torch and To
 3 s here) when it is its own process; this driver pays them once. For each command line it
 points file descriptors 1 and 2 at files of their own, so whatever reaches the terminal
 (``print``, logging, tqdm, C extensions) is captured per command, calls
-``torchrl_pp.cli.main`` and records the exit status; an uncaught exception is printed as a
+``torchrl_pp.cli.commands.main`` and records the exit status; an uncaught exception is printed as a
 traceback into that command's stderr, as the interpreter would. The real entry point,
 ``python -m torchrl_pp`` in a process of its own, is tested beside it (one error, ``--help``, the
 training runs).
@@ -20,7 +20,7 @@ import traceback
 
 
 def run_one(argv: list) -> dict:
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
 
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         sys.stdout.flush(), sys.stderr.flush()

@@ -140,8 +140,8 @@ def tiny_model(tmp_path_factory):
     """
     import torch
 
-    from torchrl_pp.model_io import save_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import save_model
 
     path = tmp_path_factory.mktemp("model") / "model.pt"
     recipe = {"policy": {"rotations": 3, "proposals": 8, "width": 0.25}, "env": {"object_set": "primitives"}}

@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("sapien")
 
-from torchrl_pp.buffer import TransitionStore  # noqa: E402
-from torchrl_pp.model_io import load_model  # noqa: E402
+from torchrl_pp.data.buffer import TransitionStore  # noqa: E402
+from torchrl_pp.nets.model_io import load_model  # noqa: E402
 
 SMALL = ["collect.actions_per_batch=4", "train.min_transitions=8", "train.updates_per_batch=1",
          "train.batch_size=8", "policy.rotations=3", "policy.proposals=4", "policy.width=0.25",

@@ -7,18 +7,19 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from torchrl.envs.transforms import Compose
 
 from torchrl_pp import keys as K
+from torchrl_pp.data.sample_mix import SampleMix
 from torchrl_pp.keys import SampleType
-from torchrl_pp.loss import PickPlaceLoss
 from torchrl_pp.nets import NetConfig, make_training_graph
-from torchrl_pp.sample_mix import SampleMix
-from torchrl_pp.samples import (
+from torchrl_pp.objectives.loss import PickPlaceLoss
+from torchrl_pp.data.samples import (
     PLACE_VALID,
     AugmentedHindsightSample,
     FurtherHindsightSample,
     HindsightSample,
-    make_synthetic_transitions,
     type_log_p,
 )
+
+from synthetic import make_synthetic_transitions
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +106,7 @@ def test_a_collector_with_a_batched_env_feeds_a_buffer_with_mixed_types(tmp_path
     from torchrl.envs import SerialEnv
 
     from torchrl_pp.envs import PickPlaceEnv
-    from torchrl_pp.exploration import RandomPickPlacePolicy
+    from torchrl_pp.policy.exploration import RandomPickPlacePolicy
 
     env = SerialEnv(2, [lambda: PickPlaceEnv(num_objects=2, seed=0), lambda: PickPlaceEnv(num_objects=2, seed=1)])
     rb = TensorDictReplayBuffer(storage=LazyMemmapStorage(64, scratch_dir=tmp_path / "s"), batch_size=8)

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from torchrl_pp.config import config_from_dict, help_lines, load_recipe, recipe_names
+from torchrl_pp.config.recipe import config_from_dict, help_lines, load_recipe, recipe_names
 from torchrl_pp.errors import UserError
 
 
@@ -23,7 +23,7 @@ def test_every_shipped_recipe_loads():
 def test_documented_experiment_recipes_load_and_match_their_models():
     from pathlib import Path
 
-    from torchrl_pp.trainer import initial_weights
+    from torchrl_pp.training.trainer import initial_weights
 
     paths = sorted((Path(__file__).parent.parent / "docs" / "experiments").glob("*.yaml"))
     assert paths
@@ -36,9 +36,9 @@ def test_documented_experiment_recipes_load_and_match_their_models():
 
 
 def test_a_paper_model_trains_on_with_a_wider_merge_input_but_not_another_embedding(tmp_path):
-    from torchrl_pp.model_io import save_model
     from torchrl_pp.nets import PickPlaceNets
-    from torchrl_pp.trainer import initial_weights, net_config
+    from torchrl_pp.nets.model_io import save_model
+    from torchrl_pp.training.trainer import initial_weights, net_config
 
     cfg = load_recipe("quickstart")
     model = str(save_model(tmp_path / "quickstart.pt", PickPlaceNets(net_config(cfg)), recipe=cfg.to_dict()))
@@ -165,8 +165,8 @@ CLI_ERRORS = [
 @pytest.fixture(scope="module")
 def cli_error_runs(tmp_path_factory):
     """Every command line of CLI_ERRORS, run once in one process; ``TINY`` is an untrained tiny model file."""
-    from torchrl_pp.model_io import save_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import save_model
 
     tiny = str(save_model(tmp_path_factory.mktemp("model") / "tiny.pt", PickPlaceNets(NetConfig(width=0.25)),
                           recipe={"policy": {"rotations": 3, "proposals": 4}}))
@@ -207,8 +207,8 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
     import numpy as np
     import torch
 
-    from torchrl_pp.model_io import save_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import save_model
 
     model = save_model(tmp_path / "model.pt", PickPlaceNets(NetConfig(width=0.25)), recipe={"policy": {"rotations": 3, "proposals": 4}})
     good = tmp_path / "g.npy"
@@ -256,7 +256,7 @@ def test_cli_infer_and_eval_input_errors(tmp_path):
 
 
 def test_a_run_folder_has_one_writer(tmp_path):
-    from torchrl_pp.trainer import lock_run_dir
+    from torchrl_pp.training.trainer import lock_run_dir
 
     held = lock_run_dir(tmp_path)
     with pytest.raises(UserError, match="in use by another process"):
@@ -268,7 +268,7 @@ def test_a_run_folder_has_one_writer(tmp_path):
 def test_a_run_folder_deleted_under_a_run_is_not_written(tmp_path):
     import shutil
 
-    from torchrl_pp.trainer import holds_run_dir, lock_run_dir
+    from torchrl_pp.training.trainer import holds_run_dir, lock_run_dir
 
     run = tmp_path / "run"
     run.mkdir()
@@ -289,8 +289,8 @@ def test_a_run_folder_deleted_under_a_run_is_not_written(tmp_path):
     ["resume", "RUN", "train.lr=1e-4", "--no-eval", "collect.total_actions=50"],
 ])
 def test_cli_overrides_may_follow_options(monkeypatch, argv):
-    import torchrl_pp.trainer as trainer
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
+    import torchrl_pp.training.trainer as trainer
 
     seen = {}
     monkeypatch.setattr(trainer, "resume", lambda run_dir, overrides, evaluate: seen.update(
@@ -302,8 +302,8 @@ def test_cli_overrides_may_follow_options(monkeypatch, argv):
 def test_a_full_disk_is_a_one_line_error_and_other_failures_stay_tracebacks(monkeypatch, capsys):
     import errno
 
-    import torchrl_pp.trainer as trainer
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
+    import torchrl_pp.training.trainer as trainer
 
     def full(run_dir, overrides, evaluate):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -322,7 +322,7 @@ def test_a_full_disk_is_a_one_line_error_and_other_failures_stay_tracebacks(monk
 
 
 def test_cli_stray_option_is_still_an_error():
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
 
     with pytest.raises(SystemExit) as e:
         main(["resume", "RUN", "--bogus"])
@@ -330,7 +330,7 @@ def test_cli_stray_option_is_still_an_error():
 
 
 def test_eval_counts_parse():
-    from torchrl_pp.evaluate import parse_counts
+    from torchrl_pp.eval.suite import parse_counts
 
     assert parse_counts(["selection=20", "insertion=10"]) == {"selection": 20, "insertion": 10}
     assert parse_counts(None) == {}
@@ -341,9 +341,9 @@ def test_eval_counts_parse():
 def test_a_bad_resume_override_leaves_the_runs_config_as_it_was(tmp_path):
     import yaml
 
-    from torchrl_pp.config import load_recipe
+    from torchrl_pp.config.recipe import load_recipe
     from torchrl_pp.errors import UserError
-    from torchrl_pp.trainer import resume
+    from torchrl_pp.training.trainer import resume
 
     run = tmp_path / "run"
     run.mkdir()

@@ -5,8 +5,8 @@ pytest.importorskip("sapien")
 
 from torchrl.envs import TransformedEnv  # noqa: E402
 
-from torchrl_pp.curriculum import CurriculumTransform, Stage  # noqa: E402
 from torchrl_pp.envs import OraclePolicy, PickPlaceEnv  # noqa: E402
+from torchrl_pp.training.curriculum import CurriculumTransform, Stage  # noqa: E402
 
 
 def test_stage_boundary_resets_into_the_next_stage():
@@ -19,8 +19,8 @@ def test_stage_boundary_resets_into_the_next_stage():
 
 
 def test_a_stage_with_a_count_range_draws_the_count_at_each_reset(tmp_path):
-    from torchrl_pp.config import load_recipe
-    from torchrl_pp.trainer import curriculum_stages
+    from torchrl_pp.config.recipe import load_recipe
+    from torchrl_pp.training.trainer import curriculum_stages
 
     recipe = tmp_path / "range.yaml"
     recipe.write_text("curriculum:\n  - {until_actions: 0, num_objects: [2, 4]}\n")

@@ -4,8 +4,8 @@ import json
 import cv2
 import pytest
 
-from torchrl_pp.cli import main
-from torchrl_pp.curves import read_history, read_offline_history
+from torchrl_pp.cli.commands import main
+from torchrl_pp.record.curves import read_history, read_offline_history
 
 
 def _jsonl(path, rows):

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import TransitionStore
-from torchrl_pp.model_io import save_model
+from torchrl_pp.data.buffer import TransitionStore
 from torchrl_pp.nets import NetConfig, PickPlaceNets
-from torchrl_pp.samples import make_synthetic_transitions
+from torchrl_pp.nets.model_io import save_model
 
+from synthetic import make_synthetic_transitions
 from test_nets import calibrated
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"

@@ -237,8 +237,8 @@ def test_isolation_placement_cycles_through_the_object_types():
 def test_respawn_replaces_the_objects_at_bin_swaps():
     """Without a respawn, a one-object run carries one object type back and forth for ever; the
     shipped `paper` model trained that way (one type in its 1,500-action isolation stage)."""
-    from torchrl_pp.trainer import make_env as make_training_env
-    from torchrl_pp.config import load_recipe
+    from torchrl_pp.config.recipe import load_recipe
+    from torchrl_pp.training.trainer import make_env as make_training_env
 
     def types_over_swaps(respawn_every):
         env = make_env(num_objects=1, goal_mode="random", respawn_every=respawn_every, seed=3)

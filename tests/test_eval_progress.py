@@ -8,8 +8,8 @@ import pytest
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     """An untrained tiny model (plumbing, not performance): 3 rotations, N = 8, width 0.25."""
-    from torchrl_pp.model_io import save_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import save_model
 
     path = tmp_path_factory.mktemp("model") / "model.pt"
     recipe = {"policy": {"rotations": 3, "proposals": 8, "width": 0.25}, "env": {"object_set": "primitives"}}
@@ -33,7 +33,7 @@ def without_timing(results: dict) -> str:
 
 
 def test_every_experiment_shows_a_bar_with_its_name_and_final_count(tiny_model, tmp_path, capsys):
-    from torchrl_pp.evaluate import EXPERIMENTS, evaluate_model
+    from torchrl_pp.eval.suite import EXPERIMENTS, evaluate_model
 
     evaluate_model(tiny_model, quick=True, objects="primitives", clutter=False, out_dir=tmp_path, log=None,
                    progress=True, pictures=0)
@@ -50,7 +50,7 @@ def test_every_experiment_shows_a_bar_with_its_name_and_final_count(tiny_model, 
 
 
 def test_progress_off_writes_nothing_and_the_bars_change_no_result(tiny_model, tmp_path, capsys):
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     kw = dict(quick=True, experiments=["placement", "selection"], objects="primitives", clutter=False,
               counts={"placement": 2, "selection": 1}, log=None, pictures=0)
@@ -64,7 +64,7 @@ def test_progress_off_writes_nothing_and_the_bars_change_no_result(tiny_model, t
 
 
 def test_the_cli_shows_bars_by_default_and_no_progress_silences_them(tiny_model, tmp_path, capsys):
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
 
     args = ["eval", str(tiny_model), "--quick", "--only", "noise_off", "--objects", "primitives", "--no-baselines"]
     assert main(args + ["--out", str(tmp_path / "a")]) == 0

@@ -15,7 +15,7 @@ from torchrl_pp.errors import UserError
 
 
 def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys):
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
     from torchrl_pp.eval.common import log_results
 
     out = tmp_path / "eval"
@@ -67,7 +67,7 @@ def test_eval_quick_end_to_end_writes_every_output(tiny_model, tmp_path, capsys)
 
 
 def test_clutter_cap_sets_the_clutter_object_count_and_the_report_says_so(tiny_model, tmp_path):
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
                             clutter_cap=3, out_dir=tmp_path / "eval", log=None)
@@ -82,7 +82,7 @@ def test_eval_profile_and_overrides_configure_the_models_and_the_cell(tiny_model
     """``--profile full profile.goal_prior_mm=25``: the model systems plan with the profile's inference options
     (metres), the cell every system acts in has its options, and the report records the profile resolved
     against the model (its ``None`` fields from the recipe)."""
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
     from torchrl_pp.envs import PickPlaceEnv
 
     plans, cells = recorded_plans(monkeypatch), []
@@ -110,7 +110,7 @@ def test_eval_profile_and_overrides_configure_the_models_and_the_cell(tiny_model
 
 def recorded_plans(monkeypatch) -> list:
     """Every plan the model systems make from here on, with the fine pictures they were given."""
-    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     plans, plan = [], PickPlacePolicy.plan
 
@@ -125,7 +125,7 @@ def recorded_plans(monkeypatch) -> list:
 
 def test_place_rotations_override_the_recipes_place_angles(tiny_model, tmp_path, monkeypatch):
     """The model plans its places over the 6 angles of the full turn, its grasps over the recipe's 3."""
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     plans = recorded_plans(monkeypatch)
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
@@ -149,7 +149,7 @@ def test_align_place_evaluates_on_the_fine_pictures(tiny_model, tmp_path, monkey
     """``align_place`` gives the suite's env fine pictures (``align_fine``, 3 by default) and the
     report says so, with the grasps it may try (``align_candidates``); a factor or a count below 1
     is a one-line error."""
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     plans = recorded_plans(monkeypatch)
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", baselines=False,
@@ -175,7 +175,7 @@ def test_eval_avoid_failed_grasp_reaches_the_models_and_the_report(tiny_model, t
     """``avoid_failed_grasp_mm`` and ``goal_prior_mm``: the model systems get them in metres, the report says
     so; out of range is a one-line error."""
     from torchrl_pp.eval.common import make_systems
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
 
     systems = make_systems(PickPlaceNets(NetConfig(width=0.25)), rotations=3, proposals=4, seed=0,
@@ -197,7 +197,7 @@ def test_eval_avoid_failed_grasp_reaches_the_models_and_the_report(tiny_model, t
 def test_eval_in_hand_look_reaches_the_cell_and_the_report(tiny_model, tmp_path):
     """``in_hand_look``: the cell looks at every held object (the oracle's placements report the
     looks' moves), on the fine pictures even without the place alignment; the report says so."""
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["placement"], objects="primitives", clutter=False,
                             overrides=["profile.in_hand_look=true"], out_dir=tmp_path / "eval", log=None)
@@ -213,7 +213,7 @@ def test_eval_set_back_options_reach_the_cell_and_the_report(tiny_model, tmp_pat
     tells is another (the insertion cell counts them) and the report says by what; without
     ``in_hand_look``, or out of range, a one-line error."""
     from torchrl_pp.errors import UserError
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
                             overrides=["in_hand_look=true", "reject_mismatch_pct=4", "reject_height_mm=3",
@@ -236,7 +236,7 @@ def test_eval_place_search_reaches_the_cell_and_the_report(tiny_model, tmp_path)
     """``place_search_mm``: the eval's cell places guarded (the insertion results count the tries that
     searched) and the report says so; without ``align_place``, or out of range, a one-line error."""
     from torchrl_pp.errors import UserError
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     report = evaluate_model(tiny_model, quick=True, experiments=["insertion"], baselines=False, clutter=False,
                             profile="aligned", overrides=["place_search_mm=2.8"], out_dir=tmp_path / "eval", log=None)
@@ -262,7 +262,7 @@ def test_insertion_grasp_retries_act_again_after_empty_jaws(tiny_model, tmp_path
     from torchrl_pp.envs import OraclePolicy
     from torchrl_pp.eval.common import System
     from torchrl_pp.eval.insertion import insertion_experiment
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     class MissFirst(OraclePolicy):
         """The oracle, but each scene's first grasp goes to the bin's opposite quarter, where nothing lies."""
@@ -339,7 +339,7 @@ def test_no_isolation_runs_the_clutter_cells_alone_on_the_suites_scenes(tiny_mod
     suite (by the setting's name, not its place in the list), so a clutter cell alone reproduces the suite's;
     no setting at all is a one-line error."""
     import torchrl_pp.eval.insertion as insertion
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     seeds, seed_scene = [], insertion.seed_scene
 
@@ -366,8 +366,8 @@ def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suit
     from torchrl_pp.envs import PickPlaceEnv
     from torchrl_pp.eval.common import make_systems
     from torchrl_pp.eval.selection import selection_experiment
-    from torchrl_pp.evaluate import evaluate_model
-    from torchrl_pp.model_io import load_model
+    from torchrl_pp.eval.suite import evaluate_model
+    from torchrl_pp.nets.model_io import load_model
 
     nets = load_model(tiny_model).nets
     env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=0)
@@ -399,8 +399,8 @@ def test_scene_seeded_proposal_draws_make_an_experiment_alone_reproduce_the_suit
 
 
 def test_missing_objects_folder_is_one_line_user_error(tiny_model, capsys):
-    from torchrl_pp.cli import main
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.cli.commands import main
+    from torchrl_pp.eval.suite import evaluate_model
 
     with pytest.raises(UserError, match="Fix:"):
         evaluate_model(tiny_model, objects="/nonexistent/meshes", quick=True)
@@ -460,8 +460,8 @@ def test_convex_difference_covers_region_minus_hole():
 def test_peg_board_in_hole_exact_counts_5mm_off_does_not():
     import sapien
 
-    from torchrl_pp.envs.cell import BIN_CENTERS, Cell, _quat_yaw
     from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.cell import BIN_CENTERS, Cell, _quat_yaw
     from torchrl_pp.envs.objects import make_object_set
     from torchrl_pp.envs.peg_board import PegBoard
 
@@ -518,7 +518,7 @@ def test_multistep_measures_a_goal_object_at_its_centre():
 def test_goal_matches_count_the_objects_pixels_not_its_neighbours():
     """goal_matches (the goal prior's) matches the goal's object's own pixels: a lookalike touched by a taller
     neighbour beats a lower block standing alone, which the paper's whole-template match prefers."""
-    from torchrl_pp.goal_match import goal_matches, goal_template, match_template
+    from torchrl_pp.policy.goal_match import goal_matches, goal_template, match_template
 
     L = [(-7, -7), (7, -7), (7, -2), (-2, -2), (-2, 7), (-7, 7)]  # an L block, pixels
     before = np.zeros((110, 110), np.float32)

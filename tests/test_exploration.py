@@ -8,8 +8,8 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
-from torchrl_pp.curriculum import Stage, stage_at
-from torchrl_pp.exploration import PickPlaceExploration, RandomPickPlacePolicy
+from torchrl_pp.policy.exploration import PickPlaceExploration, RandomPickPlacePolicy
+from torchrl_pp.training.curriculum import Stage, stage_at
 
 
 class _RecordingPolicy(TensorDictModuleBase):

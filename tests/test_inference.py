@@ -7,7 +7,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.inference import (PICK_PLACE_SCORE, PSI, XI, XI_P, PickPlacePolicy, gumbel_topk, jaws_inside_bin,
+from torchrl_pp.policy.inference import (PICK_PLACE_SCORE, PSI, XI, XI_P, PickPlacePolicy, gumbel_topk, jaws_inside_bin,
                                   safe_grasp_mask, safe_place_mask)
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
 from torchrl_pp.nets import MergeNet, NetConfig, PickPlaceNets
@@ -292,7 +292,7 @@ def test_bfloat16_path_runs_close():
 def test_pictures(tmp_path):
     """Fig.-6 heatmap: a map that is high at one cell shows its peak at that cell's pose; the
     composite picture is a uint8 RGB array and saves as PNG."""
-    from torchrl_pp.pictures import inference_picture, rotation_averaged_map, save_png
+    from torchrl_pp.record.pictures import inference_picture, rotation_averaged_map, save_png
     angles = torch.tensor([0.0, 0.6])
     logits = torch.full((2, 79, 79), -10.0)
     pose = torch.tensor([0.02, -0.03])
@@ -444,8 +444,8 @@ def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
     from tensordict import TensorDict
 
     from torchrl_pp import keys as K
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     torch.manual_seed(0)
     nets = PickPlaceNets(NetConfig(width=0.25)).eval()

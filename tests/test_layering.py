@@ -1,5 +1,6 @@
-"""Dependencies point one way: no import cycles, the simulator imports no policy-side code, and no
-module reads another's private names. Read from the source with ``ast``; nothing is imported."""
+"""Dependencies point one way: no import cycles, the subpackages of torchrl_pp import only those below them,
+the simulator imports no policy-side code, and no module reads another's private names. Read from the source
+with ``ast``; nothing is imported."""
 import ast
 from pathlib import Path
 
@@ -9,6 +10,14 @@ PACKAGES = {"torchrl_pp": ROOT / "torchrl_pp", "torchrl_pp.envs": ROOT / "envs",
 # cell's software would share, none of the nets, the policy, the samples or the training
 NEUTRAL = {"torchrl_pp", "torchrl_pp.keys", "torchrl_pp.geometry", "torchrl_pp.errors", "torchrl_pp.silhouette",
            "torchrl_pp.placement_error"}
+# The subpackages of torchrl_pp by role, lowest first. A module imports the neutral modules, its own subpackage
+# and the subpackages before its own, never one after it (lazy imports in functions included), so the roles
+# depend on each other one way: the recipes and profiles on nothing, the nets on the profiles (a model file
+# carries one), the data on the nets, the loss on the data, the policy on the nets, the evaluation on the policy
+# and the pictures, the training on all of those, the command line on everything.
+LAYERS = ("config", "nets", "data", "objectives", "policy", "record", "eval", "training", "cli")
+# the subpackages that may drive the simulator (torchrl_pp.envs); the others also serve a real cell's software
+SIMULATOR_USERS = {"eval", "training", "cli"}
 
 
 def modules() -> dict[str, Path]:
@@ -118,7 +127,38 @@ def test_no_module_imports_another_modules_private_names():
     assert not bad, "\n".join(bad)
 
 
+def layer(name: str) -> str | None:
+    """The subpackage of :data:`LAYERS` a module belongs to (``torchrl_pp.nets.networks``: ``nets``), else None."""
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 and parts[0] == "torchrl_pp" and parts[1] in LAYERS else None
+
+
+def test_subpackages_import_only_those_below_them():
+    bad = []
+    for name, path in MODULES.items():
+        own = layer(name)
+        if own is None:
+            continue
+        for mod, _, line in imports(name, path):
+            other = layer(mod)
+            if other is not None and LAYERS.index(other) > LAYERS.index(own):
+                bad.append(f"{path.relative_to(ROOT)}:{line} ({own}) imports {mod} ({other}, above it)")
+            if mod.startswith("torchrl_pp.envs") and own not in SIMULATOR_USERS:
+                bad.append(f"{path.relative_to(ROOT)}:{line} ({own}) imports the simulator ({mod})")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_top_level_holds_only_the_neutral_modules_and_the_subpackages_are_layered():
+    folder = PACKAGES["torchrl_pp"]
+    top = {f"torchrl_pp.{p.stem}" for p in folder.glob("*.py") if p.stem not in ("__init__", "__main__")}
+    assert top == NEUTRAL - {"torchrl_pp"}, "a module of a role goes into its subpackage: " + ", ".join(sorted(top ^ (NEUTRAL - {"torchrl_pp"})))
+    subpackages = {p.parent.name for p in folder.glob("*/__init__.py")} - {"envs", "recipes"}
+    assert subpackages == set(LAYERS), "name every subpackage in LAYERS, in its place: " + ", ".join(sorted(subpackages ^ set(LAYERS)))
+
+
 def test_the_check_sees_the_layout():
     """The checks above read real modules: the package, the simulator and their imports."""
-    assert {"torchrl_pp.samples", "torchrl_pp.envs.pick_place_env", "torchrl_pp.trainer"} <= set(MODULES)
+    assert {"torchrl_pp.data.samples", "torchrl_pp.envs.pick_place_env", "torchrl_pp.training.trainer"} <= set(MODULES)
     assert "torchrl_pp.geometry" in graph()["torchrl_pp.envs.pick_place_env"]
+    assert "torchrl_pp.nets.folding" in graph()["torchrl_pp.policy.inference"]
+    assert layer("torchrl_pp.training.trainer") == "training" and layer("torchrl_pp.keys") is None

@@ -10,11 +10,13 @@ from tensordict import TensorDict
 
 from torchrl_pp import geometry
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import TrainingSampler
+from torchrl_pp.data.buffer import TrainingSampler
+from torchrl_pp.data.samples import jiggle_poses, sample_jiggle
 from torchrl_pp.keys import SampleType
-from torchrl_pp.loss import PickPlaceLoss
 from torchrl_pp.nets import NetConfig, PickPlaceNets, make_training_graph
-from torchrl_pp.samples import jiggle_poses, make_synthetic_transitions, sample_jiggle
+from torchrl_pp.objectives.loss import PickPlaceLoss
+
+from synthetic import make_synthetic_transitions
 
 STEPS, BATCH, JIGGLES = 120, 32, 8
 

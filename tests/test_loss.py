@@ -9,10 +9,12 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import TrainingSampler
+from torchrl_pp.data.buffer import TrainingSampler
+from torchrl_pp.data.samples import PLACE_VALID
 from torchrl_pp.keys import SampleType
-from torchrl_pp.loss import PickPlaceLoss, nce_logits
-from torchrl_pp.samples import PLACE_VALID, make_synthetic_transitions
+from torchrl_pp.objectives.loss import PickPlaceLoss, nce_logits
+
+from synthetic import make_synthetic_transitions
 
 
 class Given(torch.nn.Module):

@@ -1,10 +1,10 @@
 """BestModelSelector: keeps the best-scoring nets, logs every score, and remembers its best on resume."""
 import json
 
-from torchrl_pp.config import load_recipe
-from torchrl_pp.model_io import load_model
-from torchrl_pp.model_selection import BestModelSelector
+from torchrl_pp.config.recipe import load_recipe
 from torchrl_pp.nets import NetConfig, PickPlaceNets
+from torchrl_pp.nets.model_io import load_model
+from torchrl_pp.training.model_selection import BestModelSelector
 
 
 class Scripted(BestModelSelector):
@@ -65,9 +65,9 @@ def test_a_resumed_selector_knows_what_it_scored(tmp_path):
 def test_the_offline_phase_trains_the_selected_model_and_is_the_run_model(tmp_path):
     import torch
 
-    from torchrl_pp.model_io import MODEL_FILE, save_model
-    from torchrl_pp.model_selection import BEST_MODEL_FILE
-    from torchrl_pp.trainer import final_model_path, start_offline_from_selected
+    from torchrl_pp.nets.model_io import MODEL_FILE, save_model
+    from torchrl_pp.training.model_selection import BEST_MODEL_FILE
+    from torchrl_pp.training.trainer import final_model_path, start_offline_from_selected
 
     cfg = load_recipe("quickstart", ["policy.width=0.25", "checkpoint.select_placements=2"])
     torch.manual_seed(0)
@@ -89,9 +89,9 @@ def test_the_offline_phase_trains_the_selected_model_and_is_the_run_model(tmp_pa
 
 
 def test_the_offline_phase_selects_among_its_own_checkpoints(tmp_path):
-    from torchrl_pp.model_io import MODEL_FILE
-    from torchrl_pp.model_selection import BEST_MODEL_FILE, BEST_OFFLINE_MODEL_FILE
-    from torchrl_pp.trainer import final_model_path
+    from torchrl_pp.nets.model_io import MODEL_FILE
+    from torchrl_pp.training.model_selection import BEST_MODEL_FILE, BEST_OFFLINE_MODEL_FILE
+    from torchrl_pp.training.trainer import final_model_path
 
     cfg = load_recipe("quickstart", ["policy.width=0.25", "checkpoint.select_placements=2", "train.offline_updates=300",
                                      "checkpoint.offline_select_every=100"])

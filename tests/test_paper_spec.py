@@ -5,7 +5,7 @@ trunk shared by a reward and an embedding branch, the Merge NN is a three-layer 
 ``z_g - z_p``; embeddings of 48; ``32 x 32`` training windows and ``110 x 110`` inference images;
 37 rotations and four grasp primitives (236,800 grasps); ``N = 200`` proposals drawn without
 replacement with ``p ∝ psi^alpha``, ``alpha = 6``. The layer widths are the authors' implementation's,
-which the paper refers to for its details; ``torchrl_pp/nets.py`` states them.
+which the paper refers to for its details; ``torchrl_pp/nets/networks.py`` states them.
 """
 import inspect
 import math
@@ -17,9 +17,9 @@ from tensordict import TensorDict
 from torch import nn
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.inference import PickPlacePolicy
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, PLACE_IMAGE
 from torchrl_pp.nets import MergeNet, NetConfig, PickPlaceNets
+from torchrl_pp.policy.inference import PickPlacePolicy
 
 
 def conv_layers(branch: nn.Module) -> list:
@@ -195,7 +195,7 @@ def ramp_images(size: int = geo.CANVAS) -> TensorDict:
 def test_the_policy_samples_its_proposals_from_alpha_log_psi_and_alpha_log_xi_p(alpha, monkeypatch):
     """The policy draws ``N`` grasps from ``alpha * log psi`` and ``N`` places from ``alpha * log xi_p``
     (unsafe cells excluded), with its own generator; ``alpha`` is 6 unless given."""
-    import torchrl_pp.inference as inference
+    import torchrl_pp.policy.inference as inference
 
     calls, sample = [], inference.gumbel_topk
 
@@ -228,7 +228,7 @@ def test_proposals_are_drawn_proportional_to_psi_to_the_sixth():
     within 4 standard errors of what ``psi^6`` predicts, and more than 10 from what ``psi^3`` or ``psi^1``
     predicts: the test tells those exponents apart.
     """
-    from torchrl_pp.inference import gumbel_topk
+    from torchrl_pp.policy.inference import gumbel_topk
 
     policy = PickPlacePolicy(RampNets(), rotations=3, num_proposals=1, openings=(0.05,), keep_maps=True)
     policy(ramp_images())

@@ -1,4 +1,4 @@
-"""Place-pose alignment (torchrl_pp.place_alignment): synthetic heightmaps with known motions, the
+"""Place-pose alignment (torchrl_pp.policy.place_alignment): synthetic heightmaps with known motions, the
 policy's option, and the real cell (a perturbed oracle place, aligned from the images)."""
 import math
 
@@ -8,7 +8,7 @@ import torch
 
 from torchrl_pp import geometry as geo
 from torchrl_pp import keys as K
-from torchrl_pp.place_alignment import align_place_pose
+from torchrl_pp.policy.place_alignment import align_place_pose
 
 
 def _draw(image, shape, x, y, theta, height=0.02):
@@ -111,8 +111,8 @@ def test_alignment_says_how_much_higher_the_goal_shows_the_object():
     """``rise``: the goal's heights minus the grasp image's where the fit sends them: 0 for a bar
     moved floor to floor or into a hole through a plate (its top stands as high as it did), the
     plate's 10 mm for the bar set on top of it; NaN where the fit fails. The policy hands it on."""
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
     hole = [(x, y) for x in np.arange(-0.012, 0.012, 0.0005) for y in np.arange(-0.032, 0.032, 0.0005)]
@@ -147,8 +147,8 @@ def test_policy_aligns_only_its_greedy_places():
     """``PickPlacePolicy(align_place=True)`` aligns the nets' greedy place and keeps theirs beside it;
     sampled plans (exploration) are left alone. The nets' plan is fixed here (untrained nets place
     anywhere), so the test sees the policy's use of the alignment only."""
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     class FixedPlan(PickPlacePolicy):
         def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
@@ -178,8 +178,8 @@ def test_policy_tries_the_next_grasps_where_the_chosen_one_does_not_fit():
     goal shows a flat bar), the second lies 10 mm from the first (skipped: the same object, not
     counted), the third takes the flat bar. With 1 candidate the first plan stands, unaligned; with
     2 or 3 the bar's grasp is the second tried, and is taken and aligned."""
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
     grasp = _draw(torch.zeros(1, 110, 110), bar, -0.04, 0.0, 0.0, height=0.045)   # the tall block
@@ -220,8 +220,8 @@ def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
     place follows the fine one; without them it follows the nets' images."""
     from tensordict import TensorDict
 
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     class FixedPlan(PickPlacePolicy):
         def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
@@ -288,6 +288,6 @@ def test_alignment_corrects_a_turned_place_in_the_cell(fine):
 def test_module_example_runs():
     import doctest
 
-    import torchrl_pp.place_alignment as module
+    import torchrl_pp.policy.place_alignment as module
 
     assert doctest.testmod(module).failed == 0

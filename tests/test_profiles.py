@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from torchrl_pp.errors import UserError
-from torchrl_pp.profile import (LEGACY_FLAGS, Profile, legacy_flag_error, load_profile, model_profile, profile_names,
+from torchrl_pp.config.profile import (LEGACY_FLAGS, Profile, legacy_flag_error, load_profile, model_profile, profile_names,
                                 recipe_profile)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,8 +42,8 @@ def test_a_profile_speaks_mm_and_percent_and_configures_policy_and_env_in_metres
 
 
 def test_the_policy_built_from_a_profile_acts_as_it_says():
-    from torchrl_pp.inference import PickPlacePolicy
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     nets = PickPlaceNets(NetConfig(width=0.25))
     policy = PickPlacePolicy.from_profile(nets, load_profile("full", ["profile.proposals=6"]), rotations=3)
@@ -112,8 +112,8 @@ def test_resolving_against_a_model_fills_the_models_own_fields_and_checks_the_wi
 
 
 def test_a_model_file_carries_its_default_profile_and_an_old_one_acts_with_its_recipe(tmp_path):
-    from torchrl_pp.model_io import load_model, save_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import load_model, save_model
 
     nets = PickPlaceNets(NetConfig(width=0.25))
     carried = load_model(save_model(tmp_path / "a.pt", nets, recipe={}, profile="full"))
@@ -128,8 +128,8 @@ def test_a_model_file_carries_its_default_profile_and_an_old_one_acts_with_its_r
 
 
 def test_the_shipped_models_carry_the_manifests_profiles():
-    from torchrl_pp.evaluate import resolve_profile
-    from torchrl_pp.model_io import load_model
+    from torchrl_pp.eval.suite import resolve_profile
+    from torchrl_pp.nets.model_io import load_model
 
     general = load_model(ROOT / "models" / "general.pt")
     assert model_profile(general) == load_profile("full")
@@ -141,8 +141,8 @@ def test_the_shipped_models_carry_the_manifests_profiles():
 
 
 def test_the_manifest_lists_every_shipped_model_with_its_size_sha256_recipe_profile_and_figures():
-    from torchrl_pp.config import load_recipe
-    from torchrl_pp.model_manifest import MANIFEST_FIELDS, check_files, load_manifest
+    from torchrl_pp.config.recipe import load_recipe
+    from torchrl_pp.nets.model_manifest import MANIFEST_FIELDS, check_files, load_manifest
 
     models = load_manifest(ROOT / "models" / "manifest.yaml")
     assert [m["file"] for m in models] == ["general.pt", "screws.pt"]  # the general model first
@@ -157,7 +157,7 @@ def test_the_manifest_lists_every_shipped_model_with_its_size_sha256_recipe_prof
 
 
 def test_a_changed_model_file_does_not_pass_the_manifests_check(tmp_path):
-    from torchrl_pp.model_manifest import check_files, file_sha256
+    from torchrl_pp.nets.model_manifest import check_files, file_sha256
 
     f = tmp_path / "m.pt"
     f.write_bytes(b"weights")
@@ -170,7 +170,7 @@ def test_a_changed_model_file_does_not_pass_the_manifests_check(tmp_path):
 
 
 def test_models_command_prints_the_manifest_and_json(capsys):
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
 
     assert main(["models"]) == 0
     text = capsys.readouterr().out
@@ -182,8 +182,8 @@ def test_models_command_prints_the_manifest_and_json(capsys):
 
 
 def test_recipes_command_gives_each_recipe_a_purpose_and_a_time(capsys):
-    from torchrl_pp.cli import main
-    from torchrl_pp.config import recipe_names, recipe_summaries
+    from torchrl_pp.cli.commands import main
+    from torchrl_pp.config.recipe import recipe_names, recipe_summaries
 
     rows = {r["name"]: r for r in recipe_summaries()}
     assert set(rows) == set(recipe_names()) >= {"quickstart", "general", "screws", "paper", "paper_fullbin"}
@@ -223,7 +223,7 @@ def test_every_old_flag_names_its_profile_field():
 
 
 def test_the_profile_files_are_documented():
-    from torchrl_pp.profile import PROFILE_DIR, profile_summaries
+    from torchrl_pp.config.profile import PROFILE_DIR, profile_summaries
 
     for s in profile_summaries():
         assert s["purpose"] and s["suite"].startswith("about"), s

@@ -1,7 +1,7 @@
 """RestartingCollector with worker processes the collector has already reaped (no simulator)."""
 import multiprocessing as mp
 
-from torchrl_pp.collection import RestartingCollector
+from torchrl_pp.training.collection import RestartingCollector
 
 
 def _exit_now():

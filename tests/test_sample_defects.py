@@ -15,11 +15,11 @@ pytest.importorskip("sapien")
 
 from torchrl_pp import geometry  # noqa: E402
 from torchrl_pp import keys as K  # noqa: E402
-from torchrl_pp.buffer import TrainingSampler, TransitionStore  # noqa: E402
+from torchrl_pp.data.buffer import TrainingSampler, TransitionStore  # noqa: E402
 from torchrl_pp.envs import PickPlaceEnv  # noqa: E402
-from torchrl_pp.exploration import RandomPickPlacePolicy  # noqa: E402
 from torchrl_pp.keys import SampleType  # noqa: E402
-from torchrl_pp.samples import (  # noqa: E402
+from torchrl_pp.policy.exploration import RandomPickPlacePolicy  # noqa: E402
+from torchrl_pp.data.samples import (  # noqa: E402
     PLACE_VALID,
     AugmentedHindsightSample,
     FurtherHindsightSample,
@@ -183,8 +183,8 @@ def test_a_refused_action_is_no_failed_grasp():
     s = HindsightSample()(data.clone())
     assert not s[K.GRASP_VALID].any()
     # and the loss's grasp term does not see them
-    from torchrl_pp.loss import PickPlaceLoss
     from torchrl_pp.nets import NetConfig, make_training_graph
+    from torchrl_pp.objectives.loss import PickPlaceLoss
 
     loss = PickPlaceLoss(make_training_graph(config=NetConfig(width=0.25)))
     assert float(loss(s.select(*loss.in_keys, strict=False))["loss_grasp"]) == 0.0
@@ -194,7 +194,7 @@ def test_audit_reads_a_store_and_counts_what_the_paper_asks(real, tmp_path, caps
     """`torchrl-pp audit` on a store of real transitions: shares, checks, keys and a picture sheet."""
     import json
 
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
 
     store = TransitionStore(tmp_path / "store", capacity=1000)
     store.extend(real.exclude("run"))
@@ -226,7 +226,7 @@ def test_audit_reads_a_store_and_counts_what_the_paper_asks(real, tmp_path, caps
 
 
 def test_audit_errors_name_the_problem(tmp_path, capsys):
-    from torchrl_pp.cli import main
+    from torchrl_pp.cli.commands import main
 
     assert main(["audit", str(tmp_path)]) == 2
     err = capsys.readouterr().err

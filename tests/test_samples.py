@@ -9,9 +9,9 @@ from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from torchrl_pp import geometry
 from torchrl_pp import keys as K
-from torchrl_pp.buffer import TrainingSampler, TransitionStore, make_transition_buffer
+from torchrl_pp.data.buffer import TrainingSampler, TransitionStore, make_transition_buffer
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import (
+from torchrl_pp.data.samples import (
     PLACE_VALID,
     placed_object_kept,
     AugmentedHindsightSample,
@@ -26,9 +26,10 @@ from torchrl_pp.samples import (
     TransitionIndex,
     TurnJiggleSample,
     jiggle_poses,
-    make_synthetic_transitions,
     sample_jiggle,
 )
+
+from synthetic import make_synthetic_transitions
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,7 @@ def test_wandb_offline_run_files(tmp_path):
     # part in wandb only; where both hold a step, metrics.jsonl wins
     import json
 
-    from torchrl_pp.curves import read_history
+    from torchrl_pp.record.curves import read_history
 
     full = read_history(run)["grasp_success"]
     assert [s for s, _ in full] == [8, 16]

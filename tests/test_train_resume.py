@@ -10,9 +10,9 @@ import torch
 
 pytest.importorskip("sapien")
 
-from torchrl_pp.buffer import TransitionStore  # noqa: E402
+from torchrl_pp.data.buffer import TransitionStore  # noqa: E402
 from torchrl_pp.keys import GRASP_IMAGE  # noqa: E402
-from torchrl_pp.model_io import load_model  # noqa: E402
+from torchrl_pp.nets.model_io import load_model  # noqa: E402
 
 TOTAL = 38  # not a multiple of the collector batch (4): the run must still store exactly this many
 ARGS = [f"collect.total_actions={TOTAL}", "collect.actions_per_batch=4", "exploration.bootstrap_actions=28",
@@ -46,7 +46,7 @@ def test_sigkill_then_resume(tmp_path):
     # the killed run's checkpoint carries the time it ran, so a resumed run's wall time is the total
     from torchrl.checkpoint import Checkpoint
 
-    from torchrl_pp.trainer import RunState
+    from torchrl_pp.training.trainer import RunState
 
     state = RunState("check")
     Checkpoint(run_state=state).load(ckpts[-1], components={"run_state"})
@@ -119,9 +119,9 @@ def test_offline_phase_stops_when_its_run_folder_is_replaced(tmp_path, monkeypat
     more from the old run: it stops with a one-line error at its next checkpoint."""
     import shutil
 
-    import torchrl_pp.trainer as trainer
-    from torchrl_pp.config import load_recipe
+    from torchrl_pp.config.recipe import load_recipe
     from torchrl_pp.errors import UserError
+    import torchrl_pp.training.trainer as trainer
 
     run = tmp_path / "offline"
     args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
@@ -181,8 +181,8 @@ def test_best_model_selection_and_weight_average_at_checkpoints(tmp_path):
 
 def test_a_run_starts_from_init_model(tmp_path):
     """train.init_model loads a model file's weights; with no gradient step, the run's model is that model."""
-    from torchrl_pp.model_io import save_model
     from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import save_model
 
     torch.manual_seed(123)
     start = save_model(tmp_path / "start.pt", PickPlaceNets(NetConfig(width=0.25)), recipe={})
@@ -213,8 +213,8 @@ def test_offline_phase_resumed_midway_is_bitwise_the_same_and_offline_seed_draws
     another other weights, from copies of one collection."""
     import shutil
 
-    from torchrl_pp.config import load_recipe
-    from torchrl_pp.trainer import resume, train
+    from torchrl_pp.config.recipe import load_recipe
+    from torchrl_pp.training.trainer import resume, train
 
     args = [a for a in ARGS if not a.startswith(("collect.total_actions", "exploration.bootstrap_actions"))]
     collected = tmp_path / "collected"  # a small buffer: copytree writes the memory map's holes out

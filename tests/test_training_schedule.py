@@ -2,10 +2,10 @@
 import pytest
 import torch
 
-from torchrl_pp.config import load_recipe
+from torchrl_pp.config.recipe import load_recipe
 from torchrl_pp.errors import UserError
-from torchrl_pp.trainer import final_model_path, learning_rate_at
-from torchrl_pp.weight_average import WeightAverage, make_weight_average
+from torchrl_pp.nets.weight_average import WeightAverage, make_weight_average
+from torchrl_pp.training.trainer import final_model_path, learning_rate_at
 
 
 def test_learning_rate_is_constant_without_annealing():
@@ -92,9 +92,9 @@ def test_a_short_disk_is_said_in_one_line_before_it_stops_the_run(tmp_path, monk
     import shutil
     from collections import namedtuple
 
-    from torchrl_pp.buffer import TransitionStore
-    from torchrl_pp.samples import make_synthetic_transitions
-    from torchrl_pp.trainer import warn_if_disk_short
+    from torchrl_pp.data.buffer import TransitionStore
+    from torchrl_pp.training.trainer import warn_if_disk_short
+    from synthetic import make_synthetic_transitions
 
     store = TransitionStore(tmp_path / "buffer", capacity=100)
     store.extend(make_synthetic_transitions(4, seed=0))

@@ -1,5 +1,5 @@
 import sys
 
-from torchrl_pp.cli import main
+from torchrl_pp.cli.commands import main
 
 sys.exit(main())

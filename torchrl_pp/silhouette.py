@@ -1,7 +1,7 @@
 """Laying an object's silhouette onto a goal's: the image matching the place alignments share.
 
 Both alignments of ours fit what the grasp (or a look at the held object) shows onto the goal's
-object near the planned place: :mod:`torchrl_pp.place_alignment` on the policy side, and the cell's
+object near the planned place: :mod:`torchrl_pp.policy.place_alignment` on the policy side, and the cell's
 look under the hand (:mod:`torchrl_pp.envs.in_hand_alignment`). Only heightmaps are read, as a real
 cell's cameras give them; this module imports neither side.
 """

@@ -69,7 +69,7 @@ def reseed_policy(policy, seed: int) -> bool:
     Returns whether the policy had one (the oracle draws from the env's stream, seeded with it).
 
     Examples:
-        >>> from torchrl_pp.exploration import RandomPickPlacePolicy
+        >>> from torchrl_pp.policy.exploration import RandomPickPlacePolicy
         >>> p = RandomPickPlacePolicy(seed=0); _ = torch.rand(3, generator=p.generator)
         >>> reseed_policy(p, 7), torch.equal(torch.rand(3, generator=p.generator), torch.rand(3, generator=torch.Generator().manual_seed(7)))
         (True, True)
@@ -107,12 +107,12 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         seed: seed of the policies' generators.
         baselines: include the baselines (else the default system only).
         names: which systems, in order.
-        profile: how the two model systems act (:class:`~torchrl_pp.profile.Profile`, a shipped name or a dict of
+        profile: how the two model systems act (:class:`~torchrl_pp.config.profile.Profile`, a shipped name or a dict of
             fields; ``None``: the paper's cell): its selection (the separated system's is always greedy), re-ranking,
             alignment, goal prior and avoided grasps. Its cell options are the env's
             (:meth:`PickPlaceEnv.from_profile <torchrl_pp.envs.PickPlaceEnv.from_profile>`).
         scene_seeded: the experiments reseed each policy's draws per scene (:class:`System`).
-        policy_kwargs: :class:`~torchrl_pp.inference.PickPlacePolicy` keywords over the profile's (in metres),
+        policy_kwargs: :class:`~torchrl_pp.policy.inference.PickPlacePolicy` keywords over the profile's (in metres),
             e.g. ``place_rotations=81``.
 
     Examples:
@@ -121,10 +121,10 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
         >>> [s.name for s in systems], systems[0].policy.align_candidates, systems[1].policy.num_proposals
         (['default', 'separated', 'random', 'oracle'], 8, 1)
     """
+    from torchrl_pp.config.profile import load_profile
     from torchrl_pp.envs import OraclePolicy
-    from torchrl_pp.exploration import RandomPickPlacePolicy
-    from torchrl_pp.inference import PickPlacePolicy
-    from torchrl_pp.profile import load_profile
+    from torchrl_pp.policy.exploration import RandomPickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     kwargs = {**load_profile(profile).policy_kwargs(), **policy_kwargs}
     kwargs.pop("num_proposals", None)
@@ -148,7 +148,7 @@ def act(env, policy, td):
 
 
 class PictureRecorder:
-    """Saves example heatmaps (:func:`~torchrl_pp.pictures.inference_picture`) and
+    """Saves example heatmaps (:func:`~torchrl_pp.record.pictures.inference_picture`) and
     before / goal / result triples of the first ``per_tag`` actions of each experiment.
 
     Args:
@@ -168,8 +168,8 @@ class PictureRecorder:
         if not tag or k >= self.per_tag:
             return
         self.count[tag] = k + 1
-        from torchrl_pp.pictures import inference_picture, save_png
-        from torchrl_pp.pictures import before_goal_result
+        from torchrl_pp.record.pictures import before_goal_result
+        from torchrl_pp.record.pictures import inference_picture, save_png
 
         self.dir.mkdir(parents=True, exist_ok=True)
         name = tag.replace("/", "_")

@@ -257,7 +257,7 @@ def _align_note(results: dict) -> str:
 
 
 def report_markdown(results: dict) -> str:
-    """The whole report (``results`` as :func:`torchrl_pp.evaluate.evaluate_model` returns them)."""
+    """The whole report (``results`` as :func:`torchrl_pp.eval.suite.evaluate_model` returns them)."""
     lines = [f"# Evaluation of `{results['model']}`", "",
              f"Simulation (SAPIEN), {results['rotations']} rotations, N = {results['proposals']}, seed {results['seed']}, "
              f"depth noise {'on' if results['noise'] else 'off'}{', quick' if results.get('quick') else ''}"
@@ -296,7 +296,7 @@ def report_markdown(results: dict) -> str:
 
 
 def _profile_line(profile: dict) -> str:
-    """The report's line naming the resolved profile (:mod:`torchrl_pp.profile`) and what differs from the paper's cell.
+    """The report's line naming the resolved profile (:mod:`torchrl_pp.config.profile`) and what differs from the paper's cell.
 
     Examples:
         >>> _profile_line({"name": "aligned", "align_place": True, "align_candidates": 8, "rerank_top": 0})
@@ -304,7 +304,7 @@ def _profile_line(profile: dict) -> str:
         >>> _profile_line({"name": "paper", "rerank_top": 200})
         "Profile `paper`: the paper's cell, re-ranking with the model's Window Match NN: rerank_top=200, rerank_merge_weight=0 (`torchrl-pp eval --help` lists the fields)."
     """
-    from torchrl_pp.profile import Profile
+    from torchrl_pp.config.profile import Profile
 
     def show(v):
         return "true" if v is True else "false" if v is False else f"{v:g}" if isinstance(v, float) else str(v)

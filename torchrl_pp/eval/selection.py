@@ -8,8 +8,8 @@ every system:
 * the model (``default``, and ``separated`` N = 1), the ground-truth ``oracle`` (upper bound)
   and ``random`` actions (the paper quotes chance, 20 %: also reported);
 * **template matching**, the paper's baseline: the goal minus the place-bin image before the
-  action gives the target's template (:func:`~torchrl_pp.goal_match.goal_template`), matched in the
-  grasp image over rotations with ``cv2.matchTemplate`` (:func:`~torchrl_pp.goal_match.match_template`);
+  action gives the target's template (:func:`~torchrl_pp.policy.goal_match.goal_template`), matched in the
+  grasp image over rotations with ``cv2.matchTemplate`` (:func:`~torchrl_pp.policy.goal_match.match_template`);
   the grasp goes to the grasp-bin object nearest the best match (ground truth picks the object; the
   grasp itself is assumed to succeed, so this is the baseline's selection rate, an upper bound on its
   success).
@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.goal_match import goal_template, match_template
 from torchrl_pp import keys as K
+from torchrl_pp.policy.goal_match import goal_template, match_template
 
 from .common import act, advance, progress_note, scene_env, seed_scene, stats
 

@@ -91,7 +91,7 @@ class PickPlaceExploration(TensorDictModuleBase):
     """Bootstrap, then epsilon-sample with a linearly decaying epsilon, then epsilon-greedy.
 
     Args:
-        model_policy: the inference policy (:class:`torchrl_pp.inference.PickPlacePolicy`);
+        model_policy: the inference policy (:class:`torchrl_pp.policy.inference.PickPlacePolicy`);
             it must have a ``selection`` attribute taking ``"random"``, ``"sample"`` or
             ``"greedy"``.
         bootstrap_policy: used for the first ``bootstrap_actions`` actions.

@@ -27,7 +27,7 @@ place pose ``M G`` (``G`` the grasp pose) that carries the grasped object there:
    (within their width across the axis, above their tips).
 
 It works on any heightmaps (simulated or recorded) at any resolution (``pixel_size``), and is used
-by :class:`~torchrl_pp.inference.PickPlacePolicy` with ``align_place=True``, which hands it a camera's
+by :class:`~torchrl_pp.policy.inference.PickPlacePolicy` with ``align_place=True``, which hands it a camera's
 finer pictures where the tensordict has them (``PickPlaceEnv(fine_images=3)``: 1.04 mm pixels; a
 rendered pixel is a point sample, so on the nets' 3.125 mm an edge is known to 3 mm). Measured on the
 shipped model, 162 isolation placements: 1.50 mm / 2.8 deg on the fine pictures, 2.26 mm / 4.5 deg on

@@ -32,15 +32,17 @@ import torch
 import yaml
 
 from torchrl_pp import keys as K
-from torchrl_pp.collection import RestartingCollector
-from torchrl_pp.config import RecipeConfig, config_from_dict, load_recipe
-from torchrl_pp.curriculum import CurriculumTransform, Stage
+from torchrl_pp.config.recipe import RecipeConfig, config_from_dict, load_recipe
+from torchrl_pp.data.recipe_sampler import make_training_sampler
 from torchrl_pp.errors import UserError
-from torchrl_pp.exploration import PickPlaceExploration, RandomPickPlacePolicy
-from torchrl_pp.model_io import MODEL_FILE, save_model
-from torchrl_pp.model_selection import BEST_MODEL_FILE
-from torchrl_pp.nets import NetConfig, PickPlaceNets, make_training_graph
-from torchrl_pp.weight_average import WeightAverage, make_weight_average, served
+from torchrl_pp.nets.model_io import MODEL_FILE, save_model
+from torchrl_pp.nets.modules import make_training_graph
+from torchrl_pp.nets.networks import NetConfig, PickPlaceNets
+from torchrl_pp.nets.weight_average import WeightAverage, make_weight_average, served
+from torchrl_pp.policy.exploration import PickPlaceExploration, RandomPickPlacePolicy
+from torchrl_pp.training.collection import RestartingCollector
+from torchrl_pp.training.curriculum import CurriculumTransform, Stage
+from torchrl_pp.training.model_selection import BEST_MODEL_FILE
 
 
 # --- run folder ---------------------------------------------------------------------------------
@@ -81,7 +83,7 @@ def recipe_weights(cfg: RecipeConfig, path, *, field: str) -> dict:
     Raises:
         UserError: the file does not load, or its nets differ in shape from the recipe's.
     """
-    from torchrl_pp.model_io import load_model
+    from torchrl_pp.nets.model_io import load_model
 
     loaded = load_model(path)
     theirs, ours = loaded.nets.config.to_dict(), net_config(cfg).to_dict()
@@ -272,7 +274,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     """Run a recipe: collect with SAPIEN, train off-policy, checkpoint, evaluate.
 
     Args:
-        cfg: the resolved recipe (:func:`torchrl_pp.config.load_recipe`).
+        cfg: the resolved recipe (:func:`torchrl_pp.config.recipe.load_recipe`).
         run_dir: the run folder (default ``out_dir/name-<timestamp>``).
         evaluate: run the final evaluation table.
 
@@ -281,8 +283,8 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     """
     from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer
 
-    from torchrl_pp.buffer import TransitionStore
-    from torchrl_pp.loss import PickPlaceLoss
+    from torchrl_pp.data.buffer import TransitionStore
+    from torchrl_pp.objectives.loss import PickPlaceLoss
 
     # 1. run folder --------------------------------------------------------------------------
     check_run_config(cfg)  # before a folder exists
@@ -332,7 +334,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     logger = make_logger(cfg, run_dir, state.run_id)
     selector = None
     if cfg.checkpoint.select_placements > 0:
-        from torchrl_pp.model_selection import BestModelSelector
+        from torchrl_pp.training.model_selection import BestModelSelector
 
         selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
         if initial is not None and 0 not in selector.scored:
@@ -511,7 +513,7 @@ def batch_metrics(batch, loss_td) -> dict:
 def make_exploration(cfg: RecipeConfig, policy_nets: PickPlaceNets):
     """The collectors' policy: the model's (sampling, the recipe's inference sizes) behind the recipe's
     bootstrap, epsilon-sample and epsilon-greedy schedule. Returns ``(model_policy, exploration)``."""
-    from torchrl_pp.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
     model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations,
                                    place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
@@ -555,7 +557,7 @@ def run_offline_phase(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim,
         print(f"offline phase: draws reseeded with train.offline_seed={cfg.train.offline_seed}")
     offline_selector = None
     if cfg.checkpoint.offline_select_every > 0:
-        from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE, BestModelSelector
+        from torchrl_pp.training.model_selection import BEST_OFFLINE_MODEL_FILE, BestModelSelector
 
         offline_selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements,
                                              model_file=BEST_OFFLINE_MODEL_FILE,
@@ -570,7 +572,7 @@ def run_offline_phase(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim,
 
 def final_evaluation(cfg: RecipeConfig, run_dir: Path, logger) -> dict:
     """The recipe's evaluation table of the run's model (:func:`final_model_path`), printed and returned."""
-    from torchrl_pp.evaluate import evaluate_model
+    from torchrl_pp.eval.suite import evaluate_model
 
     model_path = final_model_path(cfg, run_dir)
     print(f"evaluating {model_path}")
@@ -588,54 +590,11 @@ def final_model_path(cfg: RecipeConfig, run_dir: Path) -> Path:
     model on, its result."""
     best = Path(run_dir) / BEST_MODEL_FILE
     if cfg.train.offline_updates > 0:  # the offline phase trained the selected model on: its result
-        from torchrl_pp.model_selection import BEST_OFFLINE_MODEL_FILE
+        from torchrl_pp.training.model_selection import BEST_OFFLINE_MODEL_FILE
 
         best_offline = Path(run_dir) / BEST_OFFLINE_MODEL_FILE
         return best_offline if cfg.checkpoint.offline_select_every > 0 and best_offline.is_file() else Path(run_dir) / MODEL_FILE
     return best if cfg.checkpoint.select_placements > 0 and best.is_file() else Path(run_dir) / MODEL_FILE
-
-
-def make_training_sampler(cfg: RecipeConfig, source):
-    """The sampler of the paper's types with the recipe's mix and jiggle ranges (``source=None``: validate only,
-    the offline phase's mix too)."""
-    from torchrl_pp.buffer import TrainingSampler
-    from torchrl_pp.samples import make_synthetic_transitions
-
-    try:
-        sampler = TrainingSampler(make_synthetic_transitions(2) if source is None else source,
-                                  mix=cfg.train.sample_mix, batch_size=cfg.train.batch_size, seed=cfg.run.seed,
-                                  transform_options=sample_options(cfg))
-    except ValueError as e:  # the mix, the jiggle ranges or a share
-        raise UserError(f"bad training samples: {str(e).splitlines()[0]}.",
-                        "fix train.sample_mix, train.jiggle_mode, train.jiggle_max, train.jiggle_turn_only, train.jiggle_move_only, "
-                        "train.half_turn, train.offline_half_turn or train.grasp_jiggle_flip") from None
-    if cfg.train.offline_sample_mix:
-        try:
-            if source is None:
-                sampler.set_mix(cfg.train.offline_sample_mix)
-            else:  # the offline phase's own types exist from the start (seeded after the others), so a
-                sampler.add_types(cfg.train.offline_sample_mix)  # checkpoint of that phase restores into them
-        except ValueError as e:
-            raise UserError(f"bad train.offline_sample_mix: {str(e).splitlines()[0]}.",
-                            "give sample types with weights >= 0, or {} for the collection's mix") from None
-    return sampler
-
-
-def sample_options(cfg: RecipeConfig) -> dict:
-    """The sample transforms' options from the recipe's ``train`` section, per type."""
-    from torchrl_pp.keys import SampleType
-    from torchrl_pp.samples import check_share
-
-    check_share("grasp_jiggle_flip", cfg.train.grasp_jiggle_flip)  # also when the mix has no grasp jiggle
-    if cfg.train.offline_half_turn != -1:
-        check_share("offline_half_turn", cfg.train.offline_half_turn)
-    options = {t.name.lower(): {"half_turn": cfg.train.half_turn} for t in SampleType}
-    options["augmented_hindsight"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max),
-                                          turn_only=cfg.train.jiggle_turn_only, move_only=cfg.train.jiggle_move_only,
-                                          log_uniform=cfg.train.jiggle_log_uniform)
-    options["turn_jiggle"].update(mode=tuple(cfg.train.jiggle_mode), maximum=tuple(cfg.train.jiggle_max))
-    options["grasp_jiggle"].update(flip=cfg.train.grasp_jiggle_flip)
-    return options
 
 
 def check_run_config(cfg: RecipeConfig) -> None:
@@ -673,7 +632,7 @@ def start_offline_from_selected(cfg: RecipeConfig, run_dir: Path, *, nets, optim
     names another model file to start from instead. Returns the file it started from (``None``:
     the last weights).
     """
-    from torchrl_pp.model_io import load_model
+    from torchrl_pp.nets.model_io import load_model
 
     if cfg.train.offline_from:
         best = Path(cfg.train.offline_from)
@@ -822,7 +781,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
     so a killed offline phase resumes where it stopped. The model file is rewritten at every
     checkpoint; metrics go to the logger and to ``offline_metrics.jsonl``. A run folder removed
     or replaced meanwhile (no longer held by the run's ``lock``) stops the phase and gets nothing more.
-    A ``selector`` (:class:`~torchrl_pp.model_selection.BestModelSelector` of the phase) scores the
+    A ``selector`` (:class:`~torchrl_pp.training.model_selection.BestModelSelector` of the phase) scores the
     model every ``checkpoint.offline_select_every`` steps and at the last one.
     """
     from torchrl.checkpoint import StopOnSignal
@@ -895,7 +854,7 @@ def train_offline(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim, sam
 
 
 def _stage_index(cfg: RecipeConfig, actions: int) -> int:
-    from torchrl_pp.curriculum import stage_at
+    from torchrl_pp.training.curriculum import stage_at
 
     return stage_at(curriculum_stages(cfg), actions)
 
@@ -927,7 +886,7 @@ def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: Ru
 
 def _log_pictures(logger, run_dir: Path, model_policy, batch, step: int) -> None:
     """Heatmaps with proposals on the latest observation, and a before / goal / result triple."""
-    from torchrl_pp.pictures import before_goal_result, inference_picture
+    from torchrl_pp.record.pictures import before_goal_result, inference_picture
 
     last = batch[-1]
     imgs = [last[k].float() for k in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)]
@@ -947,7 +906,7 @@ def log_episode_video(logger, run_dir: Path, batch, step: int, *, fps: int = 2) 
     """An MP4 of the batch's actions, one before / goal / result strip per frame (wandb: a Video)."""
     import cv2
 
-    from torchrl_pp.pictures import before_goal_result
+    from torchrl_pp.record.pictures import before_goal_result
 
     frames = [before_goal_result(t[K.PLACE_IMAGE], t[K.GOAL_IMAGE], t["next", K.RESULT_IMAGE], scale=2) for t in batch]
     path = run_dir / "pictures" / f"episode-{step:07d}.mp4"

@@ -17,7 +17,7 @@ from torchrl_pp.errors import UserError
 
 def _train_epilog(recipe: str | None = None) -> str:
     """``train --help``'s list of fields: with ``recipe``, each with that recipe's value, else the global defaults."""
-    from torchrl_pp.config import help_lines, load_recipe, recipe_names
+    from torchrl_pp.config.recipe import help_lines, load_recipe, recipe_names
 
     head = "recipes: " + ", ".join(recipe_names()) + " (or a path to a YAML file; `torchrl-pp recipes` says what each is for)\n\n"
     if recipe is None:
@@ -32,7 +32,7 @@ def _train_epilog(recipe: str | None = None) -> str:
 
 def _eval_epilog() -> str:
     """``eval --help``'s profiles (purpose, the whole suite's time) and profile fields."""
-    from torchrl_pp.profile import profile_fields_help, profile_summaries
+    from torchrl_pp.config.profile import profile_fields_help, profile_summaries
 
     lines = ["profiles (--profile NAME; the time of the whole suite at the default counts, on a 2-core CPU):"]
     for p in profile_summaries():
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     # leaves k=v unrecognised): hand the key=value words that follow an option to the overrides
     args, extra = parser.parse_known_args(argv)
     if extra and args.command in ("eval", "infer"):
-        from torchrl_pp.profile import legacy_flag_error
+        from torchrl_pp.config.profile import legacy_flag_error
 
         err = legacy_flag_error(extra)
         if err is not None:
@@ -175,22 +175,22 @@ def main(argv: list[str] | None = None) -> int:
             parser.error("unrecognized arguments: " + " ".join(extra))
     try:
         if args.command == "train":
-            from torchrl_pp.config import load_recipe
+            from torchrl_pp.config.recipe import load_recipe
 
             cfg = load_recipe(args.recipe, args.overrides)  # config errors before heavy imports
-            from torchrl_pp.trainer import train
+            from torchrl_pp.training.trainer import train
 
             train(cfg, run_dir=args.run_dir, evaluate=not args.no_eval)
         elif args.command == "resume":
-            from torchrl_pp.trainer import resume
+            from torchrl_pp.training.trainer import resume
 
             resume(args.run_dir, overrides=args.overrides, evaluate=not args.no_eval)
         elif args.command == "eval":
-            from torchrl_pp.evaluate import evaluate_cli
+            from torchrl_pp.eval.suite import evaluate_cli
 
             evaluate_cli(args)
         elif args.command == "infer":
-            from torchrl_pp.infer_cli import infer_cli
+            from torchrl_pp.cli.infer import infer_cli
 
             infer_cli(args)
         elif args.command == "demo":
@@ -199,15 +199,15 @@ def main(argv: list[str] | None = None) -> int:
             path = render_demo(args.out, seed=args.seed, object_set=args.objects)
             print(f"wrote {path}")
         elif args.command == "curves":
-            from torchrl_pp.curves import curves_cli
+            from torchrl_pp.record.curves import curves_cli
 
             curves_cli(args)
         elif args.command == "audit":
-            from torchrl_pp.audit import audit_cli
+            from torchrl_pp.data.audit import audit_cli
 
             audit_cli(args)
         elif args.command == "recipes":
-            from torchrl_pp.config import recipe_summaries
+            from torchrl_pp.config.recipe import recipe_summaries
 
             rows = recipe_summaries()
             width = max(len(r["name"]) for r in rows)
@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{r['name']:<{width}}  {r['purpose']}")
                 print(f"{'':<{width}}  time: {r['time']}")
         elif args.command == "models":
-            from torchrl_pp.model_manifest import models_cli
+            from torchrl_pp.nets.model_manifest import models_cli
 
             models_cli(args)
     except UserError as err:

@@ -67,7 +67,7 @@ def load_heightmap(path, *, channels: int = 1, size: int | None = geo.CANVAS, wh
             raise UserError(f"{what} '{p}' is not a readable PNG.", "write it with cv2.imwrite as uint16")
         if a.dtype != np.uint16 or a.ndim != 2:
             raise UserError(f"{what} '{p}' is a {a.dtype} PNG with shape {a.shape}, expected a one-channel 16-bit PNG.",
-                            "save heights as uint16 in 0.1 mm units (torchrl_pp.images.save_heightmap_png)")
+                            "save heights as uint16 in 0.1 mm units (torchrl_pp.data.images.save_heightmap_png)")
         a = a.astype(np.float32) * PNG_UNIT
     else:
         raise UserError(f"{what} '{p}' has an unknown format '{p.suffix}'.", "use .npy (metres) or a 16-bit .png (0.1 mm)")

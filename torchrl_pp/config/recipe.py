@@ -7,7 +7,7 @@ dotted keys, as TorchRL's sota-implementations do with Hydra::
     torchrl-pp train quickstart collect.total_actions=400 train.lr=1e-4 logger.backend=csv
 
 Examples:
-    >>> from torchrl_pp.config import load_recipe
+    >>> from torchrl_pp.config.recipe import load_recipe
     >>> cfg = load_recipe("quickstart", ["train.batch_size=32"])
     >>> cfg.train.batch_size
     32
@@ -81,7 +81,7 @@ class PolicyConfig:
     window_match: bool = _f(False, "Add a Window Match NN (ours): it compares the grasp window with the place pair pixel by pixel, trained with the Merge NN's term; a model without one trains it on from fresh weights (e.g. in an offline phase).")
     rerank_top: int = _f(0, "Greedy inference re-ranks this many best pairs (by psi * xi) with the Window Match NN (0: off; needs policy.window_match).")
     rerank_merge_weight: float = _f(0.0, "Re-ranked pairs score log psi + w * log xi + log xi_w (0: the Window Match NN replaces the Merge NN there; 1: both).")
-    align_place: bool = _f(False, "Greedy inference lays the grasp image's heights onto the object the goal adds and moves the chosen place to match, searched over every turn (ours, torchrl_pp.place_alignment; no object model).")
+    align_place: bool = _f(False, "Greedy inference lays the grasp image's heights onto the object the goal adds and moves the chosen place to match, searched over every turn (ours, torchrl_pp.policy.place_alignment; no object model).")
     align_candidates: int = _f(1, "With align_place, grasps tried in all: where the chosen grasp's fit fails the alignment's check (another object, or the right one lying on a side or leaning), the next grasps in the ranking are aligned in turn and the first that fits is taken (1: the chosen grasp always).")
     align_fine: int = _f(3, "With align_place, the evaluation's and checkpoint selection's cameras also render heights this many times finer (3: 1.04 mm pixels, a camera's picture before it is scaled to the nets'), and the alignment reads those (1: the nets' 3.125 mm images; training's collectors always align on those).")
 
@@ -186,7 +186,7 @@ class RecipeConfig:
     eval: EvalConfig = field(default_factory=EvalConfig, metadata={"help": "Final evaluation."})
     logger: LoggerConfig = field(default_factory=LoggerConfig, metadata={"help": "Experiment tracking."})
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig, metadata={"help": "Checkpoints and resume."})
-    profile: str = _f("", "The trained model's default profile (torchrl_pp.profile): a name (paper, aligned, full) or a YAML file; eval, infer and the final evaluation act with it ('' : the paper's cell with the policy's align_* fields). Collection acts with policy.* alone.")
+    profile: str = _f("", "The trained model's default profile (torchrl_pp.config.profile): a name (paper, aligned, full) or a YAML file; eval, infer and the final evaluation act with it ('' : the paper's cell with the policy's align_* fields). Collection acts with policy.* alone.")
 
     def stages(self) -> list[CurriculumStage]:
         return [_build(CurriculumStage, s, "curriculum[]") for s in self.curriculum] or [CurriculumStage()]
@@ -325,7 +325,7 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
         raise UserError(f"policy.align_fine={cfg.policy.align_fine} is not a factor >= 1.",
                         "write policy.align_fine=3 (1.04 mm pixels) or 1 (the nets' images)")
     if cfg.profile:
-        from torchrl_pp.profile import load_profile
+        from torchrl_pp.config.profile import load_profile
 
         load_profile(cfg.profile)  # a one-line error now rather than at the final evaluation
     if cfg.policy.rerank_top < 0 or (cfg.policy.rerank_top and not cfg.policy.window_match):

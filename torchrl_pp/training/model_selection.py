@@ -46,7 +46,7 @@ class BestModelSelector:
     """Scores the nets on held-out isolation placements and writes the best to ``best_model.pt``.
 
     Args:
-        cfg: the run's :class:`~torchrl_pp.config.RecipeConfig` (object set, noise, inference sizes).
+        cfg: the run's :class:`~torchrl_pp.config.recipe.RecipeConfig` (object set, noise, inference sizes).
         run_dir: the run folder; the log file there holds every score (a resumed run
             reads its best so far back from it).
         placements: scored placements per checkpoint (one object type after the other).
@@ -86,7 +86,7 @@ class BestModelSelector:
         """Placement stats of ``nets`` (the default system, greedy) on the selection scenes."""
         from torchrl_pp.envs import PickPlaceEnv
         from torchrl_pp.eval.placement import placement_experiment
-        from torchrl_pp.inference import PickPlacePolicy
+        from torchrl_pp.policy.inference import PickPlacePolicy
 
         cfg = self.cfg
         if self.env is None:  # one env for the run: a new one costs seconds (renderer start)
@@ -116,7 +116,7 @@ class BestModelSelector:
         truth, image = r["translation_mm"], r["image_translation_mm"]
         better = mm < self.best
         if better:
-            from torchrl_pp.model_io import save_model
+            from torchrl_pp.nets.model_io import save_model
 
             self.best = mm
             save_model(self.path, nets, recipe=self.cfg.to_dict(),

@@ -19,7 +19,7 @@ Compared systems: the model (``default``: N proposals, greedy), the **separated*
 carries n, mean and standard error; the seeds (default 10000 and up) are disjoint from
 training's small seeds.
 
-How the models act and what the cell does is one :class:`~torchrl_pp.profile.Profile`: the model's own
+How the models act and what the cell does is one :class:`~torchrl_pp.config.profile.Profile`: the model's own
 (``models/general.pt`` carries ``full``), or ``profile="paper"`` (the paper's cell), ``"aligned"``, ``"full"``
 or a YAML file, with dotted overrides (``profile.goal_prior_mm=25``). The report records it, resolved.
 
@@ -46,12 +46,12 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from torchrl_pp.config.profile import Profile, load_profile, model_profile
 from torchrl_pp.errors import UserError
 from torchrl_pp.eval.common import PictureRecorder, bar_safe_log, log_results, make_systems, progress_bar
 from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment  # noqa: F401
 from torchrl_pp.eval.report import PAPER_PLACEMENT, placement_chart, report_markdown, selection_chart  # noqa: F401
-from torchrl_pp.model_io import load_model
-from torchrl_pp.profile import Profile, load_profile, model_profile
+from torchrl_pp.nets.model_io import load_model
 
 __all__ = ["evaluate_model", "evaluate_cli", "resolve_profile", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS",
            "placement_experiment", "make_systems", "report_markdown", "next_steps"]
@@ -98,14 +98,14 @@ def evaluate_model(model_path, *, profile=None, overrides=(), episodes: int | No
 
     How the models act (the proposals, the re-ranking, the place alignment, the goal prior, the avoided grasps,
     the look under the hand, the guarded place, the set-backs, the insertion's retries) is one
-    :class:`~torchrl_pp.profile.Profile`: the model's own (:func:`~torchrl_pp.profile.model_profile`) unless
+    :class:`~torchrl_pp.config.profile.Profile`: the model's own (:func:`~torchrl_pp.config.profile.model_profile`) unless
     ``profile`` names another, with ``overrides`` on top. It configures the model systems (``default`` and
     ``separated``) and the cell every system acts in; the report records it, resolved against the model.
 
     Args:
         model_path: a ``model.pt``, a run folder or its ``checkpoints/`` folder.
         profile: ``"paper"``, ``"aligned"``, ``"full"``, a YAML file of profile fields, a dict or a
-            :class:`~torchrl_pp.profile.Profile` (default: the model's own).
+            :class:`~torchrl_pp.config.profile.Profile` (default: the model's own).
         overrides: dotted ``profile.FIELD=VALUE`` strings on top of it, e.g. ``["profile.goal_prior_mm=25"]``.
         episodes: scored placements per system, object set and setting (default: 30, quick 1).
         baselines: also run the separated, random and oracle systems.
@@ -165,11 +165,11 @@ def evaluate_model(model_path, *, profile=None, overrides=(), episodes: int | No
 
 
 def resolve_profile(loaded, profile=None, overrides=()) -> Profile:
-    """The profile an evaluation or an inference of ``loaded`` (:class:`~torchrl_pp.model_io.LoadedModel`) acts
+    """The profile an evaluation or an inference of ``loaded`` (:class:`~torchrl_pp.nets.model_io.LoadedModel`) acts
     with: ``profile`` (default: the model's own) with ``overrides``, resolved against the model's recipe.
 
     Examples:
-        >>> from torchrl_pp.model_io import LoadedModel
+        >>> from torchrl_pp.nets.model_io import LoadedModel
         >>> from torchrl_pp.nets import NetConfig, PickPlaceNets
         >>> m = LoadedModel(PickPlaceNets(NetConfig(width=0.25)), recipe={"policy": {"proposals": 8}})
         >>> p = resolve_profile(m, "aligned", ["profile.goal_prior_mm=20"])
@@ -391,7 +391,7 @@ def _profile_keys(prof: Profile) -> dict:
 
 def _shipped(path) -> bool:
     """Whether ``path`` is one of the shipped models (``models/manifest.yaml``)."""
-    from torchrl_pp.model_manifest import shipped_paths
+    from torchrl_pp.nets.model_manifest import shipped_paths
 
     try:
         return Path(path).resolve() in shipped_paths()
@@ -406,7 +406,7 @@ def next_steps() -> str:
         >>> "models/general.pt" in next_steps()
         True
     """
-    from torchrl_pp.model_manifest import load_manifest
+    from torchrl_pp.nets.model_manifest import load_manifest
 
     try:
         models = load_manifest()

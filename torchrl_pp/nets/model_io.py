@@ -2,9 +2,9 @@
 
 A model file holds the nets' config and weights (:meth:`PickPlaceNets.checkpoint`), the
 resolved recipe it was trained with, a few facts about the run (actions, wall time) and, where it was
-given one, its default profile (:mod:`torchrl_pp.profile`): how ``eval`` and ``infer`` act with it unless
+given one, its default profile (:mod:`torchrl_pp.config.profile`): how ``eval`` and ``infer`` act with it unless
 told ``--profile``. A file without one (written before profiles, or by a training run) acts with its
-recipe's inference fields over the paper's cell (:func:`~torchrl_pp.profile.recipe_profile`).
+recipe's inference fields over the paper's cell (:func:`~torchrl_pp.config.profile.recipe_profile`).
 ``load_model`` accepts a model file, a run folder (its ``model.pt``), a run's
 ``checkpoints/`` folder, or one checkpoint in it (to evaluate any of them), and turns every
 problem into a one-line :class:`UserError`.
@@ -16,7 +16,7 @@ Examples:
     >>> p = save_model(os.path.join(d, "model.pt"), PickPlaceNets(NetConfig(width=0.25)), recipe={})
     >>> load_model(p).nets.config.width
     0.25
-    >>> from torchrl_pp.profile import load_profile, model_profile
+    >>> from torchrl_pp.config.profile import load_profile, model_profile
     >>> q = save_model(os.path.join(d, "aligned.pt"), PickPlaceNets(NetConfig(width=0.25)), recipe={},
     ...                profile=load_profile("aligned"))
     >>> model_profile(load_model(q)).name, model_profile(load_model(p)).name
@@ -32,7 +32,7 @@ from pathlib import Path
 import torch
 
 from torchrl_pp.errors import UserError
-from torchrl_pp.nets import PickPlaceNets
+from torchrl_pp.nets.networks import PickPlaceNets
 
 MODEL_FILE = "model.pt"
 
@@ -40,8 +40,8 @@ MODEL_FILE = "model.pt"
 @dataclass
 class LoadedModel:
     """A loaded model: its nets (eval mode), recipe, run facts, file and default profile (a dict of
-    :class:`~torchrl_pp.profile.Profile` fields; ``None``: the file carries none,
-    :func:`~torchrl_pp.profile.model_profile` then derives one from the recipe)."""
+    :class:`~torchrl_pp.config.profile.Profile` fields; ``None``: the file carries none,
+    :func:`~torchrl_pp.config.profile.model_profile` then derives one from the recipe)."""
 
     nets: PickPlaceNets
     recipe: dict = field(default_factory=dict)
@@ -58,7 +58,7 @@ def save_model(path, nets: PickPlaceNets, *, recipe: dict, info: dict | None = N
         nets: the nets.
         recipe: the resolved recipe (``RecipeConfig.to_dict()``).
         info: facts about the run.
-        profile: the model's default profile: a :class:`~torchrl_pp.profile.Profile`, a shipped name, a YAML
+        profile: the model's default profile: a :class:`~torchrl_pp.config.profile.Profile`, a shipped name, a YAML
             file or a dict of fields (checked here); ``None``: none, the recipe's inference fields then act.
     """
     path = Path(path)
@@ -66,7 +66,7 @@ def save_model(path, nets: PickPlaceNets, *, recipe: dict, info: dict | None = N
     tmp = path.with_suffix(".tmp")
     extra = {}
     if profile is not None:
-        from torchrl_pp.profile import load_profile
+        from torchrl_pp.config.profile import load_profile
 
         extra["profile"] = load_profile(profile).to_dict()
     torch.save({"format": "torchrl-pp-model/1", **nets.checkpoint(), "recipe": recipe, "info": info or {}, **extra}, tmp)
@@ -124,7 +124,7 @@ def load_training_checkpoint(path) -> LoadedModel:
     """
     from torchrl.checkpoint import Checkpoint
 
-    from torchrl_pp.weight_average import WeightAverage
+    from torchrl_pp.nets.weight_average import WeightAverage
 
     p = Path(path)
     run_model = p.parent.parent / MODEL_FILE

@@ -32,7 +32,7 @@ Examples:
     >>> import torch
     >>> from tensordict import TensorDict
     >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
-    >>> from torchrl_pp.inference import PickPlacePolicy
+    >>> from torchrl_pp.policy.inference import PickPlacePolicy
     >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=5, num_proposals=10)
     >>> obs = TensorDict({k: torch.rand(1, 110, 110) * 0.02 for k in
     ...                   ("grasp_image", "place_image", "goal_image")}, [])
@@ -55,7 +55,7 @@ from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
 from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE,
                              GRASP_POSE, GRASP_PRIMITIVE, GRASP_REJECTED, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE, PLACE_RISE)
-from torchrl_pp.nets import fold_batchnorm
+from torchrl_pp.nets.folding import fold_batchnorm
 
 __all__ = [
     "PickPlacePolicy",
@@ -171,7 +171,7 @@ class PickPlacePolicy(TensorDictModuleBase):
     (tensor version counters), so the policy never acts on stale weights.
 
     The inference options of ours and the paper's choices among them (proposals, selection, re-ranking,
-    alignment, goal prior, avoided grasps) are also one :class:`~torchrl_pp.profile.Profile`:
+    alignment, goal prior, avoided grasps) are also one :class:`~torchrl_pp.config.profile.Profile`:
     ``PickPlacePolicy.from_profile(nets, "full")`` (:meth:`from_profile`) takes them from it, in mm and degrees;
     the keywords below stay for code that sets them one by one (the training loop does).
 
@@ -206,7 +206,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         pixel_size: metres per pixel of the images.
         generator: a ``torch.Generator`` for all randomness (``None``: global RNG).
         keep_maps: keep the maps and proposals of the last call in :attr:`last` (for
-            :mod:`torchrl_pp.pictures`).
+            :mod:`torchrl_pp.record.pictures`).
         buckets: fast path: rotations are batched in this many groups of similar
             safe-cell box shape (a speed knob only; the result does not depend on it).
         rerank_top: greedy selection only: the ``K`` best pairs by ``psi * xi`` are scored
@@ -215,7 +215,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             is taken (0: off, the paper).
         rerank_merge_weight: ``w`` above (0: xi_w replaces xi for those pairs; 1: both count).
         align_place: greedy selection only: refine the chosen place pose by laying the grasp
-            image's heights onto the object the goal adds (:mod:`torchrl_pp.place_alignment`,
+            image's heights onto the object the goal adds (:mod:`torchrl_pp.policy.place_alignment`,
             ours); the nets' own place stays in the plan as ``planned_place_pose``, and
             ``place_rise_key`` gets how much higher the goal shows the object than the grasp image
             (NaN where the fit failed), which a guarded place expects (``PickPlaceEnv(place_search=)``).
@@ -241,7 +241,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             wrong objects back does not return to the first).
         goal_prior: the grasps are kept within this distance (m) of where the goal's object lies in the grasp
             image by its heights (0: off, the paper; ours): the goal minus the place image matched over
-            rotations, its object's pixels only (:func:`torchrl_pp.goal_match.goal_matches`, on the fine
+            rotations, its object's pixels only (:func:`torchrl_pp.policy.goal_match.goal_matches`, on the fine
             pictures where the tensordict holds them), and the nets choose among the grasps there. Of the
             ``goal_prior_matches`` best matches the first is taken that no failed grasp remembered by
             ``avoid_failed_grasp`` lies within this distance of and that leaves a safe grasp; none: no prior.
@@ -383,13 +383,13 @@ class PickPlacePolicy(TensorDictModuleBase):
 
     @classmethod
     def from_profile(cls, nets, profile=None, **kwargs) -> "PickPlacePolicy":
-        """A policy acting as ``profile`` says (:class:`~torchrl_pp.profile.Profile`, a shipped name such as
+        """A policy acting as ``profile`` says (:class:`~torchrl_pp.config.profile.Profile`, a shipped name such as
         ``"full"``, a YAML file or a dict of fields; ``None``: the paper's cell); ``kwargs`` are the other
         keywords (``rotations``, ``generator``, ...) and override the profile's.
 
         The profile's ``None`` fields (``proposals``, ``place_rotations``, ``rerank_top``,
         ``rerank_merge_weight``) keep this class's defaults; :meth:`Profile.resolve
-        <torchrl_pp.profile.Profile.resolve>` sets them from a model's recipe. The cell's options go to
+        <torchrl_pp.config.profile.Profile.resolve>` sets them from a model's recipe. The cell's options go to
         :meth:`PickPlaceEnv.from_profile <torchrl_pp.envs.PickPlaceEnv.from_profile>` with the same profile.
 
         Examples:
@@ -398,7 +398,7 @@ class PickPlacePolicy(TensorDictModuleBase):
             >>> policy.align_place, policy.align_candidates, policy.goal_prior
             (True, 8, 0.0)
         """
-        from torchrl_pp.profile import load_profile
+        from torchrl_pp.config.profile import load_profile
 
         return cls(nets, **{**load_profile(profile).policy_kwargs(), **kwargs})
 
@@ -549,7 +549,7 @@ class PickPlacePolicy(TensorDictModuleBase):
     def _goal_matches(self, grasp_image, place_image, goal_image, fine_images, avoid) -> list:
         """``goal_prior``: the ``(x, y)`` of the goal's object's best matches in the grasp image, best first,
         without those a remembered failed grasp lies within ``goal_prior`` of."""
-        from torchrl_pp.goal_match import goal_matches
+        from torchrl_pp.policy.goal_match import goal_matches
 
         images, pixel = (grasp_image, place_image, goal_image), self.pixel_size
         if fine_images is not None:
@@ -671,7 +671,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         return pair(k, out), ranking
 
     def _align(self, plan: dict, ranking, grasp_image, place_image, goal_image, fine_images=None) -> dict:
-        """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.place_alignment`),
+        """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.policy.place_alignment`),
         their fine pictures where given (the template's ring and the search are in metres; the ring
         keeps its width).
 
@@ -682,7 +682,7 @@ class PickPlacePolicy(TensorDictModuleBase):
         does: another type, or the right one lying on a side or leaning on others, which the place
         cannot correct.
         """
-        from torchrl_pp.place_alignment import align_place_pose
+        from torchrl_pp.policy.place_alignment import align_place_pose
 
         images, pixel, factor = (grasp_image, place_image, goal_image), self.pixel_size, 1
         if fine_images is not None:

@@ -10,14 +10,14 @@ there, so the data outlives the process, and :func:`save_transition_buffer` (Tor
 Training batches are made by :class:`TrainingSampler`: for each sample type of a configurable
 mix it draws source transitions among those eligible for the type (e.g. successful grasps
 with a later step in their bin episode for further hindsight), runs the type's transform
-from :mod:`torchrl_pp.samples` on them and concatenates the results. The mixer is its own
+from :mod:`torchrl_pp.data.samples` on them and concatenates the results. The mixer is its own
 sampling wrapper rather than a transform inside the buffer because it changes the batch
 composition (TorchRL's ``TensorDictReplayBuffer`` writes ``"index"`` after the transforms
 and needs the batch size unchanged).
 
 How ``p(i)`` of eq. 1 is obtained: the NCE correction ``y = z - log p(i)`` uses the
 probability of a sample of ``i``'s type among the samples the NCE terms see, the place-valid
-ones (:func:`~torchrl_pp.samples.type_log_p`): grasp-only samples and failed grasps are part
+ones (:func:`~torchrl_pp.data.samples.type_log_p`): grasp-only samples and failed grasps are part
 of the batch but of no NCE term. The batch's composition follows the configured mix weights
 ``w``, renormalised over the types that have eligible sources at that moment (early in a run,
 before any bin episode has a second step, further hindsight has none); counts per type are
@@ -25,11 +25,19 @@ fixed by largest-remainder rounding, so every batch has the same composition.
 
 Examples:
     >>> import tempfile
-    >>> from torchrl_pp.buffer import make_transition_buffer, save_transition_buffer, TrainingSampler
-    >>> from torchrl_pp.samples import make_synthetic_transitions
+    >>> from torchrl_pp.data.buffer import make_transition_buffer, save_transition_buffer, TrainingSampler
     >>> folder = tempfile.mkdtemp()
     >>> rb = make_transition_buffer(folder, max_size=100)
-    >>> _ = rb.extend(make_synthetic_transitions(12, steps_per_episode=3, seed=0))
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> n = 12  # transitions, bin episodes of 3 actions: each grasps a box and puts it at the place pose (the centre)
+    >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+    >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+    >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+    ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+    ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+    ...              "bin_episode": torch.arange(n) // 3, "bin_step": torch.arange(n) % 3}}, [n])
+    >>> _ = rb.extend(data)
     >>> save_transition_buffer(rb, folder)
     >>> len(make_transition_buffer(folder, max_size=100))  # resumed from the folder
     12
@@ -50,7 +58,7 @@ from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from torchrl_pp import keys as K
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import (
+from torchrl_pp.data.samples import (
     PLACE_VALID,
     SAMPLE_TRANSFORMS,
     TRAINING_KEYS,
@@ -131,15 +139,23 @@ def successful_rows(spec: str, *, limit: int, seed: int = 0) -> tuple[Transition
         seed: the draw.
 
     Returns:
-        the :class:`~torchrl_pp.samples.TransitionIndex` and the rows; ``index.data()[rows]``
+        the :class:`~torchrl_pp.data.samples.TransitionIndex` and the rows; ``index.data()[rows]``
         reads their transitions (images included, so read many in chunks). A range without a
         successful grasp ends the (diagnostic) program with a one-line message.
 
     Examples:
         >>> import tempfile
-        >>> from torchrl_pp.samples import make_synthetic_transitions
         >>> d = tempfile.mkdtemp()
-        >>> TransitionStore(d, capacity=16).extend(make_synthetic_transitions(16, seed=0))
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 16  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> TransitionStore(d, capacity=16).extend(data)
         >>> index, rows = successful_rows(f"{d}:0:8", limit=4)
         >>> bool((rows < 8).all()) and rows.numel() <= 4
         True
@@ -174,11 +190,19 @@ class TransitionStore:
 
     Examples:
         >>> import tempfile
-        >>> from torchrl_pp.buffer import TransitionStore
-        >>> from torchrl_pp.samples import make_synthetic_transitions
+        >>> from torchrl_pp.data.buffer import TransitionStore
         >>> folder = tempfile.mkdtemp()
         >>> store = TransitionStore(folder, capacity=50)
-        >>> store.extend(make_synthetic_transitions(5, seed=0))
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 5  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> store.extend(data)
         >>> len(TransitionStore(folder, capacity=50))
         5
     """
@@ -217,11 +241,19 @@ class TransitionStore:
 
         Examples:
             >>> import tempfile
-            >>> from torchrl_pp.samples import make_synthetic_transitions
             >>> store = TransitionStore(tempfile.mkdtemp(), capacity=50)
             >>> store.bytes_to_hold(10)
             0
-            >>> store.extend(make_synthetic_transitions(5, seed=0))
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> n = 5  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+            >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+            >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+            >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+            ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+            ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+            ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+            >>> store.extend(data)
             >>> store.bytes_to_hold(10) == 5 * store.bytes_to_hold(6)
             True
         """
@@ -293,10 +325,17 @@ class TrainingSampler(torch.nn.Module):
         seed: seeds the index draws and every default transform.
 
     Examples:
-        >>> from torchrl_pp.buffer import TrainingSampler
+        >>> from torchrl_pp.data.buffer import TrainingSampler
         >>> from torchrl_pp.keys import SampleType
-        >>> from torchrl_pp.samples import make_synthetic_transitions
-        >>> data = make_synthetic_transitions(8, steps_per_episode=2, seed=0)
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 8  # transitions, bin episodes of 2 actions: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n) // 2, "bin_step": torch.arange(n) % 2}}, [n])
         >>> m = TrainingSampler(data, mix={SampleType.HINDSIGHT: 1, SampleType.AUGMENTED_HINDSIGHT: 3}, seed=0)
         >>> b = m.sample(8)
         >>> sorted(b["sample_type"].tolist())
@@ -355,8 +394,15 @@ class TrainingSampler(torch.nn.Module):
         transform at ``seed + 1 + k`` as at construction (e.g. a second draw of an offline phase).
 
         Examples:
-            >>> from torchrl_pp.samples import make_synthetic_transitions
-            >>> data = make_synthetic_transitions(8, steps_per_episode=2, seed=0)
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> n = 8  # transitions, bin episodes of 2 actions: each grasps a box and puts it at the place pose (the centre)
+            >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+            >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+            >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+            ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+            ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+            ...              "bin_episode": torch.arange(n) // 2, "bin_step": torch.arange(n) % 2}}, [n])
             >>> a = TrainingSampler(data, mix={"hindsight": 1, "augmented_hindsight": 1}, seed=0)
             >>> b = TrainingSampler(data, mix={"hindsight": 1, "augmented_hindsight": 1}, seed=5)
             >>> b.reseed(0)
@@ -376,9 +422,17 @@ class TrainingSampler(torch.nn.Module):
         the construction's ``transform_options``), seeded after the others; a type left out gets 0.
 
         Examples:
-            >>> from torchrl_pp.buffer import TrainingSampler
-            >>> from torchrl_pp.samples import make_synthetic_transitions
-            >>> m = TrainingSampler(make_synthetic_transitions(8, steps_per_episode=2, seed=0),
+            >>> from torchrl_pp.data.buffer import TrainingSampler
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> n = 8  # transitions, bin episodes of 2 actions: each grasps a box and puts it at the place pose (the centre)
+            >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+            >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+            >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+            ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+            ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+            ...              "bin_episode": torch.arange(n) // 2, "bin_step": torch.arange(n) % 2}}, [n])
+            >>> m = TrainingSampler(data,
             ...                     mix={"hindsight": 1, "other_grasp": 1}, seed=0)
             >>> m.set_mix({"other_grasp": 3, "hindsight": 1})
             >>> sorted(m.sample(8)["sample_type"].tolist()).count(int(SampleType.OTHER_GRASP))
@@ -412,7 +466,7 @@ class TrainingSampler(torch.nn.Module):
 
     @property
     def goal(self) -> GoalSample | None:
-        """The goal transform, whose :meth:`~torchrl_pp.samples.GoalSample.update_confident` the trainer calls."""
+        """The goal transform, whose :meth:`~torchrl_pp.data.samples.GoalSample.update_confident` the trainer calls."""
         return self.sample_transforms[SampleType.GOAL.name] if SampleType.GOAL.name in self.sample_transforms else None
 
     def update_confident(self, batch: TensorDictBase, probability: torch.Tensor, *, epoch: int) -> int:
@@ -437,7 +491,7 @@ class TrainingSampler(torch.nn.Module):
 
         Draws up to ``max_samples`` goal samples still in the noise distribution, evaluates
         ``xi = sigmoid(merge logit)`` in eval mode and passes it to
-        :meth:`~torchrl_pp.samples.GoalSample.update_confident`.
+        :meth:`~torchrl_pp.data.samples.GoalSample.update_confident`.
 
         Args:
             model: the training graph (a TensorDict module reading the windows and writing
@@ -456,7 +510,7 @@ class TrainingSampler(torch.nn.Module):
         from tensordict.nn import TensorDictModuleBase
 
         if not isinstance(model, TensorDictModuleBase):
-            from torchrl_pp.nets import make_training_graph
+            from torchrl_pp.nets.modules import make_training_graph
 
             model = make_training_graph(model)
         if threshold is not None:
@@ -518,7 +572,7 @@ class TrainingSampler(torch.nn.Module):
 
         Returns:
             a TensorDict of ``batch_size`` samples with the keys of
-            :data:`~torchrl_pp.samples.TRAINING_KEYS`, ``"index"``, ``bin_episode`` and
+            :data:`~torchrl_pp.data.samples.TRAINING_KEYS`, ``"index"``, ``bin_episode`` and
             ``bin_step``.
         """
         B = self.batch_size if batch_size is None else int(batch_size)

@@ -1,13 +1,13 @@
 """Inference and cell profiles: every option of how a trained model acts, in one checked object.
 
 A :class:`Profile` holds what ``eval`` and ``infer`` used to take as a dozen flags and
-:class:`~torchrl_pp.inference.PickPlacePolicy` / :class:`~torchrl_pp.envs.PickPlaceEnv` as keywords: the
+:class:`~torchrl_pp.policy.inference.PickPlacePolicy` / :class:`~torchrl_pp.envs.PickPlaceEnv` as keywords: the
 proposals and the selection, the Window Match NN's re-ranking, the place alignment and its candidates, the
 goal prior, the avoided grasps, the look under the hand, the guarded place, the set-backs and the retries.
 Each field has a one-line doc and the units a person uses (mm, degrees, percent); :meth:`Profile.check`
 validates them all in one place, with one-line errors that name the field and the fix.
 
-Named profiles ship in ``torchrl_pp/profiles/`` (``torchrl-pp eval --help`` lists them):
+Named profiles ship in ``torchrl_pp/config/profiles/`` (``torchrl-pp eval --help`` lists them):
 
 * ``paper``: the paper's cell: the nets alone choose one grasp and one place, one action per try;
 * ``aligned``: ``paper`` plus our place alignment with up to 8 grasps tried (images only, no extra camera);
@@ -50,14 +50,14 @@ __all__ = ["Profile", "load_profile", "profile_names", "profile_summaries", "pro
            "PROFILE_DIR", "LEGACY_FLAGS", "legacy_flag_error", "SELECTIONS"]
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
-SELECTIONS = ("greedy", "sample", "random")  # torchrl_pp.inference.SELECTIONS (no torch here)
+SELECTIONS = ("greedy", "sample", "random")  # torchrl_pp.policy.inference.SELECTIONS (no torch here)
 SHIPPED = ("paper", "aligned", "full")
 # fields that are the model's own (its recipe's) until a profile sets them
 MODEL_FIELDS = ("proposals", "place_rotations", "rerank_top", "rerank_merge_weight")  # the shipped profiles, each the one before plus additions of ours
 
 
 def _f(default, help: str):
-    """A dataclass field with a one-line doc (its ``help`` metadata), as :mod:`torchrl_pp.config` has."""
+    """A dataclass field with a one-line doc (its ``help`` metadata), as :mod:`torchrl_pp.config.recipe` has."""
     return field(default=default, metadata={"help": help})
 
 
@@ -166,7 +166,7 @@ class Profile:
         return self.align_fine if (self.align_place or self.goal_prior_mm > 0 or self.in_hand_look) else 1
 
     def policy_kwargs(self) -> dict:
-        """Keywords of :class:`~torchrl_pp.inference.PickPlacePolicy` (metres; ``None`` fields left out).
+        """Keywords of :class:`~torchrl_pp.policy.inference.PickPlacePolicy` (metres; ``None`` fields left out).
 
         Examples:
             >>> Profile(avoid_failed_grasp_mm=15, avoid_memory=4).policy_kwargs()["avoid_failed_grasp"]
@@ -277,7 +277,7 @@ def _coerce(value: Any, tp, where: str):
 
 
 def profile_names() -> list[str]:
-    """The shipped profiles' names (``torchrl_pp/profiles/*.yaml``).
+    """The shipped profiles' names (``torchrl_pp/config/profiles/*.yaml``).
 
     Examples:
         >>> {"paper", "aligned", "full"} <= set(profile_names())
@@ -447,7 +447,7 @@ def recipe_profile(recipe: dict | None) -> Profile:
 
 
 def model_profile(loaded) -> Profile:
-    """A loaded model's default profile (:class:`~torchrl_pp.model_io.LoadedModel`): the one its file carries,
+    """A loaded model's default profile (:class:`~torchrl_pp.nets.model_io.LoadedModel`): the one its file carries,
     else the one its recipe names (the recipe field ``profile``, a training run's model), else
     :func:`recipe_profile` of its recipe (model files written before profiles)."""
     recipe = getattr(loaded, "recipe", None) or {}

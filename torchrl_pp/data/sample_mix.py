@@ -1,27 +1,35 @@
 """Several sample types in one TorchRL replay buffer: a transform that mixes them.
 
-A sample-type transform (:mod:`torchrl_pp.samples`) turns every transition of a batch into a
+A sample-type transform (:mod:`torchrl_pp.data.samples`) turns every transition of a batch into a
 sample of its one type. Stacking two of them in a buffer (``Compose(HindsightSample(),
 AugmentedHindsightSample())``) would make the second overwrite the first, so the sample types
 refuse that with a one-line error. :class:`SampleMix` is the way to mix them inside a buffer:
 it shares each sampled batch out among its types in proportion to their weights and lets each
 type's transform write its share, so the batch size stays as TorchRL's
 :class:`~torchrl.data.TensorDictReplayBuffer` needs it. Eq. 1's ``log p(i)`` is left to
-:class:`~torchrl_pp.loss.PickPlaceLoss`, which takes it over the batch's place-valid samples.
+:class:`~torchrl_pp.objectives.loss.PickPlaceLoss`, which takes it over the batch's place-valid samples.
 
-:class:`~torchrl_pp.buffer.TrainingSampler` does more (it draws each type's sources among the
+:class:`~torchrl_pp.data.buffer.TrainingSampler` does more (it draws each type's sources among the
 transitions that can make it, e.g. successful grasps with a later step for further
 hindsight); here every row is a transition the buffer's sampler drew, and a type that cannot
-use it marks the sample invalid (:data:`~torchrl_pp.samples.PLACE_VALID`).
+use it marks the sample invalid (:data:`~torchrl_pp.data.samples.PLACE_VALID`).
 
 Examples:
     >>> import tempfile
     >>> from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
-    >>> from torchrl_pp.samples import make_synthetic_transitions
     >>> storage = LazyMemmapStorage(64, scratch_dir=tempfile.mkdtemp())
     >>> rb = TensorDictReplayBuffer(storage=storage, batch_size=12)
     >>> rb = rb.append_transform(SampleMix({"hindsight": 1, "augmented_hindsight": 2}, source=rb, seed=0))
-    >>> _ = rb.extend(make_synthetic_transitions(32, steps_per_episode=4, seed=0))
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> n = 32  # transitions, bin episodes of 4 actions: each grasps a box and puts it at the place pose (the centre)
+    >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+    >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+    >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+    ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+    ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+    ...              "bin_episode": torch.arange(n) // 4, "bin_step": torch.arange(n) % 4}}, [n])
+    >>> _ = rb.extend(data)
     >>> sorted(rb.sample()["sample_type"].tolist())
     [0, 0, 0, 0, 3, 3, 3, 3, 3, 3, 3, 3]
 """
@@ -33,8 +41,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
-from torchrl_pp.buffer import as_sample_type, largest_remainder
-from torchrl_pp.samples import SAMPLE_TRANSFORMS, TRAINING_KEYS, SampleTransform, TransitionIndex, make_generator
+from torchrl_pp.data.buffer import as_sample_type, largest_remainder
+from torchrl_pp.data.samples import SAMPLE_TRANSFORMS, TRAINING_KEYS, SampleTransform, TransitionIndex, make_generator
 
 __all__ = ["SampleMix"]
 

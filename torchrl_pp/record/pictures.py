@@ -10,12 +10,12 @@ TensorBoard ``add_image(..., dataformats="HWC")`` take); :func:`save_png` writes
   sampled proposals as white dots.
 * :func:`draw_gripper`: the jaws of a pose as two short lines at ``theta``.
 * :func:`inference_picture`: grasp heatmap | place heatmap | goal, with the chosen actions,
-  from a :class:`~torchrl_pp.inference.PickPlacePolicy` run with ``keep_maps=True``.
+  from a :class:`~torchrl_pp.policy.inference.PickPlacePolicy` run with ``keep_maps=True``.
 
 Examples:
     >>> import torch
     >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
-    >>> from torchrl_pp.inference import PickPlacePolicy
+    >>> from torchrl_pp.policy.inference import PickPlacePolicy
     >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=3,
     ...                          num_proposals=5, keep_maps=True)
     >>> imgs = [torch.rand(1, 110, 110) * 0.02 for _ in range(3)]

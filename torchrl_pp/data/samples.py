@@ -20,7 +20,7 @@ size, so it can sit inside a :class:`~torchrl.data.TensorDictReplayBuffer`):
 * ``grasp_window``, ``grasp_label`` (grasp success), ``primitive``: the Grasp NN's sample;
 * ``place_window``, ``target_window``, ``contrastive_label`` (the NCE class ``C``);
 * ``sample_type`` (a :class:`~torchrl_pp.keys.SampleType`) and ``log_p`` (``log p(i)`` of
-  eq. 1, the transform's :attr:`log_p`; :class:`torchrl_pp.buffer.TrainingSampler` sets it to the
+  eq. 1, the transform's :attr:`log_p`; :class:`torchrl_pp.data.buffer.TrainingSampler` sets it to the
   log of the type's share of the batch);
 * :data:`~torchrl_pp.keys.GRASP_VALID`: whether the sample may train the Grasp NN: a grasp
   was tried (an action the env refused, ``action_safe`` False, tried none);
@@ -36,8 +36,15 @@ a :class:`TransitionIndex` that several transforms can share.
 
 Examples:
     >>> import torch
-    >>> from torchrl_pp.samples import HindsightSample, make_synthetic_transitions
-    >>> data = make_synthetic_transitions(8, seed=0)
+    >>> from torchrl_pp.data.samples import HindsightSample
+    >>> from tensordict import TensorDict
+    >>> n = 8  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+    >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+    >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+    >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+    ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+    ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+    ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
     >>> out = HindsightSample()(data.clone())
     >>> out["target_window"].shape, out["contrastive_label"].unique().tolist()
     (torch.Size([8, 1, 32, 32]), [1.0])
@@ -49,7 +56,7 @@ from dataclasses import dataclass, fields
 from typing import Sequence
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.transforms import Transform
 
@@ -78,7 +85,6 @@ __all__ = [
     "placed_object_kept",
     "transition_key",
     "type_log_p",
-    "make_synthetic_transitions",
     "SAMPLE_TRANSFORMS",
     "require",
     "scalars",
@@ -324,8 +330,17 @@ class TransitionIndex:
             images, poses and ``action_safe`` are read at the keys of :mod:`torchrl_pp.keys`).
 
     Examples:
-        >>> from torchrl_pp.samples import TransitionIndex, make_synthetic_transitions
-        >>> idx = TransitionIndex(make_synthetic_transitions(6, steps_per_episode=3, seed=0))
+        >>> from torchrl_pp.data.samples import TransitionIndex
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 6  # transitions, bin episodes of 3 actions: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n) // 3, "bin_step": torch.arange(n) % 3}}, [n])
+        >>> idx = TransitionIndex(data)
         >>> idx.refresh().later_counts(t_bin=None).tolist()
         [2, 1, 0, 2, 1, 0]
     """
@@ -513,7 +528,7 @@ class SampleTransform(Transform):
 
     Args:
         log_p: ``log p(i)`` written to every sample (eq. 1's correction). ``None`` (the default)
-            writes NaN, which :class:`~torchrl_pp.loss.PickPlaceLoss` replaces with the share of
+            writes NaN, which :class:`~torchrl_pp.objectives.loss.PickPlaceLoss` replaces with the share of
             the sample's type among the batch's place-valid samples (:func:`type_log_p`), so a
             buffer mixing several types gets the right correction without a word.
         window: window side in pixels.
@@ -584,7 +599,7 @@ class SampleTransform(Transform):
     def eligible(self, index: TransitionIndex) -> torch.Tensor:
         """Which stored transitions can make a full sample of this type, ``(N,)`` bool.
 
-        :class:`~torchrl_pp.buffer.TrainingSampler` draws sources only among these. The default:
+        :class:`~torchrl_pp.data.buffer.TrainingSampler` draws sources only among these. The default:
         successful grasps (Place and Merge NN train on those only).
         """
         return index.success.clone()
@@ -599,8 +614,8 @@ class SampleTransform(Transform):
         if tensordict.get(self.tensor_keys.sample_type, None) is not None:
             raise ValueError(
                 f"{type(self).__name__} got samples another sample-type transform already wrote: a buffer holds "
-                "one sample type per transform stack; to mix types use torchrl_pp.sample_mix.SampleMix({...}) "
-                "or torchrl_pp.buffer.TrainingSampler")
+                "one sample type per transform stack; to mix types use torchrl_pp.data.sample_mix.SampleMix({...}) "
+                "or torchrl_pp.data.buffer.TrainingSampler")
         shape = tensordict.batch_size
         if len(shape) == 0:
             raise ValueError(f"{type(self).__name__} needs a batch of transitions, got a TensorDict without a batch "
@@ -674,8 +689,17 @@ class HindsightSample(SampleTransform):
     (label 0) while :data:`PLACE_VALID` keeps it out of the place terms.
 
     Examples:
-        >>> from torchrl_pp.samples import HindsightSample, make_synthetic_transitions
-        >>> s = HindsightSample()(make_synthetic_transitions(4, seed=0))
+        >>> from torchrl_pp.data.samples import HindsightSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 4  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> s = HindsightSample()(data.clone())
         >>> s["contrastive_label"].flatten().tolist()
         [1.0, 1.0, 1.0, 1.0]
     """
@@ -753,8 +777,16 @@ class FurtherHindsightSample(PartneredSample):
             and refreshes once per batch.
 
     Examples:
-        >>> from torchrl_pp.samples import FurtherHindsightSample, make_synthetic_transitions
-        >>> data = make_synthetic_transitions(6, steps_per_episode=3, seed=0)
+        >>> from torchrl_pp.data.samples import FurtherHindsightSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 6  # transitions, bin episodes of 3 actions: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n) // 3, "bin_step": torch.arange(n) % 3}}, [n])
         >>> s = FurtherHindsightSample(source=data)(data.clone())
         >>> s["place_valid"].flatten().tolist()  # the last step of each episode has no later one
         [True, True, False, True, True, False]
@@ -815,8 +847,17 @@ class NegativeForesightSample(SampleTransform):
         variant_key: if set, the drawn variant (0, 1, 2) is written there.
 
     Examples:
-        >>> from torchrl_pp.samples import NegativeForesightSample, make_synthetic_transitions
-        >>> s = NegativeForesightSample(variant_probs=(1.0, 0.0, 0.0))(make_synthetic_transitions(3, seed=0))
+        >>> from torchrl_pp.data.samples import NegativeForesightSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 3  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> s = NegativeForesightSample(variant_probs=(1.0, 0.0, 0.0))(data.clone())
         >>> bool((s["place_window"] == s["target_window"]).all())
         True
     """
@@ -881,15 +922,24 @@ class AugmentedHindsightSample(SampleTransform):
         jiggle_key: if set, the drawn ``(dx, dy, dtheta)`` is written there.
 
     Examples:
-        >>> from torchrl_pp.samples import AugmentedHindsightSample, make_synthetic_transitions
+        >>> from torchrl_pp.data.samples import AugmentedHindsightSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 64  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
         >>> s = AugmentedHindsightSample(turn_only=1 / 3, move_only=1 / 3, log_uniform=True, jiggle_key="jiggle",
-        ...                              seed=0)(make_synthetic_transitions(64, seed=0))
+        ...                              seed=0)(data.clone())
         >>> moved = s["jiggle"][:, :2].norm(dim=1) >= 0.001 - 1e-7
         >>> turned = s["jiggle"][:, 2].abs() >= 0.06
         >>> bool((moved | turned).all()), bool((moved & ~turned).any()), bool((turned & ~moved).any())
         (True, True, True)
         >>> t = AugmentedHindsightSample(turn_only=1.0, move_only=0.0, log_uniform=False, jiggle_key="jiggle", seed=0)(
-        ...     make_synthetic_transitions(4, seed=0))
+        ...     data[:4].clone())
         >>> t["jiggle"][:, :2].abs().max().item(), bool((t["jiggle"][:, 2].abs() >= 0.06).all())
         (0.0, True)
     """
@@ -962,7 +1012,7 @@ class TurnJiggleSample(AugmentedHindsightSample):
     no negative. :class:`AugmentedHindsightSample` with ``turn_only`` trains both nets on such
     pairs; measured (``docs/experiments/2026-12-16-turn-negatives-and-full-turn.md``), it sharpened the Merge NN's ranking of turns
     and made placement worse, most of all for the objects held in many ways (L-block,
-    semicircle). Here :class:`~torchrl_pp.loss.PickPlaceLoss` gives the Place NN weight 0 and
+    semicircle). Here :class:`~torchrl_pp.objectives.loss.PickPlaceLoss` gives the Place NN weight 0 and
     the Grasp NN does not train on it. Measured too: placement got worse as much
     (the Merge NN then ranks moves worse), so it is off in every recipe, kept for experiments.
 
@@ -970,8 +1020,17 @@ class TurnJiggleSample(AugmentedHindsightSample):
         as :class:`AugmentedHindsightSample` (its ``turn_only`` is 1).
 
     Examples:
-        >>> from torchrl_pp.samples import TurnJiggleSample, make_synthetic_transitions
-        >>> s = TurnJiggleSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(4, seed=0))
+        >>> from torchrl_pp.data.samples import TurnJiggleSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 4  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> s = TurnJiggleSample(jiggle_key="jiggle", seed=0)(data.clone())
         >>> s["jiggle"][:, :2].abs().max().item(), s["contrastive_label"].unique().tolist()
         (0.0, [0.0])
     """
@@ -1007,7 +1066,7 @@ class GoalSample(SampleTransform):
 
     Examples:
         >>> import torch
-        >>> from torchrl_pp.samples import GoalSample
+        >>> from torchrl_pp.data.samples import GoalSample
         >>> g = GoalSample(start_epoch=1)
         >>> g.update_confident(bin_episode=torch.tensor([3, 4]), bin_step=torch.tensor([0, 0]),
         ...                    probability=torch.tensor([0.9, 0.1]), epoch=1)
@@ -1095,15 +1154,23 @@ class OtherHindsightSample(PartneredSample):
     successful grasp of *another* bin episode, cut at ``j``'s own place pose), paired with
     ``i``'s grasp and place-before windows. The object in the target was placed by another
     grasp, so the sample is about the grasp/place match: in the authors' code it trains only
-    the Merge NN (:class:`~torchrl_pp.loss.PickPlaceLoss` gives it place weight 0 by default).
+    the Merge NN (:class:`~torchrl_pp.objectives.loss.PickPlaceLoss` gives it place weight 0 by default).
 
     Args:
         source: the stored transitions or a shared :class:`TransitionIndex`.
         auto_refresh: as in :class:`PartneredSample`.
 
     Examples:
-        >>> from torchrl_pp.samples import OtherHindsightSample, make_synthetic_transitions
-        >>> data = make_synthetic_transitions(6, steps_per_episode=2, seed=0)
+        >>> from torchrl_pp.data.samples import OtherHindsightSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 6  # transitions, bin episodes of 2 actions: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n) // 2, "bin_step": torch.arange(n) % 2}}, [n])
         >>> s = OtherHindsightSample(source=data, seed=0)(data.clone())
         >>> bool(s["place_valid"].all())
         True
@@ -1159,8 +1226,16 @@ class OtherGraspSample(PartneredSample):
         auto_refresh: as in :class:`PartneredSample`.
 
     Examples:
-        >>> from torchrl_pp.samples import OtherGraspSample, make_synthetic_transitions
-        >>> data = make_synthetic_transitions(6, steps_per_episode=2, seed=0)
+        >>> from torchrl_pp.data.samples import OtherGraspSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 6  # transitions, bin episodes of 2 actions: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n) // 2, "bin_step": torch.arange(n) % 2}}, [n])
         >>> s = OtherGraspSample(source=data, seed=0)(data.clone())
         >>> s["contrastive_label"].unique().tolist(), bool(s["place_valid"].all())
         ([0.0], True)
@@ -1204,7 +1279,7 @@ class GraspJiggleSample(SampleTransform):
 
     Not along the closing axis (x): a parallel gripper centres the object between its jaws,
     so a grasp moved along x would hold it the same way (a false negative). The Place NN
-    gets weight 0 on these samples (:class:`~torchrl_pp.loss.PickPlaceLoss`): for ``xi_p``,
+    gets weight 0 on these samples (:class:`~torchrl_pp.objectives.loss.PickPlaceLoss`): for ``xi_p``,
     which ignores the grasp, the pair is a positive. The Grasp NN does not train on the moved
     window either.
 
@@ -1214,8 +1289,17 @@ class GraspJiggleSample(SampleTransform):
         jiggle_key: if set, the drawn ``(dx, dy, dtheta)`` is written there (``dx`` always 0).
 
     Examples:
-        >>> from torchrl_pp.samples import GraspJiggleSample, make_synthetic_transitions
-        >>> s = GraspJiggleSample(jiggle_key="jiggle", seed=0)(make_synthetic_transitions(6, seed=0))
+        >>> from torchrl_pp.data.samples import GraspJiggleSample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 6  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> s = GraspJiggleSample(jiggle_key="jiggle", seed=0)(data.clone())
         >>> s["contrastive_label"].unique().tolist(), s["grasp_window"].shape
         ([0.0], torch.Size([6, 1, 32, 32]))
     """
@@ -1261,8 +1345,17 @@ class GraspOnlySample(SampleTransform):
     :data:`PLACE_VALID` is False, so the place terms ignore it.
 
     Examples:
-        >>> from torchrl_pp.samples import GraspOnlySample, make_synthetic_transitions
-        >>> s = GraspOnlySample()(make_synthetic_transitions(2, seed=0))
+        >>> from torchrl_pp.data.samples import GraspOnlySample
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n = 2  # transitions, one action per bin episode: each grasps a box and puts it at the place pose (the centre)
+        >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+        >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+        >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+        ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+        ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+        ...              "bin_episode": torch.arange(n), "bin_step": torch.zeros(n, dtype=torch.long)}}, [n])
+        >>> s = GraspOnlySample()(data.clone())
         >>> s["place_valid"].flatten().tolist()
         [False, False]
     """
@@ -1291,114 +1384,3 @@ SAMPLE_TRANSFORMS = {
     SampleType.OTHER_GRASP: OtherGraspSample,
     SampleType.TURN_JIGGLE: TurnJiggleSample,
 }
-
-
-# ------------------------------------------------------------------------------------------
-# synthetic transitions (tests, examples, benches; no simulator)
-# ------------------------------------------------------------------------------------------
-
-def _draw_box(img: torch.Tensor, x, y, theta, *, length: float, width: float, height: float) -> torch.Tensor:
-    """Add a box (top at ``height``) footprint to a ``(1, H, W)`` heightmap, max-composited."""
-    H, W = img.shape[-2:]
-    rows = torch.arange(H, dtype=torch.float32).view(H, 1).expand(H, W)
-    cols = torch.arange(W, dtype=torch.float32).view(1, W).expand(H, W)
-    px, py = geometry.pixel_to_metric(rows, cols, size=W)
-    dx, dy = px - float(x), py - float(y)
-    c, s = math.cos(float(theta)), math.sin(float(theta))
-    u, v = c * dx + s * dy, -s * dx + c * dy
-    inside = (u.abs() <= length / 2) & (v.abs() <= width / 2)
-    # a tapered top makes the box's orientation and centre visible in the window
-    h = height * (1.0 - 0.3 * (u / (length / 2)).clamp(-1, 1) * (u > 0))
-    return torch.maximum(img, torch.where(inside, h, torch.zeros_like(h)).unsqueeze(0))
-
-
-def make_synthetic_transitions(
-    n: int,
-    *,
-    steps_per_episode: int = 1,
-    success_rate: float = 1.0,
-    clutter: int = 0,
-    size: int = geometry.CANVAS,
-    seed: int | None = None,
-) -> TensorDict:
-    """Transitions with the :mod:`torchrl_pp.keys` layout, from boxes drawn into heightmaps.
-
-    Each action grasps a box (drawn in the grasp image at the grasp pose, aligned with the
-    gripper) and places it: the result image is the place image plus the same box at the place
-    pose. Consecutive actions of a bin episode stack up (each result is the next place image),
-    so further hindsight has real later states. The goal image is the episode's final result.
-
-    Args:
-        n: number of transitions.
-        steps_per_episode: actions per place-bin episode.
-        success_rate: share of successful grasps (failed ones leave the place bin unchanged).
-        clutter: extra random boxes in each episode's initial place bin.
-        size: image side.
-        seed: random seed.
-
-    Examples:
-        >>> td = make_synthetic_transitions(4, steps_per_episode=2, seed=0)
-        >>> td["next", "bin_step"].tolist()
-        [0, 1, 0, 1]
-    """
-    g = _generator(0 if seed is None else seed)
-    rnd = lambda *s: torch.rand(*s, generator=g)  # noqa: E731
-    lim = 0.07
-    grasp_imgs, place_imgs, result_imgs, goal_imgs = [], [], [], []
-    gposes, pposes, prims, succ, eps, steps = [], [], [], [], [], []
-    ep = -1
-    place = None
-    goal_slots = []
-    for i in range(n):
-        k = i % steps_per_episode
-        if k == 0:
-            ep += 1
-            place = torch.zeros(1, size, size)
-            for _ in range(clutter):
-                x, y = (rnd(2) * 2 - 1) * lim
-                place = _draw_box(place, x, y, float(rnd(1)) * math.pi, length=0.02, width=0.015, height=0.015)
-            goal_slots.append([])
-        length = 0.02 + 0.03 * float(rnd(1))
-        width = 0.012 + 0.01 * float(rnd(1))
-        height = 0.01 + 0.03 * float(rnd(1))
-        gx, gy = ((rnd(2) * 2 - 1) * lim).tolist()
-        gth = float((rnd(1) * 2 - 1) * (math.pi / 2 - 0.1))
-        grasp = _draw_box(torch.zeros(1, size, size), gx, gy, gth, length=width, width=length, height=height)
-        px, py = ((rnd(2) * 2 - 1) * lim).tolist()
-        pth = float((rnd(1) * 2 - 1) * (math.pi / 2 - 0.1))
-        ok = bool(rnd(1) < success_rate)
-        result = _draw_box(place, px, py, pth, length=length, width=width, height=height) if ok else place.clone()
-        grasp_imgs.append(grasp)
-        place_imgs.append(place)
-        result_imgs.append(result)
-        goal_slots[-1].append(i)
-        gposes.append([gx, gy, height, gth])
-        pposes.append([px, py, height, pth])
-        prims.append(int(torch.randint(0, 4, (1,), generator=g)))
-        succ.append(ok)
-        eps.append(ep)
-        steps.append(k)
-        place = result
-    for slot in goal_slots:  # the demonstrated goal: the episode's final state
-        for i in slot:
-            goal_imgs.append(result_imgs[slot[-1]])
-    return TensorDict(
-        {
-            K.GRASP_IMAGE: torch.stack(grasp_imgs),
-            K.PLACE_IMAGE: torch.stack(place_imgs),
-            K.GOAL_IMAGE: torch.stack(goal_imgs),
-            K.ACTION: {
-                "grasp_pose": torch.tensor(gposes, dtype=torch.float32),
-                "grasp_primitive": torch.tensor(prims, dtype=torch.long),
-                "place_pose": torch.tensor(pposes, dtype=torch.float32),
-            },
-            "next": {
-                K.RESULT_IMAGE: torch.stack(result_imgs),
-                K.GRASP_SUCCESS: torch.tensor(succ).unsqueeze(-1),
-                K.REWARD: torch.tensor(succ, dtype=torch.float32).unsqueeze(-1),
-                K.BIN_EPISODE: torch.tensor(eps, dtype=torch.long),
-                K.BIN_STEP: torch.tensor(steps, dtype=torch.long),
-            },
-        },
-        batch_size=[n],
-    )

@@ -8,7 +8,7 @@ both heads are ``1 x 1``; on a whole ``110 x 110`` canvas they give the dense ma
 paper's Fig. 4 (grasp ``40 x 40`` at stride 2, place ``79 x 79``).
 
 Every net accepts any number of leading batch dimensions (including none), so the
-:class:`~tensordict.nn.TensorDictModule` wrappers work on batch shapes ``()``, ``(B,)`` or
+:class:`~tensordict.nn.TensorDictModule` wrappers (:mod:`torchrl_pp.nets.modules`) work on batch shapes ``()``, ``(B,)`` or
 ``(T, B)`` alike.
 
 Examples:
@@ -23,26 +23,11 @@ Examples:
 """
 from __future__ import annotations
 
-import copy
 from dataclasses import asdict, dataclass
 from typing import Sequence
 
 import torch
 from torch import nn
-
-from tensordict.nn import TensorDictModule, TensorDictSequential
-
-from torchrl_pp.keys import (
-    GRASP_EMBEDDING,
-    GRASP_REWARD,
-    GRASP_WINDOW,
-    MATCH_REWARD,
-    MERGE_REWARD,
-    PLACE_EMBEDDING,
-    PLACE_REWARD,
-    PLACE_WINDOW,
-    TARGET_WINDOW,
-)
 
 __all__ = [
     "NetConfig",
@@ -55,12 +40,6 @@ __all__ = [
     "MERGE_INPUTS",
     "merge_features",
     "PickPlaceNets",
-    "make_grasp_module",
-    "make_place_module",
-    "make_merge_module",
-    "make_match_module",
-    "make_training_graph",
-    "fold_batchnorm",
 ]
 
 
@@ -399,7 +378,7 @@ class WindowMatchNet(nn.Module):
     (``docs/experiments/2026-12-16-merge-nn-rotation.md``). This net sees the three ``32 x 32``
     windows themselves, so it can compare the object's footprint in the gripper with the one the
     goal shows at the place, pixel by pixel. It is trained with the Merge NN's term and samples
-    (:class:`~torchrl_pp.loss.PickPlaceLoss`, ``loss_match``) and is too costly for the
+    (:class:`~torchrl_pp.objectives.loss.PickPlaceLoss`, ``loss_match``) and is too costly for the
     inference's ``N x N`` pairs, so the policy scores only the best pairs with it.
 
     Blocks as the FCNNs' (valid conv, LeakyReLU, BatchNorm) without Dropout: its training
@@ -481,229 +460,3 @@ class PickPlaceNets(nn.Module):
         nets = cls(ckpt["config"])
         nets.load_state_dict(ckpt["state_dict"])
         return nets
-
-
-# --- TensorDict modules ---------------------------------------------------------------------
-
-
-def make_grasp_module(net: GraspNet | None = None, *, config: NetConfig | None = None,
-                      in_key=GRASP_WINDOW, out_keys=(GRASP_REWARD, GRASP_EMBEDDING)) -> TensorDictModule:
-    """The Grasp NN on windows as a :class:`~tensordict.nn.TensorDictModule`.
-
-    Args:
-        net: a :class:`GraspNet` (a new one from ``config`` when omitted).
-        config: used only when ``net`` is omitted.
-        in_key: the window key, ``(..., C, 32, 32)``.
-        out_keys: keys of the psi logits ``(..., P)`` and ``z_g`` ``(..., E)``.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> m = make_grasp_module(config=NetConfig(width=0.25))
-        >>> td = m(TensorDict({"grasp_window": torch.rand(3, 1, 32, 32)}, [3]))
-        >>> td["grasp_reward"].shape
-        torch.Size([3, 4])
-    """
-    net = net if net is not None else GraspNet(config)
-    return TensorDictModule(net, in_keys=[in_key], out_keys=list(out_keys))
-
-
-def make_place_module(net: PlaceNet | None = None, *, config: NetConfig | None = None,
-                      in_keys=(PLACE_WINDOW, TARGET_WINDOW),
-                      out_keys=(PLACE_REWARD, PLACE_EMBEDDING)) -> TensorDictModule:
-    """The Place NN on (place-before, target) windows as a TensorDictModule.
-
-    Args:
-        net: a :class:`PlaceNet` (a new one from ``config`` when omitted).
-        config: used only when ``net`` is omitted.
-        in_keys: place-before window and target (result or noise/goal) window keys.
-        out_keys: keys of the xi_p logit ``(..., 1)`` and ``z_p`` ``(..., E)``.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> m = make_place_module(config=NetConfig(width=0.25))
-        >>> w = torch.rand(3, 1, 32, 32)
-        >>> m(TensorDict({"place_window": w, "target_window": w}, [3]))["place_reward"].shape
-        torch.Size([3, 1])
-    """
-    net = net if net is not None else PlaceNet(config)
-    return TensorDictModule(net, in_keys=list(in_keys), out_keys=list(out_keys))
-
-
-def make_merge_module(net: MergeNet | None = None, *, config: NetConfig | None = None,
-                      in_keys=(GRASP_EMBEDDING, PLACE_EMBEDDING), out_key=MERGE_REWARD) -> TensorDictModule:
-    """The Merge NN (``z_g - z_p`` -> xi logit) as a TensorDictModule.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> m = make_merge_module()
-        >>> td = TensorDict({"grasp_embedding": torch.rand(3, 48), "place_embedding": torch.rand(3, 48)}, [3])
-        >>> m(td)["merge_reward"].shape
-        torch.Size([3, 1])
-    """
-    net = net if net is not None else MergeNet(config)
-    return TensorDictModule(net, in_keys=list(in_keys), out_keys=[out_key])
-
-
-def make_match_module(net: WindowMatchNet | None = None, *, config: NetConfig | None = None,
-                      in_keys=(GRASP_WINDOW, PLACE_WINDOW, TARGET_WINDOW), out_key=MATCH_REWARD) -> TensorDictModule:
-    """The Window Match NN (three windows -> xi_w logit) as a TensorDictModule.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> m = make_match_module(config=NetConfig(width=0.25))
-        >>> w = torch.rand(3, 1, 32, 32)
-        >>> m(TensorDict({"grasp_window": w, "place_window": w, "target_window": w}, [3]))["match_reward"].shape
-        torch.Size([3, 1])
-    """
-    net = net if net is not None else WindowMatchNet(config)
-    return TensorDictModule(net, in_keys=list(in_keys), out_keys=[out_key])
-
-
-def make_training_graph(nets: PickPlaceNets | None = None, *, config: NetConfig | None = None,
-                        grasp_window_key=GRASP_WINDOW, place_window_key=PLACE_WINDOW,
-                        target_window_key=TARGET_WINDOW, grasp_reward_key=GRASP_REWARD,
-                        grasp_embedding_key=GRASP_EMBEDDING, place_reward_key=PLACE_REWARD,
-                        place_embedding_key=PLACE_EMBEDDING, merge_reward_key=MERGE_REWARD,
-                        match_reward_key=MATCH_REWARD) -> TensorDictSequential:
-    """Grasp, Place and Merge NN on windows, chained: all heads for the loss.
-
-    With a Window Match NN (``NetConfig(window_match=True)``) it runs last and writes ``match_reward_key``.
-
-    Args:
-        nets: a :class:`PickPlaceNets` whose parameters the graph shares (new when omitted).
-        config: used only when ``nets`` is omitted.
-        *_key: the tensordict keys read and written (defaults from :mod:`torchrl_pp.keys`).
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> g = make_training_graph(config=NetConfig(width=0.25))
-        >>> w = torch.rand(4, 1, 32, 32)
-        >>> td = g(TensorDict({"grasp_window": w, "place_window": w, "target_window": w}, [4]))
-        >>> td["grasp_reward"].shape, td["place_reward"].shape, td["merge_reward"].shape
-        (torch.Size([4, 4]), torch.Size([4, 1]), torch.Size([4, 1]))
-    """
-    nets = nets if nets is not None else PickPlaceNets(config)
-    modules = [
-        make_grasp_module(nets.grasp, in_key=grasp_window_key, out_keys=(grasp_reward_key, grasp_embedding_key)),
-        make_place_module(nets.place, in_keys=(place_window_key, target_window_key),
-                          out_keys=(place_reward_key, place_embedding_key)),
-        make_merge_module(nets.merge, in_keys=(grasp_embedding_key, place_embedding_key), out_key=merge_reward_key),
-    ]
-    if getattr(nets, "match", None) is not None:
-        modules.append(make_match_module(nets.match, in_keys=(grasp_window_key, place_window_key, target_window_key),
-                                         out_key=match_reward_key))
-    return TensorDictSequential(*modules)
-
-
-# --- eval-time BatchNorm folding --------------------------------------------------------------
-
-
-def _bn_affine(bn: nn.modules.batchnorm._BatchNorm):
-    scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps) if bn.affine else 1.0 / torch.sqrt(bn.running_var + bn.eps)
-    shift = (bn.bias.detach() if bn.affine else 0.0) - bn.running_mean * scale
-    return scale, shift
-
-
-def _fold_into(layer: nn.Module, scale: torch.Tensor, shift: torch.Tensor) -> nn.Module:
-    """A copy of conv/linear ``layer`` computing ``layer(scale * x + shift)`` (per input channel)."""
-    layer = copy.deepcopy(layer)
-    W = layer.weight.detach()
-    shape = (1, -1) + (1,) * (W.dim() - 2)
-    bias = layer.bias.detach() if layer.bias is not None else torch.zeros(W.shape[0])
-    new_bias = bias + (W * shift.view(shape)).sum(dim=tuple(range(1, W.dim())))
-    layer.weight = nn.Parameter(W * scale.view(shape), requires_grad=False)
-    layer.bias = nn.Parameter(new_bias, requires_grad=False)
-    return layer
-
-
-def _fold_sequence(layers, pending=None):
-    """Flatten blocks, drop Dropout, fold each BatchNorm into the next conv/linear.
-
-    Returns (folded layers, pending affine left after the last layer or None).
-    """
-    if isinstance(layers, nn.Module) and not isinstance(layers, nn.Sequential):
-        layers = [layers]  # a custom branch made of one layer
-    flat = []
-    for m in layers:
-        if isinstance(m, (ConvBlock, nn.Sequential)):
-            flat.extend(m)
-        else:
-            flat.append(m)
-    out = []
-    for m in flat:
-        if isinstance(m, nn.Dropout):
-            continue
-        if isinstance(m, nn.modules.batchnorm._BatchNorm):
-            s, b = _bn_affine(m)
-            if pending is not None:  # two BNs in a row: compose
-                s0, b0 = pending
-                s, b = s0 * s, b0 * s + b
-            pending = (s, b)
-            continue
-        if isinstance(m, nn.LeakyReLU):  # acts on a fresh conv output: in place saves a copy
-            out.append(nn.LeakyReLU(m.negative_slope, inplace=True))
-            continue
-        if isinstance(m, (nn.Conv2d, nn.Linear)):
-            if pending is not None:
-                m = _fold_into(m, *pending)
-                pending = None
-            else:
-                m = copy.deepcopy(m)
-                for p in m.parameters():
-                    p.requires_grad_(False)
-        out.append(m)
-    return out, pending
-
-
-class _FoldedFCNN(nn.Module):
-    """Eval-only FCNN with BatchNorm folded into the convs; same interface as :class:`FCNN`."""
-
-    def __init__(self, net: FCNN):
-        super().__init__()
-        self.stride, self.window, self.trunk_window = net.stride, net.window, net.trunk_window
-        trunk, pending = _fold_sequence(net.trunk)
-        # The trunk's last BN is an input affine of *both* branches: fold it into each.
-        reward, _ = _fold_sequence(net.reward, pending)
-        emb, _ = _fold_sequence(net.embedding, pending)
-        self.trunk, self.reward, self.embedding = nn.Sequential(*trunk), nn.Sequential(*reward), nn.Sequential(*emb)
-        self.in_channels = getattr(net, "in_channels", None)
-
-    forward_maps = FCNN.forward_maps
-
-
-class _FoldedMerge(nn.Module):
-    def __init__(self, net: MergeNet):
-        super().__init__()
-        self.merge_input = net.merge_input
-        layers, _ = _fold_sequence(net.mlp)
-        self.mlp = nn.Sequential(*layers)
-
-    forward = MergeNet.forward
-
-
-def fold_batchnorm(net: nn.Module) -> nn.Module:
-    """An eval-only copy of a :class:`GraspNet`, :class:`PlaceNet` or :class:`MergeNet` with
-    BatchNorm folded into the following conv/linear and Dropout removed.
-
-    The authors' block puts BatchNorm *after* LeakyReLU, so each BN is an affine map of the
-    next layer's input: ``W (a x + b) + c = (W a) x + (W b + c)``. With valid convolutions
-    (no zero padding) this is exact, up to float rounding.
-
-    Examples:
-        >>> import torch
-        >>> net = GraspNet(NetConfig(width=0.25)).eval()
-        >>> x = torch.rand(2, 1, 40, 40)
-        >>> ref, f = net.forward_maps(x), fold_batchnorm(net).forward_maps(x)
-        >>> bool(torch.allclose(ref[0], f[0], atol=1e-4))
-        True
-    """
-    if isinstance(net, FCNN) or all(hasattr(net, a) for a in ("trunk", "reward", "embedding", "stride")):
-        return _FoldedFCNN(net).eval()
-    if isinstance(net, MergeNet):
-        return _FoldedMerge(net).eval()
-    raise TypeError(f"cannot fold {type(net).__name__}")

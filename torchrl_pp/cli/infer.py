@@ -5,9 +5,9 @@ import json
 
 import torch
 
+from torchrl_pp.data.images import load_heightmap
 from torchrl_pp.errors import UserError
-from torchrl_pp.images import load_heightmap
-from torchrl_pp.model_io import load_model
+from torchrl_pp.nets.model_io import load_model
 
 
 def infer_cli(args) -> None:
@@ -17,9 +17,9 @@ def infer_cli(args) -> None:
     re-ranking, alignment, goal prior; the cell's options (the look under the hand, the guarded place, the
     set-backs) and the avoided grasps need a cell and act in ``eval``, not in one plan.
     """
-    from torchrl_pp.evaluate import resolve_profile
-    from torchrl_pp.inference import PickPlacePolicy
-    from torchrl_pp.pictures import inference_picture, save_png
+    from torchrl_pp.eval.suite import resolve_profile
+    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.record.pictures import inference_picture, save_png
 
     model = load_model(args.checkpoint)
     channels = model.nets.config.in_channels

@@ -7,10 +7,10 @@ Three terms, each a binary cross-entropy on logits:
   grasp-only, so each stored grasp is counted once per draw, as in the authors' code where the
   grasp loss came from the positive-goal samples);
 * **place** (``xi_p``) and **merge** (``xi``): the NCE contrastive loss vs the class ``C``,
-  on successful grasps only (:data:`~torchrl_pp.samples.PLACE_VALID`), with eq. 1's corrected
+  on successful grasps only (:data:`~torchrl_pp.data.samples.PLACE_VALID`), with eq. 1's corrected
   logits ``y_i = z_i - log p(i)`` where ``log p(i)`` is the sample's
   :data:`~torchrl_pp.keys.LOG_P` (the share of its type in the batch, see
-  :mod:`torchrl_pp.buffer`). The correction applies to the loss only: the nets output ``z``
+  :mod:`torchrl_pp.data.buffer`). The correction applies to the loss only: the nets output ``z``
   and inference reads ``sigmoid(z)``.
 
 Per-sample weights ``1 + positive_weight * C`` (authors' code: 3) balance the few positives;
@@ -23,12 +23,19 @@ Optimiser: Adam, lr 2e-4 (the paper; the authors' code used 1e-4 and L2 1e-3), e
 Examples:
     >>> import torch
     >>> from torchrl_pp.nets import NetConfig, make_training_graph
-    >>> from torchrl_pp.buffer import TrainingSampler
-    >>> from torchrl_pp.samples import make_synthetic_transitions
-    >>> from torchrl_pp.loss import PickPlaceLoss, DEFAULT_LR
+    >>> from torchrl_pp.data.buffer import TrainingSampler
+    >>> from torchrl_pp.objectives.loss import PickPlaceLoss, DEFAULT_LR
     >>> loss = PickPlaceLoss(make_training_graph(config=NetConfig(width=0.25)))
     >>> optim = torch.optim.Adam(loss.parameters(), lr=DEFAULT_LR)
-    >>> sampler = TrainingSampler(make_synthetic_transitions(16, steps_per_episode=4, seed=0), seed=0)
+    >>> from tensordict import TensorDict
+    >>> n = 16  # transitions, bin episodes of 4 actions: each grasps a box and puts it at the place pose (the centre)
+    >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+    >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+    >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+    ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+    ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+    ...              "bin_episode": torch.arange(n) // 4, "bin_step": torch.arange(n) % 4}}, [n])
+    >>> sampler = TrainingSampler(data, seed=0)
     >>> out = loss(sampler.sample(16))
     >>> (out["loss_grasp"] + out["loss_place"] + out["loss_merge"]).backward()
     >>> optim.step()
@@ -50,10 +57,10 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_pp import keys as K
+from torchrl_pp.data.samples import PLACE_VALID, type_log_p
+from torchrl_pp.data.samples import require as _req
+from torchrl_pp.data.samples import scalars as _col
 from torchrl_pp.keys import SampleType
-from torchrl_pp.samples import PLACE_VALID, type_log_p
-from torchrl_pp.samples import require as _req
-from torchrl_pp.samples import scalars as _col
 
 __all__ = ["PickPlaceLoss", "DEFAULT_LR", "nce_logits"]
 
@@ -106,7 +113,7 @@ class PickPlaceLoss(LossModule):
         >>> import math, torch
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
-        >>> from torchrl_pp.loss import PickPlaceLoss
+        >>> from torchrl_pp.objectives.loss import PickPlaceLoss
         >>> class Fixed(torch.nn.Module):  # a stand-in graph with fixed logits
         ...     def forward(self, w):
         ...         n = w.shape[0]

@@ -1,7 +1,7 @@
 """The shipped models' manifest (``models/manifest.yaml``) and ``torchrl-pp models``.
 
 Each entry names a model file in ``models/`` and says what it is for, the recipe that made it, the profile it
-acts with by default (:mod:`torchrl_pp.profile`), its headline figures (each with the report it comes from),
+acts with by default (:mod:`torchrl_pp.config.profile`), its headline figures (each with the report it comes from),
 its size in bytes and its sha256. ``torchrl-pp models`` prints them and checks each file's size and sha256
 against the manifest; ``--json`` prints the same as JSON.
 
@@ -28,7 +28,7 @@ MANIFEST_FIELDS = ("file", "purpose", "use", "recipe", "made_by", "profile", "fi
 
 def manifest_path() -> Path:
     """``models/manifest.yaml`` of the folder the command runs in, else of the repository this package is in."""
-    for root in (Path.cwd(), Path(__file__).resolve().parents[1]):
+    for root in (Path.cwd(), Path(__file__).resolve().parents[2]):
         p = root / "models" / "manifest.yaml"
         if p.is_file():
             return p

@@ -6,8 +6,8 @@ sampler), and counts, per sample type:
 
 * its share of the batch and of the place-valid samples (the ones the NCE terms of eq. 1 see);
 * positives that show the object at its place pose: the target window keeps at least
-  :data:`~torchrl_pp.samples.KEPT_SHARE` of what the source's own place added there
-  (:func:`~torchrl_pp.samples.placed_object_kept`);
+  :data:`~torchrl_pp.data.samples.KEPT_SHARE` of what the source's own place added there
+  (:func:`~torchrl_pp.data.samples.placed_object_kept`);
 * negatives that differ from their positive: the place pair is not the source's real
   hindsight pair, or the grasp window not its executed grasp's (all three windows within 1 mm of
   them everywhere would make the same input both a positive and a negative);
@@ -22,10 +22,18 @@ audited the same way.
 Examples:
     >>> import logging, tempfile
     >>> logging.getLogger("torchrl").setLevel(logging.WARNING)  # no storage notes in the example's output
-    >>> from torchrl_pp.buffer import TransitionStore
-    >>> from torchrl_pp.samples import make_synthetic_transitions
+    >>> from torchrl_pp.data.buffer import TransitionStore
     >>> folder = tempfile.mkdtemp()
-    >>> TransitionStore(folder, capacity=64).extend(make_synthetic_transitions(32, steps_per_episode=4, seed=0))
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> n = 32  # transitions, bin episodes of 4 actions: each grasps a box and puts it at the place pose (the centre)
+    >>> empty = torch.zeros(n, 1, 110, 110); box = empty.clone(); box[..., 45:65, 50:60] = 0.02
+    >>> pose, yes = torch.tensor([0.0, 0.0, 0.02, 0.0]).repeat(n, 1), torch.ones(n, 1, dtype=torch.bool)
+    >>> data = TensorDict({"grasp_image": box, "place_image": empty, "goal_image": box, "action": {
+    ...     "grasp_pose": pose, "grasp_primitive": torch.zeros(n, dtype=torch.long), "place_pose": pose.clone()},
+    ...     "next": {"result_image": box, "grasp_success": yes, "reward": yes.float(),
+    ...              "bin_episode": torch.arange(n) // 4, "bin_step": torch.arange(n) % 4}}, [n])
+    >>> TransitionStore(folder, capacity=64).extend(data)
     >>> report = audit_store(folder, batches=1, batch_size=32, seed=0)
     >>> report["transitions"], report["unique_keys"]
     (32, 32)
@@ -51,7 +59,7 @@ _SAME_PAIR = 0.001  # m: windows this close everywhere are the same picture up t
 
 def _open(path: Path):
     """The run's store and sampler: ``(store, sampler, what)``."""
-    from torchrl_pp.buffer import TransitionStore
+    from torchrl_pp.data.buffer import TransitionStore
 
     path = Path(path)
     if not (path / "config.yaml").is_file() and (path.parent / "config.yaml").is_file():
@@ -65,13 +73,13 @@ def _open(path: Path):
     if len(store) == 0:
         raise UserError(f"the store in '{buffer}' is empty.", "audit a run that has collected actions")
     if run_cfg.is_file():
-        from torchrl_pp.config import load_recipe
-        from torchrl_pp.trainer import make_training_sampler
+        from torchrl_pp.config.recipe import load_recipe
+        from torchrl_pp.data.recipe_sampler import make_training_sampler
 
         cfg = load_recipe(str(run_cfg), [])
         return store, make_training_sampler(cfg, store.buffer), f"run {path.name} (recipe {cfg.run.name})"
-    from torchrl_pp.config import RecipeConfig
-    from torchrl_pp.trainer import make_training_sampler
+    from torchrl_pp.config.recipe import RecipeConfig
+    from torchrl_pp.data.recipe_sampler import make_training_sampler
 
     # no recipe beside it: the sampler every recipe starts from (train.sample_mix's default)
     return store, make_training_sampler(RecipeConfig(), store.buffer), f"buffer {buffer} (the default sample mix)"
@@ -119,7 +127,7 @@ def audit_store(path, *, batches: int = 8, batch_size: int = 128, seed: int = 0)
         batch_size: samples per batch.
         seed: the sampler's draws.
     """
-    from torchrl_pp.samples import placed_object_kept, transition_key
+    from torchrl_pp.data.samples import placed_object_kept, transition_key
 
     store, sampler, what = _open(Path(path))
     sampler.reseed(seed)
@@ -202,7 +210,7 @@ def sample_sheet(batch, path, *, rows: int = 16, scale: int = 3) -> Path:
     """A PNG of drawn samples: grasp, place and target window and the label, one sample per line."""
     import cv2
 
-    from torchrl_pp.samples import TRAINING_KEYS  # noqa: F401  (the keys drawn here)
+    from torchrl_pp.data.samples import TRAINING_KEYS  # noqa: F401  (the keys drawn here)
 
     n = min(rows, len(batch))
     tiles = []
