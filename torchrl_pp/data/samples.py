@@ -372,6 +372,11 @@ class TransitionIndex:
         #: (N,) bool: the goal image shows an object (:func:`~torchrl_pp.geometry.shows_object`).
         self.goal_shown = torch.zeros(0, dtype=torch.bool)
         self._derived_key = (torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long))
+        # further hindsight's pairs (rows i, j of one bin episode, j later, j's result still showing the object i
+        # placed), sorted by i then by the step gap; kept across refreshes like the derived columns
+        self._pair_src = self._pair_dst = self._pair_gap = torch.zeros(0, dtype=torch.long)
+        self._pair_sorted = torch.zeros(0, dtype=torch.long)
+        self._pairs_key = (torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long))
 
     def data(self) -> TensorDictBase:
         """The stored transitions as a (memory-mapped, lazily read) TensorDict."""
@@ -449,6 +454,92 @@ class TransitionIndex:
             goal[chunk] = True if g is None else geometry.shows_object(torch.as_tensor(g))
         self.placed, self.goal_shown = placed, goal
         self._derived_key = (self.episode.clone(), self.step.clone())
+
+    def row_of(self, episode: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """The storage row of each (bin episode, step) the store holds (-1 where it holds none)."""
+        dense = self.dense_episode(episode)
+        key = dense.clamp_min(0) * self._SPAN + step.long()
+        if self._sorted_key is None or self._sorted_key.numel() == 0:
+            return torch.full_like(key, -1)
+        pos = torch.searchsorted(self._sorted_key, key).clamp_max(self._sorted_key.numel() - 1)
+        found = (dense >= 0) & (self._sorted_key[pos] == key)
+        return torch.where(found, self._order[pos], torch.full_like(pos, -1))
+
+    def _kept_pairs(self) -> None:
+        """Bring the further-hindsight pairs up to date with the store (only rows new since the last call).
+
+        A pair is a source row ``i`` (a successful grasp whose place added an object, :attr:`placed`) and a
+        row ``j`` of the same bin episode at a later step whose result still shows that object at ``i``'s
+        place pose (:func:`placed_object_kept`). Testing every later step once, when it arrives, is what lets
+        each further-hindsight sample draw a partner that passes, instead of drawing and testing at random.
+        """
+        n = len(self)
+        old_ep, old_st = self._pairs_key
+        stale = torch.ones(n, dtype=torch.bool)
+        m = min(n, old_ep.numel())
+        stale[:m] = (old_ep[:m] != self.episode[:m]) | (old_st[:m] != self.step[:m])
+        keep = (self._pair_src < n) & (self._pair_dst < n)
+        keep[keep.clone()] = ~stale[self._pair_src[keep]] & ~stale[self._pair_dst[keep]]
+        src, dst = [self._pair_src[keep]], [self._pair_dst[keep]]
+        source = self.success & self.placed
+        if bool(stale.any()):
+            cand_i, cand_j = [], []
+            dense = self.dense_episode(self.episode)
+            for e in torch.unique(dense[stale]).tolist():
+                lo = int(torch.searchsorted(self._sorted_key, torch.tensor(e * self._SPAN)))
+                hi = int(torch.searchsorted(self._sorted_key, torch.tensor((e + 1) * self._SPAN)))
+                rows = self._order[lo:hi]  # the episode's rows in step order
+                a, b = torch.triu_indices(rows.numel(), rows.numel(), offset=1)
+                i, j = rows[a], rows[b]
+                new = (stale[i] | stale[j]) & source[i] & (self.step[j] > self.step[i])
+                cand_i.append(i[new])
+                cand_j.append(j[new])
+            if cand_i:
+                ci, cj = torch.cat(cand_i), torch.cat(cand_j)
+                td = self.data()
+                place, result = _req(td, self.place_image_key), _req(td, self.result_image_key)
+                pose = _req(td, self.place_pose_key)
+                for chunk in torch.arange(ci.numel()).split(512):
+                    i, j = ci[chunk], cj[chunk]
+                    p = torch.as_tensor(pose[i])
+                    before = _crop(torch.as_tensor(place[i]), p, geometry.WINDOW)
+                    res = _crop(torch.as_tensor(result[i]), p, geometry.WINDOW)
+                    later = _crop(torch.as_tensor(result[j]), p, geometry.WINDOW)
+                    ok = placed_object_kept(before, res, later)
+                    src.append(i[ok])
+                    dst.append(j[ok])
+        self._pair_src, self._pair_dst = torch.cat(src), torch.cat(dst)
+        self._pair_gap = self.step[self._pair_dst] - self.step[self._pair_src]
+        key = self._pair_src * self._SPAN + self._pair_gap
+        key, order = torch.sort(key)
+        self._pair_src, self._pair_dst, self._pair_gap = self._pair_src[order], self._pair_dst[order], self._pair_gap[order]
+        self._pair_sorted = key
+        self._pairs_key = (self.episode.clone(), self.step.clone())
+
+    def _pair_range(self, rows: torch.Tensor, t_bin: int | None):
+        self._kept_pairs()
+        gap = self._SPAN - 1 if t_bin is None else int(t_bin)
+        base = rows.clamp_min(0) * self._SPAN
+        lo = torch.searchsorted(self._pair_sorted, base, right=False)
+        hi = torch.searchsorted(self._pair_sorted, base + gap, right=True)
+        return lo, torch.where(rows >= 0, hi, lo)
+
+    def kept_counts(self, *, t_bin: int | None, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """For each storage row, how many later steps (at most ``t_bin`` later) still show the object it placed."""
+        rows = torch.arange(len(self)) if rows is None else rows.long()
+        lo, hi = self._pair_range(rows, t_bin)
+        return hi - lo
+
+    def draw_kept(self, rows: torch.Tensor, *, t_bin: int | None, generator=None) -> torch.Tensor:
+        """For each storage row, a uniformly drawn later row that still shows its object (-1: none)."""
+        lo, hi = self._pair_range(rows.long(), t_bin)
+        count = hi - lo
+        u = torch.rand(count.shape, generator=generator)
+        pos = lo + (u * count).long().clamp_max((count - 1).clamp_min(0))
+        out = torch.full_like(count, -1)
+        ok = count > 0
+        out[ok] = self._pair_dst[pos[ok]]
+        return out
 
     def _later_range(self, episode: torch.Tensor, step: torch.Tensor, t_bin: int | None):
         """Sorted positions ``[lo, hi)`` of stored steps ``s'`` of ``episode`` with ``step < s' <= step + t_bin``."""
@@ -756,14 +847,15 @@ class FurtherHindsightSample(PartneredSample):
     current pick-and-place action, the images (s'_place, s'_{t+n; place}) for 1 <= n <= t_bin
     are used as positive samples as well."
 
-    For transition ``i`` (bin episode ``e``, step ``s``) a partner ``j`` of the *same* bin
-    episode with ``s < step_j <= s + t_bin`` is drawn uniformly among the stored ones, and the
-    target is ``j``'s result window cut at ``i``'s place pose (the object placed by ``i`` seen
-    after the later actions). The target must still show the object where ``i`` placed it
-    (:func:`placed_object_kept`): an object toppled and put back, moved by a later action or
-    covered is no positive. A partner that fails the test is drawn again (``tries`` draws in
-    all); without one the sample is marked invalid. Sources are successful grasps whose result
-    shows something new at the place pose (``TransitionIndex.placed``) with a later step. Here ``n``
+    For transition ``i`` (bin episode ``e``, step ``s``) the target is the result window of a
+    partner ``j`` of the *same* bin episode with ``s < step_j <= s + t_bin``, cut at ``i``'s place
+    pose: the object placed by ``i`` seen after the later actions. The target must still show the
+    object where ``i`` placed it (:func:`placed_object_kept`): an object toppled and put back,
+    moved by a later action or covered is no positive. The index tests every later step once, as it
+    arrives (:meth:`TransitionIndex.kept_counts`), so ``j`` is drawn uniformly among the steps that
+    pass and every eligible source gives a valid sample; a source with none is not eligible.
+    Sources are successful grasps whose result shows something new at the place pose
+    (``TransitionIndex.placed``). Here ``n``
     counts the *later actions* (``n = 1``: the result after the next action), so the
     paper's ``s_{t+n}`` with ``n = 1`` is plain hindsight and this type covers its
     ``2 <= n <= t_bin + 1``; time order is ``bin_step``, not storage order.
@@ -772,7 +864,6 @@ class FurtherHindsightSample(PartneredSample):
         source: the stored transitions (replay buffer, storage, TensorDict) or a shared
             :class:`TransitionIndex`.
         t_bin: at most this many later actions (``None``: any later step of the episode).
-        tries: partners drawn per sample before it is marked invalid.
         auto_refresh: re-read the source's columns at every call; the mixer switches it off
             and refreshes once per batch.
 
@@ -794,41 +885,30 @@ class FurtherHindsightSample(PartneredSample):
 
     sample_type = SampleType.FURTHER_HINDSIGHT
 
-    def __init__(self, *, t_bin: int | None = None, tries: int = 4, **kwargs):
+    def __init__(self, *, t_bin: int | None = None, **kwargs):
         super().__init__(**kwargs)
         if t_bin is not None and t_bin < 1:
             raise ValueError("t_bin must be >= 1")
-        if tries < 1:
-            raise ValueError(f"tries must be >= 1, got {tries}")
         self.t_bin = t_bin
-        self.tries = int(tries)
 
     def eligible(self, index):
-        return index.success & index.placed & (index.later_counts(t_bin=self.t_bin) > 0)
+        return index.kept_counts(t_bin=self.t_bin) > 0
 
     def _place_pair(self, td):
         tk = self.tensor_keys
         index = self._ready_index()
-        ep = _flat(_req(td, tk.bin_episode)).long()
-        st = _flat(_req(td, tk.bin_step)).long()
+        rows = index.row_of(_flat(_req(td, tk.bin_episode)).long(), _flat(_req(td, tk.bin_step)).long())
         poses = _req(td, tk.place_pose)
         before = _crop(_req(td, tk.place_image), poses, self.window)
         result = _crop(_req(td, tk.result_image), poses, self.window)
-        B = ep.shape[0]
-        j = torch.full((B,), -1, dtype=torch.long)
-        target = torch.zeros_like(before)
-        todo = torch.ones(B, dtype=torch.bool)
-        for _ in range(self.tries):  # a later step that still shows the object; else invalid
-            rows = torch.nonzero(todo).flatten()
-            if rows.numel() == 0:
-                break
-            cand = index.draw_later(ep[rows], st[rows], t_bin=self.t_bin, generator=self.generator)
-            later = _crop(index.gather(cand, tk.result_image), poses[rows], self.window)
-            ok = (cand >= 0) & placed_object_kept(before[rows], result[rows], later)
-            j[rows[ok]], target[rows[ok]] = cand[ok], later[ok]
-            todo[rows[ok]] = False
+        j = index.draw_kept(rows, t_bin=self.t_bin, generator=self.generator)
+        target = _crop(index.gather(j, tk.result_image), poses, self.window)
+        # the pair was tested on the stored images; a sample whose own images differ from the store's is tested again
+        ok = (j >= 0) & placed_object_kept(before, result, target)
+        j = torch.where(ok, j, torch.full_like(j, -1))
+        target[~ok] = 0
         self._record_partner(td, j)
-        return before, target, j >= 0
+        return before, target, ok
 
 
 class NegativeForesightSample(SampleTransform):
