@@ -18,7 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_shipped_profiles_build_on_each_other():
     paper, aligned, full = (load_profile(n) for n in ("paper", "aligned", "full"))
     assert profile_names()[:3] == ["paper", "aligned", "full"]
-    assert paper.changes() == {} and paper.name == "paper"  # the paper's cell is the defaults
+    # the paper's cell is the defaults, and the paper's nets alone: a model's Window Match NN (ours) is off
+    assert paper.changes() == {"rerank_top": 0} and paper.name == "paper"
     assert aligned.changes() == {"align_place": True, "align_candidates": 8}
     # full: today's best flags (--align-place --align-candidates 8 --place-search 2.8 --in-hand-look --grasp-retries 2
     # --avoid-failed-grasp 15 --avoid-memory 4 --reject-mismatch 0.04 --reject-height 3 --goal-prior 20)
@@ -107,7 +108,8 @@ def test_resolving_against_a_model_fills_the_models_own_fields_and_checks_the_wi
     assert (p.proposals, p.place_rotations, p.rerank_top, p.rerank_merge_weight) == (50, 81, 200, 1.0)
     assert load_profile("aligned", ["rerank_top=0"]).resolve(recipe).rerank_top == 0  # a profile's value wins
     with pytest.raises(UserError, match="profile.rerank_top=200: the model has no Window Match NN"):
-        load_profile("paper").resolve(recipe, window_match=False)
+        load_profile("aligned").resolve(recipe, window_match=False)
+    assert load_profile("paper").resolve(recipe, window_match=False).rerank_top == 0  # the paper's nets need none
     assert load_profile("paper").resolve({}).proposals == 200  # a recipe without the field: the paper's
 
 
@@ -135,8 +137,9 @@ def test_the_shipped_models_carry_the_manifests_profiles():
     assert model_profile(general) == load_profile("full")
     resolved = resolve_profile(general)  # no flags: the full profile with the model's re-ranking
     assert resolved.name == "full" and resolved.rerank_top == 200 and resolved.proposals == 200
-    assert resolve_profile(general, "paper").changes() == {  # the nets alone, with their own re-ranking
-        "proposals": 200, "place_rotations": 0, "rerank_top": 200, "rerank_merge_weight": 1.0}
+    assert resolve_profile(general, "paper").changes() == {  # the paper's nets alone: no Window Match NN (ours)
+        "proposals": 200, "place_rotations": 0, "rerank_top": 0, "rerank_merge_weight": 1.0}
+    assert resolve_profile(general, "aligned").rerank_top == 200  # ours: the model's re-ranking again
     assert model_profile(load_model(ROOT / "models" / "screws.pt")) == load_profile("aligned")
 
 

@@ -5,3 +5,4 @@ name: aligned
 base: paper
 align_place: true
 align_candidates: 8
+rerank_top: null  # the model's own re-ranking (its Window Match NN, ours)

@@ -1,4 +1,6 @@
-# purpose: the paper's cell: the nets alone choose one grasp and one place, one action per try (with a
-#   Window Match NN in the model, its re-ranking is one of the nets').
+# purpose: the paper's cell: the paper's nets alone (Grasp, Place and Merge NN) choose one grasp and one
+#   place, one action per try; a model's Window Match NN (ours) is not used.
 # suite: about 1.5 h with models/general.pt (45 min at the counts of docs/results.md: 2,719 s measured).
 name: paper
+# the paper's system: a Window Match NN is an addition of ours, off here (aligned and full use the model's)
+rerank_top: 0
