@@ -54,11 +54,32 @@ def _train_help_recipe(argv) -> str | None:
 
 
 def build_parser(*, train_recipe: str | None = None) -> argparse.ArgumentParser:
-    """The command's parser; ``train_recipe``: ``train --help`` lists that recipe's values."""
+    """The command's parser, one subparser per subcommand (``_add_<command>``).
+
+    Args:
+        train_recipe: ``train --help`` lists that recipe's values (default: the global defaults).
+
+    Examples:
+        >>> args = build_parser().parse_args(["eval", "models/general.pt", "--quick", "--only", "selection"])
+        >>> args.command, args.quick, args.only, args.seed
+        ('eval', True, ['selection'], 10000)
+    """
     p = argparse.ArgumentParser(prog="torchrl-pp", description="Self-supervised precise pick-and-place (Berscheid et al. 2020) on TorchRL + SAPIEN.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    _add_train(sub, train_recipe)
+    _add_resume(sub)
+    _add_eval(sub)
+    _add_infer(sub)
+    _add_demo(sub)
+    _add_curves(sub)
+    _add_audit(sub)
+    _add_listings(sub)
+    return p
 
+
+def _add_train(sub, train_recipe: str | None) -> None:
+    """``train RECIPE [key=value ...]``: run a recipe."""
     t = sub.add_parser("train", help="Train from a recipe.", formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog=_train_epilog(train_recipe), description="Run a recipe: collect with SAPIEN, train, checkpoint, evaluate.")
     t.add_argument("recipe", help="Recipe name (see below) or path to a YAML recipe.")
@@ -66,11 +87,17 @@ def build_parser(*, train_recipe: str | None = None) -> argparse.ArgumentParser:
     t.add_argument("--run-dir", default=None, help="Use this run folder instead of out_dir/name-<timestamp>.")
     t.add_argument("--no-eval", action="store_true", help="Skip the final evaluation table.")
 
+
+def _add_resume(sub) -> None:
+    """``resume RUN_DIR [key=value ...]``: continue a run from its last checkpoint."""
     r = sub.add_parser("resume", help="Continue a killed or finished run from its last checkpoint.")
     r.add_argument("run_dir", help="The run folder (holds config.yaml and checkpoints/).")
     r.add_argument("overrides", nargs="*", help="key=value overrides, e.g. collect.total_actions=2000 to extend a run.")
     r.add_argument("--no-eval", action="store_true", help="Skip the final evaluation table.")
 
+
+def _add_eval(sub) -> None:
+    """``eval CHECKPOINT ...``: the suite's flags (:meth:`torchrl_pp.eval.settings.SuiteSettings.from_args` reads them)."""
     e = sub.add_parser("eval", help="Evaluate a checkpoint (placement error, selection, insertion, ...).",
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_eval_epilog(),
                        description="The paper's experiments (§IV) in simulation, with the model acting as its profile says.")
@@ -107,6 +134,9 @@ def build_parser(*, train_recipe: str | None = None) -> argparse.ArgumentParser:
                    help="Episodes per experiment, e.g. selection=20 insertion=10 (defaults: placement=30 noise_off=30 "
                         "selection=50 insertion=20 tolerance=10 multistep=10 sequence=5).")
 
+
+def _add_infer(sub) -> None:
+    """``infer CHECKPOINT --grasp IMG --place IMG --goal IMG``: one grasp and place for three images."""
     i = sub.add_parser("infer", help="Choose a grasp and a place for three images and draw the heatmaps.")
     i.add_argument("checkpoint", help="A run folder, its checkpoints/ folder, or one checkpoint.")
     i.add_argument("--grasp", required=True, help="Grasp-bin heightmap: .npy (H,W) or (C,H,W) float metres, or 16-bit PNG in 0.1 mm.")
@@ -122,16 +152,25 @@ def build_parser(*, train_recipe: str | None = None) -> argparse.ArgumentParser:
                        help=f"With the profile's align_place or goal_prior_mm: the {k} image's heights at F times the resolution "
                             "(1 x F*110 x F*110, e.g. the camera's picture before it is scaled), read by them instead.")
 
+
+def _add_demo(sub) -> None:
+    """``demo``: oracle episodes with pictures."""
     d = sub.add_parser("demo", help="Oracle pick-and-place episodes with pictures (no training).")
     d.add_argument("--out", default="demo", help="Folder for the pictures.")
     d.add_argument("--seed", type=int, default=0, help="Scene seed.")
     d.add_argument("--objects", default="primitives", help="Object set or folder of meshes.")
 
+
+def _add_curves(sub) -> None:
+    """``curves RUN_DIR``: a run's learning curves."""
     c = sub.add_parser("curves", help="Plot a run's learning curves (grasp success, placement error, checkpoint selection, "
                                             "offline phase) as a PNG.")
     c.add_argument("run_dir", help="The run folder.")
     c.add_argument("--out", default=None, help="PNG path (default: RUN_DIR/curves.png).")
 
+
+def _add_audit(sub) -> None:
+    """``audit PATH``: a run's training samples against the paper's definitions."""
     a = sub.add_parser("audit", help="Audit a run's training samples against the paper's definitions "
                                          "(shares, positives, negatives, goals, keys) with a picture sheet.")
     a.add_argument("path", help="A run folder, or a transition-store folder (e.g. one recorded on a real cell).")
@@ -140,10 +179,12 @@ def build_parser(*, train_recipe: str | None = None) -> argparse.ArgumentParser:
     a.add_argument("--seed", type=int, default=0, help="The draws' seed.")
     a.add_argument("--out", default=None, help="Folder for audit.json and samples.png (default: PATH/audit).")
 
+
+def _add_listings(sub) -> None:
+    """``recipes`` and ``models``: what is shipped."""
     sub.add_parser("recipes", help="The shipped recipes: what each is for and how long it takes here.")
     m = sub.add_parser("models", help="The shipped models: purpose, recipe, default profile, figures, size and sha256.")
     m.add_argument("--json", action="store_true", help="Print the same as JSON.")
-    return p
 
 
 def _disk_full(err: BaseException) -> bool:

@@ -20,6 +20,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -106,92 +107,143 @@ def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = 
         env's ``in_hand_look``, ``looks_aligned`` (placements whose place the look moved) and
         ``look_shift_mm`` / ``look_turn_deg`` (how far it moved them; each placement's record has
         its ``look_moved``, ``look_shift_mm``, ``look_turn_deg`` and ``look_tilt_deg``).
-    """
-    from torchrl_pp.envs.metrics import TOPPLE_TILT
-    from torchrl_pp.placement_error import image_placement_error
 
-    gt_mm, gt_deg, im_mm, im_deg, grasps, toppled = [], [], [], [], [], []
-    plan_mm, plan_deg, release_mm = [], [], []  # the plan's own error, and the release's drift
-    grasp_tilt = []  # the placed object's tilt before its grasp (deg): > 25 it lay on its side in the pile
-    looks = []  # with the env's in_hand_look: (moved, shift mm, turn deg, tilt deg) of each scored placement
-    steps = 0
+    Examples:
+        >>> from torchrl_pp.envs import PickPlaceEnv, OraclePolicy  # doctest: +SKIP
+        >>> env = PickPlaceEnv(num_objects=1, goal_mode="random", seed=10_000)  # doctest: +SKIP
+        >>> r = placement_experiment(env, OraclePolicy(), episodes=4, types=[0, 1, 2, 3], seed=10_000)  # doctest: +SKIP
+        >>> r["translation_mm"]["n"], sorted(r["per_type_mm"])[:1]  # doctest: +SKIP
+        (4, ['cube'])
+    """
+    tally = _Placements()
     max_steps = max_steps or episodes * 4
     td = env.reset()
-    episode, tried, scored = 0, 0, 0
-    kinds = []  # object type of each scored placement
-    chance_deg = {}  # per type: the mean rotation error of a blind choice, given its symmetry
+    episode, tried, scored, steps = 0, 0, 0, 0
     spawn_before = tuple(getattr(env, "spawn_ids", ()))
     if scene_seeded and types is None:
         reseed_policy(policy, seed)
-    while len(gt_mm) < episodes and steps < max_steps:
+    while tally.scored < episodes and steps < max_steps:
         if types is not None and (tried == 0 or tried >= tries):  # the next episode: a fresh object
-            env.configure(spawn_ids=(int(types[episode % len(types)]),))
-            env.set_seed(seed + episode)
-            if scene_seeded:
-                reseed_policy(policy, seed + episode)
-            td = env.reset()
-            episode, tried, scored = episode + 1, 0, len(gt_mm)
-        symmetry = goal_symmetry(env)  # of the goal shown now: stepping demonstrates the next one
-        td = act(env, policy, td)
-        nxt = td["next"]
-        grasps.append(bool(nxt[K.GRASP_SUCCESS].item()))
-        mm, deg = float(nxt[K.PLACE_ERROR_MM].item()), float(nxt[K.PLACE_ERROR_DEG].item())
-        if record is not None:
-            record(tag, policy, td)
-        if np.isfinite(mm):
-            advance(progress)
-            gt_mm.append(mm)
-            gt_deg.append(deg)
-            toppled.append(bool(nxt[K.TOPPLED].item()))
-            obj = env.catalogue[int(nxt[K.OBJECT_ID].item())]
-            kinds.append(obj.name)
-            chance_deg[obj.name] = math.degrees(chance_rotation_error(obj.symmetry))
-            d = getattr(env, "last_diag", None) or {}
-            plan_mm.append(d.get("plan_mm", math.nan))
-            plan_deg.append(d.get("plan_deg", math.nan))
-            release_mm.append(d.get("release_mm", math.nan))
-            grasp_tilt.append(d.get("grasp_tilt_deg", math.nan))
-            if "look_aligned" in d:
-                looks.append((d["look_aligned"], d["look_shift_mm"], d["look_turn_deg"], d["look_tilt_deg"]))
-            a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
-                                         symmetry=symmetry)
-            im_mm.append(a)
-            im_deg.append(b)
-        td = env.step_mdp(td)
+            td = _fresh_object(env, policy, int(types[episode % len(types)]), seed + episode, scene_seeded)
+            episode, tried, scored = episode + 1, 0, tally.scored
+        td = _place_once(env, policy, td, tally, record=record, tag=tag, progress=progress)
         steps += 1
         tried += 1
-        if types is not None and len(gt_mm) > scored:
+        if types is not None and tally.scored > scored:
             tried = tries
     if types is not None:
         env.configure(spawn_ids=spawn_before)
-    advance(progress, episodes - len(gt_mm))  # the budget ran out: the placements not scored are done too
+    advance(progress, episodes - tally.scored)  # the budget ran out: the placements not scored are done too
+    return tally.summary(steps)
 
-    def per_type(values):
-        return {k: stats([v for v, n in zip(values, kinds) if n == k]) for k in sorted(set(kinds))}
 
-    placements = [{"type": n, "translation_mm": m, "rotation_deg": d, "image_translation_mm": a, "image_rotation_deg": b,
-                   "toppled": t, "grasp_tilt_deg": g}
-                  for n, m, d, a, b, t, g in zip(kinds, gt_mm, gt_deg, im_mm, im_deg, toppled, grasp_tilt)]
-    for record, (moved, shift, turn, tilt) in zip(placements, looks):
-        record.update(look_moved=moved, look_shift_mm=shift, look_turn_deg=turn, look_tilt_deg=tilt)
-    upright = [not t for t in toppled]
-    return {
-        "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
-        "image_translation_mm": stats(im_mm), "image_rotation_deg": stats(im_deg),
-        "agreement_mm": agreement(gt_mm, im_mm), "agreement_deg": agreement(gt_deg, im_deg),
-        "grasp_rate": stats([float(g) for g in grasps]),
-        "toppled": int(sum(toppled)), "steps": steps,
-        "grasped_on_side": int(sum(g > math.degrees(TOPPLE_TILT) for g in grasp_tilt)),
-        "upright_translation_mm": stats([m for m, u in zip(gt_mm, upright) if u]),
-        "upright_rotation_deg": stats([d for d, u in zip(gt_deg, upright) if u]),
-        "per_type_mm": per_type(gt_mm), "per_type_deg": per_type(gt_deg),
-        "per_type_chance_deg": dict(sorted(chance_deg.items())), "placements": placements,
-        "plan_translation_mm": stats(plan_mm), "plan_rotation_deg": stats(plan_deg), "release_mm": stats(release_mm),
-        **({} if not looks else {
-            "looks_aligned": int(sum(a for a, *_ in looks)),
-            "look_shift_mm": stats([m for a, m, *_ in looks if a]),
-            "look_turn_deg": stats([abs(t) for a, _, t, _ in looks if a])}),
-    }
+def _fresh_object(env, policy, type_id: int, seed: int, scene_seeded: bool):
+    """Reset ``env`` with one object of catalogue type ``type_id`` at ``seed`` (the policy's draws too, if
+    ``scene_seeded``); the first observation."""
+    env.configure(spawn_ids=(type_id,))
+    env.set_seed(seed)
+    if scene_seeded:
+        reseed_policy(policy, seed)
+    return env.reset()
+
+
+def _place_once(env, policy, td, tally: _Placements, *, record, tag: str, progress):
+    """One action of ``policy`` in ``env``: recorded, counted into ``tally`` where it scored a placement (and the
+    bar advanced); the next step's observation."""
+    symmetry = goal_symmetry(env)  # of the goal shown now: stepping demonstrates the next one
+    td = act(env, policy, td)
+    nxt = td["next"]
+    tally.grasps.append(bool(nxt[K.GRASP_SUCCESS].item()))
+    if record is not None:
+        record(tag, policy, td)
+    if np.isfinite(float(nxt[K.PLACE_ERROR_MM].item())):
+        advance(progress)
+        tally.add(env, td, symmetry)
+    return env.step_mdp(td)
+
+
+@dataclass
+class _Placements:
+    """What one :func:`placement_experiment` measured: every action's grasp, every scored placement's errors."""
+
+    grasps: list = field(default_factory=list)  # every action's grasp success
+    gt_mm: list = field(default_factory=list)  # ground truth, per scored placement
+    gt_deg: list = field(default_factory=list)
+    im_mm: list = field(default_factory=list)  # from the images
+    im_deg: list = field(default_factory=list)
+    toppled: list = field(default_factory=list)
+    kinds: list = field(default_factory=list)  # object type of each scored placement
+    plan_mm: list = field(default_factory=list)  # the plan's own error, and the release's drift
+    plan_deg: list = field(default_factory=list)
+    release_mm: list = field(default_factory=list)
+    grasp_tilt: list = field(default_factory=list)  # tilt before its grasp (deg): > 25 it lay on its side in the pile
+    looks: list = field(default_factory=list)  # with in_hand_look: (moved, shift mm, turn deg, tilt deg)
+    chance_deg: dict = field(default_factory=dict)  # per type: the mean rotation error of a blind choice
+
+    @property
+    def scored(self) -> int:
+        return len(self.gt_mm)
+
+    def add(self, env, td, symmetry) -> None:
+        """A scored placement: the truth from ``td["next"]`` and the env's diagnostics, the image measure."""
+        from torchrl_pp.placement_error import image_placement_error
+
+        nxt = td["next"]
+        self.gt_mm.append(float(nxt[K.PLACE_ERROR_MM].item()))
+        self.gt_deg.append(float(nxt[K.PLACE_ERROR_DEG].item()))
+        self.toppled.append(bool(nxt[K.TOPPLED].item()))
+        obj = env.catalogue[int(nxt[K.OBJECT_ID].item())]
+        self.kinds.append(obj.name)
+        self.chance_deg[obj.name] = math.degrees(chance_rotation_error(obj.symmetry))
+        d = getattr(env, "last_diag", None) or {}
+        self.plan_mm.append(d.get("plan_mm", math.nan))
+        self.plan_deg.append(d.get("plan_deg", math.nan))
+        self.release_mm.append(d.get("release_mm", math.nan))
+        self.grasp_tilt.append(d.get("grasp_tilt_deg", math.nan))
+        if "look_aligned" in d:
+            self.looks.append((d["look_aligned"], d["look_shift_mm"], d["look_turn_deg"], d["look_tilt_deg"]))
+        a, b = image_placement_error(td[K.PLACE_IMAGE].numpy(), td[K.GOAL_IMAGE].numpy(), nxt[K.RESULT_IMAGE].numpy(),
+                                     symmetry=symmetry)
+        self.im_mm.append(a)
+        self.im_deg.append(b)
+
+    def records(self) -> list:
+        """One dict per scored placement (with the look's figures where it looked)."""
+        placements = [{"type": n, "translation_mm": m, "rotation_deg": d, "image_translation_mm": a,
+                       "image_rotation_deg": b, "toppled": t, "grasp_tilt_deg": g}
+                      for n, m, d, a, b, t, g in zip(self.kinds, self.gt_mm, self.gt_deg, self.im_mm, self.im_deg,
+                                                     self.toppled, self.grasp_tilt)]
+        for record, (moved, shift, turn, tilt) in zip(placements, self.looks):
+            record.update(look_moved=moved, look_shift_mm=shift, look_turn_deg=turn, look_tilt_deg=tilt)
+        return placements
+
+    def per_type(self, values) -> dict:
+        return {k: stats([v for v, n in zip(values, self.kinds) if n == k]) for k in sorted(set(self.kinds))}
+
+    def summary(self, steps: int) -> dict:
+        """:func:`placement_experiment`'s result (its Returns say what each key is)."""
+        from torchrl_pp.envs.metrics import TOPPLE_TILT
+
+        gt_mm, gt_deg, looks = self.gt_mm, self.gt_deg, self.looks
+        upright = [not t for t in self.toppled]
+        return {
+            "translation_mm": stats(gt_mm), "rotation_deg": stats(gt_deg),
+            "image_translation_mm": stats(self.im_mm), "image_rotation_deg": stats(self.im_deg),
+            "agreement_mm": agreement(gt_mm, self.im_mm), "agreement_deg": agreement(gt_deg, self.im_deg),
+            "grasp_rate": stats([float(g) for g in self.grasps]),
+            "toppled": int(sum(self.toppled)), "steps": steps,
+            "grasped_on_side": int(sum(g > math.degrees(TOPPLE_TILT) for g in self.grasp_tilt)),
+            "upright_translation_mm": stats([m for m, u in zip(gt_mm, upright) if u]),
+            "upright_rotation_deg": stats([d for d, u in zip(gt_deg, upright) if u]),
+            "per_type_mm": self.per_type(gt_mm), "per_type_deg": self.per_type(gt_deg),
+            "per_type_chance_deg": dict(sorted(self.chance_deg.items())), "placements": self.records(),
+            "plan_translation_mm": stats(self.plan_mm), "plan_rotation_deg": stats(self.plan_deg),
+            "release_mm": stats(self.release_mm),
+            **({} if not looks else {
+                "looks_aligned": int(sum(a for a, *_ in looks)),
+                "look_shift_mm": stats([m for a, m, *_ in looks if a]),
+                "look_turn_deg": stats([abs(t) for a, _, t, _ in looks if a])}),
+        }
 
 
 def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), episodes: int, seed: int, noise=True,

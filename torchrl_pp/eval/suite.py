@@ -22,20 +22,24 @@ training's small seeds.
 How the models act and what the cell does is one :class:`~torchrl_pp.config.profile.Profile`: the model's own
 (``models/general.pt`` carries ``full``), or ``profile="paper"`` (the paper's cell), ``"aligned"``, ``"full"``
 or a YAML file, with dotted overrides (``profile.goal_prior_mm=25``). The report records it, resolved.
+What the suite runs (experiments, counts, objects, seed, noise, isolation / clutter, baselines, threads, report
+folder, progress bars) is one frozen :class:`~torchrl_pp.eval.settings.SuiteSettings`, checked when it is made;
+``torchrl-pp eval`` builds it from its flags (:meth:`SuiteSettings.from_args`).
 
 Outputs in ``out_dir``: ``report.json`` (every number), ``report.md`` (tables with the
 paper's figures beside ours), ``placement_error.png`` (Fig. 5), ``selection.png`` (Fig. 7),
 ``pictures/`` (example heatmaps and before / goal / result strips). With a TorchRL logger,
 every number also goes to ``logger.log_scalar`` under ``eval/...``.
 
-Progress: with ``progress=True`` (``torchrl-pp eval``'s default; ``--no-progress`` turns it off) every
+Progress: with ``SuiteSettings(progress=True)`` (``torchrl-pp eval``'s default; ``--no-progress`` turns it off) every
 experiment shows one tqdm bar on stderr, labelled with its name, counting its placements, trials, tries
 or episodes, with the rate and an ETA. Called from Python the evaluation is quiet unless asked
 (``progress=False``, as a training's final evaluation runs); ``progress=None`` follows tqdm's
 ``disable=None``: a bar only where stderr is a terminal. The bars draw no random numbers and change no result.
 
 Examples:
-    >>> report = evaluate_model("runs/quickstart-.../model.pt", quick=True, out_dir="eval-quick")  # doctest: +SKIP
+    >>> settings = SuiteSettings(quick=True, out_dir="eval-quick")
+    >>> report = evaluate_model("runs/quickstart-.../model.pt", None, settings)  # doctest: +SKIP
     >>> sorted(report["results"])[:3]  # doctest: +SKIP
     ['counts', 'insertion', 'model']
 """
@@ -43,57 +47,35 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
 from torchrl_pp.config.profile import Profile, load_profile, model_profile
 from torchrl_pp.errors import UserError
 from torchrl_pp.eval.common import PictureRecorder, bar_safe_log, log_results, make_systems, progress_bar
-from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment  # noqa: F401
+from torchrl_pp.eval.insertion import insertion_count, insertion_experiment, insertion_tolerance, tolerance_count
+from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
+from torchrl_pp.eval.placement import CLUTTER_OBJECTS, placement_experiment, run_placement  # noqa: F401
 from torchrl_pp.eval.report import PAPER_PLACEMENT, placement_chart, report_markdown, selection_chart  # noqa: F401
+from torchrl_pp.eval.selection import selection_experiment
+from torchrl_pp.eval.settings import (  # noqa: F401
+    EXPERIMENTS,
+    FULL_COUNTS,
+    FULL_OPTIONS,
+    QUICK_COUNTS,
+    QUICK_OPTIONS,
+    SuiteSettings,
+    parse_counts,
+)
 from torchrl_pp.nets.model_io import load_model
 
-__all__ = ["evaluate_model", "evaluate_cli", "resolve_profile", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS",
-           "placement_experiment", "make_systems", "report_markdown", "next_steps"]
-
-EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "tolerance", "multistep", "sequence")
-# Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
-# Measured (2-core CPU, untrained quickstart-size model, every grasp failing = full step
-# budgets): one third of these counts took 139 s, so the full suite takes ~12 min.
-FULL_COUNTS = {"placement": 30, "noise_off": 30, "selection": 50, "insertion": 20, "tolerance": 10, "multistep": 10,
-               "sequence": 5}
-QUICK_COUNTS = {"placement": 1, "noise_off": 1, "selection": 2, "insertion": 1, "tolerance": 1, "multistep": 1,
-                "sequence": 1}
-# --quick also: clutter capped at 8 objects, 3 objects in the multi-object goal, 2 actions per placement run
-# Measured: `torchrl-pp eval --quick` of the quickstart's model took 33-44 s on a 2-core CPU (OMP_NUM_THREADS=2, --threads 1).
-QUICK_OPTIONS = {"clutter_cap": 8, "multistep_objects": 3, "budget": 2.0, "attempts": 1}
-FULL_OPTIONS = {"clutter_cap": None, "multistep_objects": 6, "budget": 3.0, "attempts": 2}
+__all__ = ["evaluate_model", "evaluate_cli", "resolve_profile", "SuiteSettings", "EXPERIMENTS", "FULL_COUNTS",
+           "QUICK_COUNTS", "placement_experiment", "make_systems", "report_markdown", "next_steps"]
 
 
-def _resolve_objects(objects):
-    """A set name or an existing mesh folder; a one-line UserError otherwise."""
-    from torchrl_pp.envs.objects import OBJECT_SETS
-
-    if objects is None or objects in OBJECT_SETS:
-        return objects
-    p = Path(objects)
-    if not p.is_dir():
-        raise UserError(f"--objects '{objects}' is neither an object set ({', '.join(OBJECT_SETS)}) nor a folder.",
-                        "give a set name or an existing folder of .obj/.stl/.glb/.gltf/.ply meshes")
-    try:
-        from torchrl_pp.envs.objects import make_object_set
-
-        make_object_set(str(p))
-    except ValueError as e:
-        raise UserError(f"--objects: {e}.", "put at least one readable mesh file in the folder") from None
-    return str(p)
-
-
-def evaluate_model(model_path, *, profile=None, overrides=(), episodes: int | None = None, baselines: bool = True,
-                   out_dir=None, logger=None, quick: bool = False, objects: str | None = None, seed: int = 10_000,
-                   noise: bool = True, clutter: bool | None = None, isolation: bool = True, clutter_cap: int | None = None,
-                   experiments=None, counts: dict | None = None, pictures: int = 1, threads: int | None = 1,
-                   proposal_seed: str = "scene", log=print, progress: bool | None = False) -> dict:
+def evaluate_model(model_path, profile=None, settings: SuiteSettings | None = None, *, overrides=(), logger=None,
+                   log=print, **options) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     How the models act (the proposals, the re-ranking, the place alignment, the goal prior, the avoided grasps,
@@ -101,65 +83,50 @@ def evaluate_model(model_path, *, profile=None, overrides=(), episodes: int | No
     :class:`~torchrl_pp.config.profile.Profile`: the model's own (:func:`~torchrl_pp.config.profile.model_profile`) unless
     ``profile`` names another, with ``overrides`` on top. It configures the model systems (``default`` and
     ``separated``) and the cell every system acts in; the report records it, resolved against the model.
+    What the suite runs (experiments, counts, objects, seed, noise, settings, baselines, threads, report folder,
+    progress bars) is one :class:`~torchrl_pp.eval.settings.SuiteSettings`.
 
     Args:
         model_path: a ``model.pt``, a run folder or its ``checkpoints/`` folder.
         profile: ``"paper"``, ``"aligned"``, ``"full"``, a YAML file of profile fields, a dict or a
             :class:`~torchrl_pp.config.profile.Profile` (default: the model's own).
-        overrides: dotted ``profile.FIELD=VALUE`` strings on top of it, e.g. ``["profile.goal_prior_mm=25"]``.
-        episodes: scored placements per system, object set and setting (default: 30, quick 1).
-        baselines: also run the separated, random and oracle systems.
-        out_dir: report folder (default: the model's folder ``/eval-<timestamp>``).
+        settings: the suite's :class:`~torchrl_pp.eval.settings.SuiteSettings` (default: ``SuiteSettings()``,
+            the whole suite, quiet).
+        overrides: dotted ``profile.FIELD=VALUE`` strings on top of the profile, e.g. ``["profile.goal_prior_mm=25"]``.
         logger: a TorchRL logger; every number goes to ``log_scalar("eval/...", value, step=0)``.
-        quick: a small version of every experiment (tests, CI).
-        objects: an object set or a mesh folder: the placement and selection experiments run on it
-            alone (default: the trained set, screws and unknown; selection on trained and unknown).
-        seed: evaluation seed (training uses the recipe's small seeds).
-        noise: the depth-camera noise model (the noise-off comparison runs anyway).
-        clutter: also evaluate placement and insertion in clutter (default True).
-        isolation: also in isolation (default True); ``False`` with ``clutter``: the clutter cells
-            alone, on the same scenes as in the whole suite.
-        clutter_cap: at most this many objects in a clutter grasp bin (default: the paper's 25
-            trained, 80 screws, 10 unknown; ``quick`` 8). The ``paper`` recipe trains with at most 6.
-        experiments: names from :data:`EXPERIMENTS` (default all).
-        counts: per-experiment episode counts overriding :data:`FULL_COUNTS` / :data:`QUICK_COUNTS`.
-        pictures: example pictures saved per experiment and system.
-        proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random
-            baseline's actions) are reseeded from every scene's seed, as the env is, so an experiment
-            run alone (``experiments``), or one cell, reproduces the whole suite's figures and systems
-            and settings are compared on the same draws; ``"run"``: one stream per policy runs on
-            through the whole evaluation, so each experiment's draws depend on the ones before it.
-        threads: torch CPU threads during the evaluation (restored after). 1 by default: the
-            nets are small, and where other jobs share the cores more threads oversubscribe them:
-            measured 0.35 s per action with 1 thread against 1.5-8 s with 2.
-        log: printer of each experiment's start and each cell's figures (``None``: silent).
-        progress: one progress bar per experiment on stderr, labelled with its name: the placements, trials,
-            tries or episodes done of all, the rate and an ETA (``True``; the CLI's default). ``False`` (the
-            default here): none. ``None``: tqdm's ``disable=None``, a bar only where stderr is a terminal.
-            With bars on, ``log``'s lines print above them. The bars change no result and no random stream.
+        log: printer of each experiment's start and each cell's figures (``None``: silent). With progress bars
+            on, its lines print above them.
+        **options: :class:`~torchrl_pp.eval.settings.SuiteSettings` fields over ``settings`` (``quick=True``,
+            ``experiments=["selection"]``, ...), checked as the object checks them.
 
     Returns:
         ``{"results": dict, "markdown": str, "out_dir": str}``; ``results["profile"]`` is the resolved profile.
 
     Raises:
-        UserError: missing model, missing or empty ``objects`` folder, unknown experiment, a bad profile.
+        UserError: a bad setting (see :class:`~torchrl_pp.eval.settings.SuiteSettings`), a missing model, a bad
+            profile.
 
     Examples:
-        >>> evaluate_model("runs/quickstart-x", experiments=["selection"], counts={"selection": 20})  # doctest: +SKIP
-        >>> evaluate_model("models/general.pt", profile="paper", overrides=["profile.align_place=true"])  # doctest: +SKIP
+        >>> settings = SuiteSettings(experiments=["selection"], counts={"selection": 20}, progress=True)
+        >>> report = evaluate_model("runs/quickstart-x", None, settings)  # doctest: +SKIP
+        >>> evaluate_model("models/general.pt", "paper", SuiteSettings(quick=True),
+        ...                overrides=["profile.align_place=true"])  # doctest: +SKIP
+        >>> evaluate_model("models/general.pt", quick=True, out_dir="eval-quick")  # doctest: +SKIP
     """
     import torch
 
+    settings = settings or SuiteSettings()
+    if options:
+        settings = settings.replace(**options)
     log = log or (lambda *a, **k: None)
     old_threads = torch.get_num_threads()
-    if threads:
-        torch.set_num_threads(int(threads))
+    if settings.threads:
+        torch.set_num_threads(int(settings.threads))
     try:
-        return _evaluate(model_path, profile=profile, overrides=overrides, episodes=episodes, baselines=baselines,
-                         out_dir=out_dir, logger=logger, quick=quick, objects=objects, seed=seed, noise=noise,
-                         clutter=clutter, isolation=isolation, clutter_cap=clutter_cap, experiments=experiments,
-                         counts=counts, pictures=pictures, proposal_seed=proposal_seed,
-                         log=bar_safe_log(log) if progress is not False else log, progress=progress)
+        loaded = load_model(model_path)
+        prof = resolve_profile(loaded, profile, overrides)
+        return _evaluate(loaded, prof, settings, logger=logger,
+                         log=bar_safe_log(log) if settings.progress is not False else log)
     finally:
         torch.set_num_threads(old_threads)
 
@@ -180,141 +147,176 @@ def resolve_profile(loaded, profile=None, overrides=()) -> Profile:
     return chosen.resolve(loaded.recipe, window_match=getattr(loaded.nets, "match", None) is not None)
 
 
-def _evaluate(model_path, *, profile, overrides, episodes, baselines, out_dir, logger, quick, objects, seed, noise,
-              clutter, isolation, clutter_cap, experiments, counts, pictures, proposal_seed, log, progress) -> dict:
-    from torchrl_pp.eval.insertion import insertion_count, insertion_experiment, insertion_tolerance, tolerance_count
-    from torchrl_pp.eval.multistep import multistep_experiment, sequence_experiment
-    from torchrl_pp.eval.placement import run_placement
-    from torchrl_pp.eval.selection import selection_experiment
+@dataclass
+class _Suite:
+    """One evaluation's shared state, made by :func:`_prepare`: what every experiment step reads."""
 
-    experiments = list(EXPERIMENTS if experiments is None else experiments)
-    bad = [e for e in experiments if e not in EXPERIMENTS]
-    if bad:
-        raise UserError(f"unknown experiment(s) {bad}.", f"choose from {', '.join(EXPERIMENTS)}")
-    if proposal_seed not in ("scene", "run"):
-        raise UserError(f"proposal_seed {proposal_seed!r} is not a choice.", "give 'scene' or 'run'")
-    objects = _resolve_objects(objects)
-    loaded = load_model(model_path)
-    prof = resolve_profile(loaded, profile, overrides)
+    loaded: object
+    prof: Profile
+    cfg: SuiteSettings
+    log: object
+    trained: str
+    rgb: bool
+    rotations: int
+    n: dict  # episode counts
+    opt: dict  # run_options()
+    out_dir: Path
+    systems: list
+    record: PictureRecorder
+    place_sets: list
+    select_sets: list
+    env: object = None
+    models: list = field(default_factory=list)  # the systems that can insert and follow goals
+
+    @property
+    def cells(self) -> tuple:
+        return self.cfg.scene_settings
+
+
+def _evaluate(loaded, prof: Profile, settings: SuiteSettings, *, logger, log) -> dict:
+    """The suite on ``loaded`` acting with ``prof`` (resolved), as ``settings`` say: the experiments, then the
+    report's files. ``log`` is called as given (:func:`evaluate_model` makes it bar-safe)."""
+    suite = _prepare(loaded, prof, settings, log)
+    results = _results_header(suite)
+    t_all = time.time()
+    suite.env = _make_env(suite)
+    try:
+        _run_experiments(suite, results)
+    finally:
+        suite.env.close()
+    results["wall_time_s"] = round(time.time() - t_all, 1)
+    md = _write_report(suite, results, logger)
+    return {"results": results, "markdown": md, "out_dir": str(suite.out_dir)}
+
+
+def _prepare(loaded, prof: Profile, cfg: SuiteSettings, log) -> _Suite:
+    """The recipe's facts, the counts, the report folder (made here), the compared systems and object sets."""
     recipe = loaded.recipe or {}
     policy_cfg, env_cfg = recipe.get("policy", {}), recipe.get("env", {})
     trained = env_cfg.get("object_set", "primitives")
-    rgb = bool(env_cfg.get("rgb", False))
     rotations = int(policy_cfg.get("rotations", 37))
-    n = dict(QUICK_COUNTS if quick else FULL_COUNTS)
-    if episodes:
-        n["placement"] = int(episodes) if not quick else min(int(episodes), QUICK_COUNTS["placement"])
-    n.update(counts or {})
-    opt = dict(QUICK_OPTIONS if quick else FULL_OPTIONS)
-    if clutter_cap is not None:
-        if int(clutter_cap) < 2:
-            raise UserError(f"--clutter-cap {clutter_cap} leaves no clutter.", "give at least 2 objects, or use --no-clutter")
-        opt["clutter_cap"] = int(clutter_cap)
-    out_dir = Path(out_dir) if out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
+    out_dir = Path(cfg.out_dir) if cfg.out_dir else loaded.path.parent / f"eval-{datetime.now():%Y%m%d-%H%M%S}"
     out_dir.mkdir(parents=True, exist_ok=True)
-    systems = make_systems(loaded.nets, rotations=rotations, proposals=prof.proposals, seed=seed, baselines=baselines,
-                           scene_seeded=proposal_seed == "scene", **_system_kwargs(prof))
-    models = [s for s in systems if s.name in ("default", "separated", "oracle")]
-    record = PictureRecorder(out_dir, per_tag=pictures)
-    place_sets = [objects] if objects else list(dict.fromkeys([trained, "screws", "unknown"]))
-    select_sets = [objects] if objects else list(dict.fromkeys([trained, "unknown"]))
-    settings = tuple(s for s, on in (("isolation", isolation), ("clutter", clutter is None or clutter)) if on)
-    if not settings:
-        raise UserError("--no-isolation with --no-clutter leaves no setting to evaluate.", "drop one of them")
+    systems = make_systems(loaded.nets, rotations=rotations, proposals=prof.proposals, seed=cfg.seed,
+                           baselines=cfg.baselines, scene_seeded=cfg.proposal_seed == "scene", **_system_kwargs(prof))
+    suite = _Suite(loaded=loaded, prof=prof, cfg=cfg, log=log, trained=trained, rgb=bool(env_cfg.get("rgb", False)),
+                   rotations=rotations, n=cfg.episode_counts(), opt=cfg.run_options(), out_dir=out_dir,
+                   systems=systems, record=PictureRecorder(out_dir, per_tag=cfg.pictures),
+                   place_sets=[cfg.objects] if cfg.objects else list(dict.fromkeys([trained, "screws", "unknown"])),
+                   select_sets=[cfg.objects] if cfg.objects else list(dict.fromkeys([trained, "unknown"])))
+    suite.models = [s for s in systems if s.name in ("default", "separated", "oracle")]
+    return suite
 
-    results = {"model": str(loaded.path), "trained_objects": trained, "noise": noise, "quick": quick, "seed": seed,
-               "rotations": rotations, "proposals": prof.proposals, "profile": prof.to_dict(),
-               **_profile_keys(prof), "proposal_seed": proposal_seed, "counts": n, "episodes": n["placement"],
-               "experiments": experiments, "settings": list(settings), "options": dict(opt), "timing_s": {}}
-    if not _shipped(loaded.path):
+
+def _results_header(s: _Suite) -> dict:
+    """``report.json``'s first keys: the model, the profile (resolved, and under its flat keys), the settings."""
+    cfg, prof = s.cfg, s.prof
+    results = {"model": str(s.loaded.path), "trained_objects": s.trained, "noise": cfg.noise, "quick": cfg.quick,
+               "seed": cfg.seed, "rotations": s.rotations, "proposals": prof.proposals, "profile": prof.to_dict(),
+               **_profile_keys(prof), "proposal_seed": cfg.proposal_seed, "counts": s.n, "episodes": s.n["placement"],
+               "experiments": list(cfg.experiments), "settings": list(s.cells), "options": dict(s.opt), "timing_s": {}}
+    if not _shipped(s.loaded.path):
         results["next"] = next_steps()
-    t_all = time.time()
+    return results
+
+
+def _make_env(s: _Suite):
+    """The one env every experiment reconfigures (:func:`~torchrl_pp.eval.common.scene_env`), in the profile's cell."""
     from torchrl_pp.envs import PickPlaceEnv
 
-    env = PickPlaceEnv(object_set=trained, num_objects=1, goal_mode="random", noise=noise, rgb=rgb, seed=seed,
-                       **prof.env_kwargs())
+    return PickPlaceEnv(object_set=s.trained, num_objects=1, goal_mode="random", noise=s.cfg.noise, rgb=s.rgb,
+                        seed=s.cfg.seed, **s.prof.env_kwargs())
 
-    def timed(name, fn, total: int, unit: str):
-        """Run one experiment under its progress bar (``total`` ``unit`` s) and time it."""
+
+def _run_experiments(s: _Suite, results: dict) -> None:
+    """Every chosen experiment, in :data:`EXPERIMENTS` order, under its progress bar and timed, into ``results``."""
+    for name in EXPERIMENTS:
+        if name not in s.cfg.experiments:
+            continue
+        run, total, unit = _STEPS[name]
         t0 = time.time()
-        log(f"eval: {name} ...")
-        with progress_bar(name, total, unit=unit, enabled=progress) as bar:
-            results[name] = fn(bar)
+        s.log(f"eval: {name} ...")
+        with progress_bar(name, total(s), unit=unit, enabled=s.cfg.progress) as bar:
+            results[name] = run(s, bar)
         results["timing_s"][name] = round(time.time() - t0, 1)
-
-    if "placement" in experiments:
-        timed("placement", lambda bar: run_placement(systems, object_sets=place_sets, settings=settings,
-                                                     episodes=n["placement"], seed=seed, noise=noise, rgb=rgb,
-                                                     record=record, log=log, budget=opt["budget"],
-                                                     clutter_cap=opt["clutter_cap"], env=env, progress=bar),
-              len(systems) * len(place_sets) * len(settings) * n["placement"], "placement")
-    if "noise_off" in experiments:
-        timed("noise_off", lambda bar: run_placement([systems[0]], object_sets=[place_sets[0]], settings=("isolation",),
-                                                     episodes=n["noise_off"], seed=seed, noise=not noise, rgb=rgb,
-                                                     log=log, budget=opt["budget"], env=env, progress=bar),
-              n["noise_off"], "placement")
-    if "selection" in experiments:
-        timed("selection", lambda bar: {str(o): selection_experiment(systems, object_set=o, trials=n["selection"],
-                                                                     seed=seed + 10_000 + 1000 * i, noise=noise,
-                                                                     rgb=rgb, record=record, log=log, env=env,
-                                                                     progress=bar)
-                                        for i, o in enumerate(select_sets)},
-              len(select_sets) * len(systems) * n["selection"], "trial")
-    if "insertion" in experiments:
-        timed("insertion", lambda bar: insertion_experiment(models, tries=n["insertion"], seed=seed + 20_000,
-                                                            noise=noise, rgb=rgb, settings=settings, record=record,
-                                                            log=log, clutter_cap=opt["clutter_cap"],
-                                                            grasp_retries=prof.grasp_retries, env=env, progress=bar),
-              insertion_count(len(models), tries=n["insertion"], settings=settings), "try")
-    if "tolerance" in experiments:  # the oracle's place perturbed: what the holes ask (quick: two perturbations)
-        grid = {"shifts_mm": (0.0, 3.0), "turns_deg": ()} if quick else {}
-        timed("tolerance", lambda bar: insertion_tolerance(tries=n["tolerance"], seed=seed + 20_000, noise=noise,
-                                                           log=log, env=env, progress=bar, **grid),
-              tolerance_count(tries=n["tolerance"], **grid), "try")
-    if "multistep" in experiments:
-        timed("multistep", lambda bar: multistep_experiment(models, object_set=trained, episodes=n["multistep"],
-                                                            seed=seed + 30_000, noise=noise, rgb=rgb, record=record,
-                                                            log=log, n_objects=opt["multistep_objects"], env=env,
-                                                            progress=bar),
-              len(models) * n["multistep"], "episode")
-    if "sequence" in experiments:
-        timed("sequence", lambda bar: sequence_experiment(models, object_set=trained, episodes=n["sequence"],
-                                                          seed=seed + 40_000, noise=noise, rgb=rgb, record=record,
-                                                          log=log, attempts=opt["attempts"], env=env, progress=bar),
-              len(models) * n["sequence"], "episode")
-    if noise is False and "noise_off" in results:  # the comparison run had the noise on: name it so
+    if s.cfg.noise is False and "noise_off" in results:  # the comparison run had the noise on: name it so
         results["noise_on"] = results.pop("noise_off")
-    env.close()
-    results["wall_time_s"] = round(time.time() - t_all, 1)
 
+
+def _placement(s: _Suite, bar) -> dict:
+    return run_placement(s.systems, object_sets=s.place_sets, settings=s.cells, episodes=s.n["placement"],
+                         seed=s.cfg.seed, noise=s.cfg.noise, rgb=s.rgb, record=s.record, log=s.log,
+                         budget=s.opt["budget"], clutter_cap=s.opt["clutter_cap"], env=s.env, progress=bar)
+
+
+def _noise_off(s: _Suite, bar) -> dict:
+    return run_placement([s.systems[0]], object_sets=[s.place_sets[0]], settings=("isolation",),
+                         episodes=s.n["noise_off"], seed=s.cfg.seed, noise=not s.cfg.noise, rgb=s.rgb, log=s.log,
+                         budget=s.opt["budget"], env=s.env, progress=bar)
+
+
+def _selection(s: _Suite, bar) -> dict:
+    return {str(o): selection_experiment(s.systems, object_set=o, trials=s.n["selection"],
+                                         seed=s.cfg.seed + 10_000 + 1000 * i, noise=s.cfg.noise, rgb=s.rgb,
+                                         record=s.record, log=s.log, env=s.env, progress=bar)
+            for i, o in enumerate(s.select_sets)}
+
+
+def _insertion(s: _Suite, bar) -> dict:
+    return insertion_experiment(s.models, tries=s.n["insertion"], seed=s.cfg.seed + 20_000, noise=s.cfg.noise,
+                                rgb=s.rgb, settings=s.cells, record=s.record, log=s.log,
+                                clutter_cap=s.opt["clutter_cap"], grasp_retries=s.prof.grasp_retries, env=s.env,
+                                progress=bar)
+
+
+def _tolerance_grid(s: _Suite) -> dict:
+    """The oracle's place perturbations (quick: two; otherwise the experiment's defaults)."""
+    return {"shifts_mm": (0.0, 3.0), "turns_deg": ()} if s.cfg.quick else {}
+
+
+def _tolerance(s: _Suite, bar) -> dict:  # the oracle's place perturbed: what the holes ask
+    return insertion_tolerance(tries=s.n["tolerance"], seed=s.cfg.seed + 20_000, noise=s.cfg.noise, log=s.log,
+                               env=s.env, progress=bar, **_tolerance_grid(s))
+
+
+def _multistep(s: _Suite, bar) -> dict:
+    return multistep_experiment(s.models, object_set=s.trained, episodes=s.n["multistep"], seed=s.cfg.seed + 30_000,
+                                noise=s.cfg.noise, rgb=s.rgb, record=s.record, log=s.log,
+                                n_objects=s.opt["multistep_objects"], env=s.env, progress=bar)
+
+
+def _sequence(s: _Suite, bar) -> dict:
+    return sequence_experiment(s.models, object_set=s.trained, episodes=s.n["sequence"], seed=s.cfg.seed + 40_000,
+                               noise=s.cfg.noise, rgb=s.rgb, record=s.record, log=s.log, attempts=s.opt["attempts"],
+                               env=s.env, progress=bar)
+
+
+# Each experiment: its step, the total its progress bar counts to, and what one count is.
+_STEPS = {
+    "placement": (_placement, lambda s: len(s.systems) * len(s.place_sets) * len(s.cells) * s.n["placement"],
+                  "placement"),
+    "noise_off": (_noise_off, lambda s: s.n["noise_off"], "placement"),
+    "selection": (_selection, lambda s: len(s.select_sets) * len(s.systems) * s.n["selection"], "trial"),
+    "insertion": (_insertion, lambda s: insertion_count(len(s.models), tries=s.n["insertion"], settings=s.cells), "try"),
+    "tolerance": (_tolerance, lambda s: tolerance_count(tries=s.n["tolerance"], **_tolerance_grid(s)), "try"),
+    "multistep": (_multistep, lambda s: len(s.models) * s.n["multistep"], "episode"),
+    "sequence": (_sequence, lambda s: len(s.models) * s.n["sequence"], "episode"),
+}
+
+
+def _write_report(s: _Suite, results: dict, logger) -> str:
+    """``report.md``, ``report.json``, the charts (with their cells) and the logger's scalars; the Markdown."""
+    out_dir = s.out_dir
     md = report_markdown(results)
-    files = {"report.json": out_dir / "report.json", "report.md": out_dir / "report.md"}
     if results.get("placement"):
-        files["placement_error.png"] = Path(placement_chart(results["placement"], out_dir / "placement_error.png"))
+        placement_chart(results["placement"], out_dir / "placement_error.png")
     if results.get("selection"):
-        files["selection.png"] = Path(selection_chart(results["selection"], out_dir / "selection.png"))
-    results["pictures"] = [str(Path(f).relative_to(out_dir)) for f in record.files]
+        selection_chart(results["selection"], out_dir / "selection.png")
+    results["pictures"] = [str(Path(f).relative_to(out_dir)) for f in s.record.files]
     (out_dir / "report.md").write_text(md)
     (out_dir / "report.json").write_text(json.dumps(results, indent=2, default=str))
     log_results(logger, {k: v for k, v in results.items() if k not in ("counts", "seed", "rotations", "proposals")})
-    return {"results": results, "markdown": md, "out_dir": str(out_dir)}
-
-
-def parse_counts(items) -> dict:
-    """``["selection=20", ...]`` -> ``{"selection": 20}``; a one-line UserError on a bad item.
-
-    Examples:
-        >>> parse_counts(["selection=20", "insertion=10"])
-        {'selection': 20, 'insertion': 10}
-    """
-    out = {}
-    for item in items or []:
-        name, _, value = item.partition("=")
-        if name not in FULL_COUNTS or not value.isdigit() or int(value) < 1:
-            raise UserError(f"--counts item '{item}' is not EXPERIMENT=N.",
-                            "use N >= 1 and one of: " + ", ".join(FULL_COUNTS))
-        out[name] = int(value)
-    return out
+    return md
 
 
 def split_overrides(args) -> list:
@@ -351,18 +353,19 @@ def evaluate_cli(args) -> None:
     """``torchrl-pp eval CHECKPOINT [--profile NAME|FILE] [profile.FIELD=VALUE ...] [--quick] [--only EXP ...] ...``.
 
     The model's own profile unless ``--profile``; a progress bar per experiment on stderr unless ``--no-progress``.
+    The flags become one :class:`~torchrl_pp.eval.settings.SuiteSettings` (:meth:`~SuiteSettings.from_args`),
+    checked before the model loads.
+
+    Args:
+        args: ``torchrl-pp eval``'s parsed arguments (:func:`~torchrl_pp.cli.commands.build_parser`).
+
+    Examples:
+        >>> from torchrl_pp.cli.commands import build_parser
+        >>> evaluate_cli(build_parser().parse_args(["eval", "models/general.pt", "--quick"]))  # doctest: +SKIP
     """
     overrides = split_overrides(args)
-    counts = parse_counts(getattr(args, "counts", None))
-    report = evaluate_model(args.checkpoint, profile=getattr(args, "profile", None), overrides=overrides,
-                            episodes=args.episodes, quick=args.quick, objects=args.objects, counts=counts or None,
-                            out_dir=args.out, seed=args.seed, noise=not args.no_noise,
-                            experiments=getattr(args, "only", None) or None,
-                            baselines=not getattr(args, "no_baselines", False),
-                            clutter=not getattr(args, "no_clutter", False),
-                            isolation=not getattr(args, "no_isolation", False), clutter_cap=getattr(args, "clutter_cap", None),
-                            threads=getattr(args, "threads", 1), proposal_seed=getattr(args, "proposal_seed", "scene"),
-                            progress=not getattr(args, "no_progress", False))
+    settings = SuiteSettings.from_args(args)
+    report = evaluate_model(args.checkpoint, getattr(args, "profile", None), settings, overrides=overrides)
     print(report["markdown"])
     print(f"report: {report['out_dir']}/report.md")
 
