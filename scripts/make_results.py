@@ -49,7 +49,8 @@ def run_part(model: str, profile: str, part: str, *, threads: int, extra: list[s
     out_dir = RESULTS / f"{model}-{profile}"
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "torchrl_pp", "eval", str(ROOT / "models" / f"{model}.pt"), "--profile", profile,
+        # the path as the reports name it: relative to the repository, whichever checkout ran it
+        cmd = [sys.executable, "-m", "torchrl_pp", "eval", f"models/{model}.pt", "--profile", profile,
                *PARTS[part], "--threads", str(threads), "--no-progress", "--out", tmp, *extra]
         log = out_dir / f"{part}.log"
         with log.open("w") as f:

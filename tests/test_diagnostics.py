@@ -1,4 +1,4 @@
-"""The diagnostic scripts under scripts/ that read a run's buffer (no simulator)."""
+"""The diagnostic scripts under scripts/diagnostics/ that read a run's buffer (no simulator)."""
 from __future__ import annotations
 
 import importlib.util
@@ -16,7 +16,7 @@ from torchrl_pp.nets.model_io import save_model
 from synthetic import make_synthetic_transitions
 from test_nets import calibrated
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts" / "diagnostics"
 
 
 @pytest.fixture(scope="module")

@@ -539,14 +539,14 @@ def test_goal_matches_count_the_objects_pixels_not_its_neighbours():
 
 
 def test_goal_match_accuracy_script_scores_the_suites_clutter_scenes(tmp_path, capsys):
-    """scripts/goal_match_accuracy.py: on the suite's clutter insertion scenes (real SAPIEN, one per hole),
+    """scripts/diagnostics/goal_match_accuracy.py: on the suite's clutter insertion scenes (real SAPIEN, one per hole),
     each match is scored by the object nearest it, and the summary gives the shares per shape."""
     import importlib.util
     from pathlib import Path
 
     from torchrl_pp.envs.objects import make_object_set
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "goal_match_accuracy.py"
+    path = Path(__file__).resolve().parents[1] / "scripts" / "diagnostics" / "goal_match_accuracy.py"
     spec = importlib.util.spec_from_file_location("goal_match_accuracy", path)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)

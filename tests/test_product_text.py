@@ -15,13 +15,15 @@ ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 300
 
 # What the product files are: the user-facing text and the shipped code.
-PRODUCT_GLOBS = ("README.md", "docs/**/*.md", "models/README.md", "recipes/*.yaml", "torchrl_pp/**/*.py",
-                 "envs/**/*.py", "bench/*.py", "scripts/*")
+PRODUCT_GLOBS = ("README.md", "docs/**/*.md", "docs/**/*.json", "docs/**/*.yaml", "models/README.md", "models/*.yaml",
+                 "recipes/*.yaml", "torchrl_pp/**/*.py", "torchrl_pp/**/*.yaml", "envs/**/*.py", "bench/*.py",
+                 "scripts/**/*")
 
 # What may not appear in them.
 HISTORY = {
     "a working session": re.compile(r"\bsession\s+[0-9]+", re.IGNORECASE),
     "a path under /tmp": re.compile(r"/tmp/"),
+    "a machine's home folder": re.compile(r"(?<![\w.])(?:/root|/home/[\w.-]+|/Users/[\w.-]+)/"),
     "a file outside the repository": re.compile(r"REFERENCE(?:\.md|\s+§)|docs/NOTES\.md"),
     "a commit hash": re.compile(r"\bcommits?\b\W{0,3}(?:at\s+|of\s+)?`?[0-9a-f]{7,40}\b", re.IGNORECASE),
     "a clock-time range": re.compile(r"\b[0-2]?[0-9]:[0-5][0-9]\s*[–—-]\s*[0-2]?[0-9]:[0-5][0-9]\b"),

@@ -2,7 +2,7 @@
 # other-grasp negatives, grasp-jiggle negatives whose grasp window is turned by a half turn (the object the other
 # way round in the hand), and half of all offline samples seen with the gripper turned by a half turn. Its model
 # is models/paper_fullbin_halfturn.pt: about 1 mm better in isolation than models/paper_fullbin.pt on the same
-# scenes, worse at selection in this draw (docs/results.md). From a copy of a collected paper_fullbin run:
+# scenes, worse at selection in this draw (docs/experiments/2026-12-18-model-reports/results.md). From a copy of a collected paper_fullbin run:
 #   cp -r runs/paper_fullbin runs/X; torchrl-pp resume runs/X --no-eval train.offline_updates=2000 \
 #     'train.offline_sample_mix={..., grasp_jiggle: 0.15}' train.grasp_jiggle_flip=1.0 \
 #     train.offline_half_turn=0.5 train.offline_seed=1

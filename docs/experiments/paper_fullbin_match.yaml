@@ -3,7 +3,7 @@
 # phase with the Merge NN's term, and used by the greedy inference to re-rank the 200 best pairs by
 # log psi + log xi + log xi_w. The other nets train exactly as without it (it draws no random numbers), so its
 # Grasp, Place and Merge NN are bitwise those of models/paper_fullbin_halfturn.pt. Its model is
-# models/paper_fullbin_match.pt (docs/results.md). From a copy of a collected paper_fullbin run:
+# models/paper_fullbin_match.pt (docs/experiments/2026-12-18-model-reports/results.md). From a copy of a collected paper_fullbin run:
 #   cp -r runs/paper_fullbin runs/X; torchrl-pp resume runs/X --no-eval train.offline_updates=2000 \
 #     'train.offline_sample_mix={..., grasp_jiggle: 0.15}' train.grasp_jiggle_flip=1.0 \
 #     train.offline_half_turn=0.5 train.offline_seed=1 policy.window_match=true policy.rerank_top=200 \

@@ -20,7 +20,7 @@ first row.
 
 Usage::
 
-    python scripts/embedding_type_probe.py models/general.pt --train runs/paperF/buffer \\
+    python scripts/diagnostics/embedding_type_probe.py models/general.pt --train runs/paperF/buffer \\
         --test runs/paperF/buffer:3000:4500 runs/paperK/buffer --supervised
 """
 from __future__ import annotations

@@ -14,8 +14,8 @@ of the best three) lies on the goal's type; ``--out`` keeps every row as JSON.
 
 Usage::
 
-    python scripts/goal_match_accuracy.py --pictures fine --matcher masked    # the prior's figures
-    python scripts/goal_match_accuracy.py --pictures coarse --matcher whole   # the paper's baseline
+    python scripts/diagnostics/goal_match_accuracy.py --pictures fine --matcher masked    # the prior's figures
+    python scripts/diagnostics/goal_match_accuracy.py --pictures coarse --matcher whole   # the paper's baseline
 """
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ clutter). Make a held-out buffer with a seed the model never saw, e.g.::
 
 Usage::
 
-    python scripts/grasp_match_auc.py models/general.pt runs/heldout/buffer --split 150
+    python scripts/diagnostics/grasp_match_auc.py models/general.pt runs/heldout/buffer --split 150
 """
 from __future__ import annotations
 

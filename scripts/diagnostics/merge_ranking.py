@@ -16,7 +16,7 @@ rigidly) is computed from ground truth. Printed per episode and on average:
 
 Usage::
 
-    python scripts/merge_ranking.py models/general.pt --episodes 18
+    python scripts/diagnostics/merge_ranking.py models/general.pt --episodes 18
 """
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ tell these from the executed action; a blind one scores them 0.5.
 
 Usage::
 
-    python scripts/pose_sensitivity.py models/general.pt runs/paperC/buffer:0:500
+    python scripts/diagnostics/pose_sensitivity.py models/general.pt runs/paperC/buffer:0:500
 """
 from __future__ import annotations
 
