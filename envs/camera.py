@@ -25,11 +25,15 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sapien
 
 from torchrl_pp.geometry import CANVAS, IN_HAND_PLANE, IN_HAND_SPAN, PIXEL_SIZE
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = ["TopDownCamera", "InHandCamera", "DepthNoise", "CAMERA_HEIGHT"]
 
@@ -138,8 +142,8 @@ class TopDownCamera:
         (1, 110, 110)
     """
 
-    def __init__(self, scene: sapien.Scene, *, center, name="cam", size: int = CANVAS, pixel_size: float = PIXEL_SIZE,
-                 rgb: bool = False, fine: int = 1):
+    def __init__(self, scene: sapien.Scene, *, center: Sequence[float] | np.ndarray, name: str = "cam",
+                 size: int = CANVAS, pixel_size: float = PIXEL_SIZE, rgb: bool = False, fine: int = 1):
         if int(fine) < 1:
             raise ValueError(f"fine must be a factor >= 1 (1: no fine picture), got {fine!r}")
         self.scene = scene
@@ -155,7 +159,7 @@ class TopDownCamera:
             self.fine_camera = _ortho_camera(scene, f"{name}_fine", self.fine * size, size * pixel_size)
         self.set_jitter(0.0, 0.0, 0.0)
 
-    def set_jitter(self, dx: float, dy: float, dyaw: float):
+    def set_jitter(self, dx: float, dy: float, dyaw: float) -> None:
         # look down (-z world); image up = +y world
         pose = _camera_pose(self.center + np.array([dx, dy, CAMERA_HEIGHT]), (0.0, 0.0, -1.0),
                             (-math.sin(dyaw), math.cos(dyaw), 0.0))
@@ -221,7 +225,7 @@ class InHandCamera:
         self.cam = _ortho_camera(scene, name, self.size, self.size * self.pixel_size, near=self.below - hang,
                                  far=self.below + IN_HAND_PLANE + 0.1)
 
-    def capture(self, tcp, *, noise: DepthNoise, rng: np.random.Generator) -> np.ndarray:
+    def capture(self, tcp: Sequence[float] | np.ndarray, *, noise: DepthNoise, rng: np.random.Generator) -> np.ndarray:
         """The in-hand picture ``(1, size, size)`` float32 of the hand at world TCP pose ``(x, y, z, yaw)``."""
         x, y, z, yaw = (float(v) for v in tcp)
         dx = dy = dyaw = 0.0

@@ -13,6 +13,7 @@ The scene is rebuilt on every :meth:`Cell.build`, so a seed fully determines wha
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sapien
@@ -23,6 +24,9 @@ from torchrl_pp.geometry import BIN_HALF_SIZE, PIXEL_SIZE
 from .camera import DepthNoise, InHandCamera, TopDownCamera
 from .gripper import ParallelGripper
 from .objects import ObjectSpec
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
 
 __all__ = ["Cell", "SimObject", "BIN_CENTERS", "WALL_HEIGHT", "WALL_THICKNESS"]
 
@@ -115,7 +119,7 @@ class Cell:
         self._rest: dict = {}  # catalogue id -> how the type rests (:meth:`rest_pose`); the same for every build
 
     # ---------------------------------------------------------------- building
-    def build(self, *, seed: int = 0):
+    def build(self, *, seed: int = 0) -> None:
         """(Re)build the scene from scratch: table, bins, cameras, gripper; no objects."""
         self.scene = sapien.Scene([physx.PhysxCpuSystem(), sapien.render.RenderSystem()])
         self.scene.set_timestep(self.timestep)
@@ -213,12 +217,13 @@ class Cell:
             self._ghosts[key] = e
         return self._ghosts[key]
 
-    def hide_ghosts(self):
+    def hide_ghosts(self) -> None:
         for e in self._ghosts.values():
             e.set_pose(sapien.Pose([0, 0, -5]))
 
     # ---------------------------------------------------------------- state
-    def bin_pose(self, obj: SimObject, bin_index: int | None = None, *, centre: bool = False):
+    def bin_pose(self, obj: SimObject, bin_index: int | None = None, *,
+                 centre: bool = False) -> tuple[float, float, float, float, float]:
         """Object pose ``(x, y, z, theta, tilt)`` in a bin's frame (its own bin by default).
 
         ``centre``: the position is the object's centre (half its height along its own z axis above its
@@ -241,7 +246,7 @@ class Cell:
     def objects_in(self, bin_index: int) -> list:
         return [o for o in self.objects if self.which_bin(o) == bin_index]
 
-    def settle(self, *, max_time: float = 1.0, min_time: float = 0.05, speed: float = 0.002):
+    def settle(self, *, max_time: float = 1.0, min_time: float = 0.05, speed: float = 0.002) -> int:
         """Step until every object is at rest (or ``max_time``)."""
         n_min = int(min_time / self.timestep)
         for i in range(int(max_time / self.timestep)):
@@ -269,7 +274,8 @@ class Cell:
             out.append((x, y, o.spec.radius))
         return out
 
-    def spawn(self, bin_index: int, catalogue_ids, rng: np.random.Generator, *, settle: bool = True):
+    def spawn(self, bin_index: int, catalogue_ids: Iterable[int], rng: np.random.Generator, *,
+              settle: bool = True) -> list[SimObject]:
         """Add objects to a bin, resting flat with uniform random yaw; overlapping ones drop onto the pile."""
         placed = self._placed_circles(bin_index)
         c = BIN_CENTERS[bin_index]
@@ -290,7 +296,7 @@ class Cell:
             self.settle(max_time=1.5 if drop_z > 0 else 0.3)
         return new
 
-    def put_back(self, obj: SimObject, bin_index: int, rng: np.random.Generator, *, count: bool = True):
+    def put_back(self, obj: SimObject, bin_index: int, rng: np.random.Generator, *, count: bool = True) -> None:
         """Put an object that left the bins (or is unstable) back, resting flat at a free spot
         (dropped onto the pile where none is free); ``count`` adds it to ``put_back_count``."""
         spec = obj.spec
@@ -324,7 +330,7 @@ class Cell:
     def render(self, bin_index: int, *, rng: np.random.Generator, update: bool = True) -> np.ndarray:
         return self.cameras[bin_index].capture(noise=self.noise, rng=rng, update=update, fine_rng=self.fine_rng)
 
-    def render_both(self, *, rng: np.random.Generator):
+    def render_both(self, *, rng: np.random.Generator) -> list[np.ndarray]:
         self.scene.update_render()
         return [cam.capture(noise=self.noise, rng=rng, update=False, fine_rng=self.fine_rng) for cam in self.cameras]
 
@@ -385,7 +391,8 @@ class Cell:
                                         self.catalogue[catalogue_id], BIN_CENTERS[bin_index], centre=True)
         return (px, py, th)
 
-    def render_layout(self, bin_index: int, layout, *, rng: np.random.Generator, keep_existing: bool = False) -> np.ndarray:
+    def render_layout(self, bin_index: int, layout: Iterable[Sequence[float]], *, rng: np.random.Generator,
+                      keep_existing: bool = False) -> np.ndarray:
         """Demonstrate a goal: set objects at ``layout`` poses in a bin, take the image, restore the bin.
 
         ``layout`` is a list of ``(catalogue_id, x, y, theta)`` in the bin frame: each object's origin

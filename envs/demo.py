@@ -29,7 +29,7 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([bar, img], 0)
 
 
-def render_demo(out_dir, *, seed: int = 0, object_set: str = "primitives", num_objects: int = 8,
+def render_demo(out_dir: Path | str, *, seed: int = 0, object_set: str = "primitives", num_objects: int = 8,
                 actions: int = 3, noise: bool = True) -> Path:
     """Run a few oracle actions and write ``out_dir/demo.png``.
 

@@ -27,8 +27,12 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
 
 __all__ = ["GoalObject", "Goal", "GoalDatabase", "parse_layout", "load_layout", "format_layout"]
 
@@ -86,7 +90,7 @@ def parse_layout(text: str, *, source: str = "<layout>") -> list:
     return out
 
 
-def load_layout(path) -> list:
+def load_layout(path: Path | str) -> list[GoalObject]:
     """Read a layout file."""
     p = Path(path)
     if not p.is_file():
@@ -94,7 +98,7 @@ def load_layout(path) -> list:
     return parse_layout(p.read_text(), source=str(p))
 
 
-def format_layout(layout) -> str:
+def format_layout(layout: Iterable[GoalObject]) -> str:
     """Write a layout in the file format (metres, radians)."""
     return "".join(f"{o.name} {o.x:.5f} {o.y:.5f} {o.theta:.5f}\n" for o in layout)
 
@@ -119,7 +123,7 @@ class GoalDatabase:
     def __len__(self) -> int:
         return len(self.entries)
 
-    def add(self, image: np.ndarray, objects) -> None:
+    def add(self, image: np.ndarray, objects: Iterable[tuple[int, float, float, float]]) -> None:
         self.entries.append(Goal(np.array(image, copy=True), tuple(objects), "database"))
         if len(self.entries) > self.capacity:
             self.entries.pop(0)

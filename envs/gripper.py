@@ -25,6 +25,7 @@ the target, out to ``R``, until it goes deeper than ``Z``; none does: it release
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sapien
@@ -32,6 +33,9 @@ import sapien.physx as physx
 
 # one jaw model for the simulator and the policy's safety masks
 from torchrl_pp.geometry import FINGER_THICKNESS, FINGER_WIDTH, OPENINGS
+
+if TYPE_CHECKING:
+    from collections.abc import Collection, Iterable, Sequence
 
 __all__ = ["ParallelGripper", "OPENINGS", "FINGER_THICKNESS", "FINGER_WIDTH", "FINGER_LENGTH", "spiral_offsets"]
 
@@ -102,7 +106,8 @@ class ParallelGripper:
     guarded_contact_error = 0.0003  # m (~6 N)
     search_lift = 0.003           # m lifted above the contact before moving to the next search point
 
-    def __init__(self, scene: sapien.Scene, *, park=(0.0, 0.5, 0.3), material=None, grip_force: float = 20.0):
+    def __init__(self, scene: sapien.Scene, *, park: Sequence[float] = (0.0, 0.5, 0.3),
+                 material: physx.PhysxMaterial | None = None, grip_force: float = 20.0):
         self.scene = scene
         self.dt = scene.timestep
         self.park = tuple(float(v) for v in park)
@@ -178,7 +183,7 @@ class ParallelGripper:
         q = self.qpos()
         return float(q[4] + q[5])
 
-    def teleport(self, x, y, z, yaw, *, opening):
+    def teleport(self, x: float, y: float, z: float, yaw: float, *, opening: float) -> None:
         """Set the *empty* gripper's joints directly (used only between actions)."""
         q = np.array([x, y, z, yaw, opening / 2, opening / 2], dtype=np.float32)
         self.articulation.set_qpos(q)
@@ -191,7 +196,8 @@ class ParallelGripper:
         for _ in range(n):
             self.scene.step()
 
-    def move(self, goal, *, speed=None, stop_on_contact=False, settle=0.02, retract=None, contact_error=None) -> bool:
+    def move(self, goal: Sequence[float] | np.ndarray, *, speed: float | None = None, stop_on_contact: bool = False,
+             settle: float = 0.02, retract: float | None = None, contact_error: float | None = None) -> bool:
         """Drive the TCP along a straight line to ``goal = (x, y, z, yaw)`` (world).
 
         Returns ``True`` if it stopped on a contact (the z axis lagging more than ``contact_error``,
@@ -256,7 +262,7 @@ class ParallelGripper:
         self._step(5)
         return self.width
 
-    def open(self, opening, *, max_time=0.15):
+    def open(self, opening: float, *, max_time: float = 0.15) -> None:
         self._set_fingers(opening / 2)
         self._step(int(max_time / self.dt))
 
@@ -271,7 +277,7 @@ class ParallelGripper:
                 out.add(e1 if e0 in self.link_entities else e0)
         return out
 
-    def held_entity(self, candidates):
+    def held_entity(self, candidates: Collection[sapien.Entity]) -> sapien.Entity | None:
         """The candidate entity touched by both fingers, or ``None``."""
         touched = {0: set(), 1: set()}
         fl = [f.entity for f in self.finger_links]
@@ -289,7 +295,8 @@ class ParallelGripper:
         return next(iter(one)) if one else None
 
     # ---------------------------------------------------------------- primitives
-    def grasp(self, x, y, z, yaw, opening, *, obstacles=()) -> dict:
+    def grasp(self, x: float, y: float, z: float, yaw: float, opening: float, *,
+              obstacles: Iterable[sapien.Entity] = ()) -> dict:
         """Grasp primitive at world TCP pose ``(x, y, z, yaw)`` with a pre-shaped ``opening``.
 
         Returns a dict with ``success``, ``width``, ``collided`` (the approach touched an obstacle
@@ -308,7 +315,8 @@ class ParallelGripper:
         success = w_lift > 0.005 and abs(w_lift - w_closed) < 0.003
         return {"success": bool(success), "width": w_lift, "collided": False, "contact_z": contact_z}
 
-    def place(self, x, y, z, yaw, opening, *, max_contact_z: float | None = None, search_radius: float = 0.0) -> dict:
+    def place(self, x: float, y: float, z: float, yaw: float, opening: float, *, max_contact_z: float | None = None,
+              search_radius: float = 0.0) -> dict:
         """Place primitive: travel to above ``(x, y)``, lower to ``z`` (stop on contact), open, retract.
 
         Guarded (``max_contact_z`` given; ours): the last 3 cm at :attr:`guarded_speed`, stopping at
@@ -348,10 +356,10 @@ class ParallelGripper:
         self.move((*at, z + 0.06, yaw), speed=0.3, settle=0.0)
         return {"contact": bool(stopped), "contact_z": contact_z, "probes": probes, "found": found}
 
-    def raise_to(self, z: float):
+    def raise_to(self, z: float) -> None:
         """Move the TCP straight up (or down) to height ``z`` (world), keeping ``x, y`` and yaw."""
         x, y, _, yaw = self._target
         self.move((x, y, z, yaw), speed=0.4)
 
-    def go_park(self):
+    def go_park(self) -> None:
         self.teleport(*self.park, 0.0, opening=OPENINGS[-1])

@@ -55,6 +55,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -62,6 +63,9 @@ import torch
 
 from torchrl_pp import geometry as geo
 from torchrl_pp.silhouette import carried_pose, goal_template, search_fit, valid_pixels
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = ["refine_place_in_hand", "held_height", "fingers_mask"]
 
@@ -184,8 +188,9 @@ def refine_place_in_hand(in_hand_image: torch.Tensor, goal_image: torch.Tensor, 
                       shift_mm=1000 * math.hypot(tx - xp, ty - yp))
 
 
-def held_height(in_hand_image: torch.Tensor, grasp_image: torch.Tensor, grasp_pose, *, contact_height: float,
-                jaw_width: float, seen_below: float = 0.01, pixel_size: float = geo.PIXEL_SIZE) -> float:
+def held_height(in_hand_image: torch.Tensor, grasp_image: torch.Tensor, grasp_pose: Sequence[float] | torch.Tensor, *,
+                contact_height: float, jaw_width: float, seen_below: float = 0.01,
+                pixel_size: float = geo.PIXEL_SIZE) -> float:
     """The held object's height (m): its top before the grasp above its underside as the look sees it.
 
     A silhouette from below does not tell objects whose undersides are alike (a triangular prism

@@ -14,15 +14,19 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from torchrl_pp.geometry import rotation_error
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = ["placement_error", "rotation_error", "is_toppled", "TOPPLE_TILT"]
 
 TOPPLE_TILT = math.radians(25.0)  # tilt of the object's z axis beyond which it counts as toppled
 
 
-def placement_error(pose, goal_pose, *, symmetry: int = 1) -> tuple[float, float]:
+def placement_error(pose: Sequence[float], goal_pose: Sequence[float], *, symmetry: int = 1) -> tuple[float, float]:
     """``(mm, deg)`` error of an object pose ``(x, y, theta)`` against its goal pose."""
     mm = 1000.0 * math.hypot(pose[0] - goal_pose[0], pose[1] - goal_pose[1])
     deg = math.degrees(rotation_error(pose[2], goal_pose[2], symmetry=symmetry))

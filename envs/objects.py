@@ -33,6 +33,7 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -275,8 +276,8 @@ def _unknown() -> list:
     return out
 
 
-def load_mesh_folder(folder, *, mesh_size: float | None = None, density: float = 600.0,
-                     symmetry: dict | None = None, max_parts: int = 16) -> list:
+def load_mesh_folder(folder: str | os.PathLike, *, mesh_size: float | None = None, density: float = 600.0,
+                     symmetry: dict | None = None, max_parts: int = 16) -> list[ObjectSpec]:
     """Load every mesh file in ``folder`` as an :class:`ObjectSpec`.
 
     Each mesh is taken as it lies in its file: z up, resting on its lowest point, in metres.
@@ -469,7 +470,7 @@ def _convex_hull(vertices: np.ndarray):
     return v, vol
 
 
-def make_object_set(name_or_folder: str | os.PathLike = "primitives", **kwargs) -> list:
+def make_object_set(name_or_folder: str | os.PathLike = "primitives", **kwargs: Any) -> list[ObjectSpec]:
     """The object set of that name, or the meshes of a folder (see :func:`load_mesh_folder`).
 
     Examples:

@@ -19,6 +19,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -30,6 +31,11 @@ from torchrl_pp.geometry import BIN_HALF_SIZE, jaws_inside_bin, metric_to_pixel
 
 from .cell import WALL_HEIGHT
 from .gripper import FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH, OPENINGS, PALM_HALF
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from .cell import Cell
 
 __all__ = ["oracle_action", "OraclePolicy", "jaws_inside", "ORACLE_GRASP_POSE", "ORACLE_GRASP_PRIMITIVE",
            "ORACLE_PLACE_POSE", "ORACLE_FORCED"]
@@ -99,7 +105,9 @@ def _clear_z(height, gx, gy, gth, opening, gz, top, *, tol=0.003, min_contact=0.
     return gz if gz <= top - min_contact else None
 
 
-def oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.random.Generator, height=None):
+def oracle_action(cell: Cell, grasp_bin: int, place_bin: int, goal_objects: Iterable[Sequence[float]],
+                  rng: np.random.Generator,
+                  height: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray, int, bool]:
     """The oracle action for the cell's current state (see :func:`_oracle_action`).
 
     When no object passes the jaw-clearance test on the heightmap, the oracle still tries the

@@ -41,12 +41,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from torchrl_pp.geometry import BIN_HALF_SIZE
 
 from .objects import ObjectSpec, hull_2d
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    import sapien
+
+    from .cell import Cell
 
 __all__ = ["PegBoard", "Hole", "HOLE_OBJECTS", "HOLE_CENTERS", "convex_difference"]
 
@@ -185,8 +193,8 @@ class PegBoard:
         >>> env.cell.fixtures = [board]; td = env.reset()  # doctest: +SKIP
     """
 
-    def __init__(self, catalogue, *, bin_index: int = 1, clearance: float = 0.001, thickness: float = 0.010,
-                 shapes=tuple(HOLE_OBJECTS)):
+    def __init__(self, catalogue: Iterable[ObjectSpec], *, bin_index: int = 1, clearance: float = 0.001,
+                 thickness: float = 0.010, shapes: Sequence[str] = tuple(HOLE_OBJECTS)):
         by_name = {o.name: o for o in catalogue}
         missing = [HOLE_OBJECTS[s] for s in shapes if HOLE_OBJECTS[s] not in by_name]
         if missing:
@@ -221,7 +229,8 @@ class PegBoard:
         h = self.hole(shape)
         return [(h.object_name, h.x, h.y, h.theta)]
 
-    def in_hole(self, hole: Hole, pose, *, xy_tol: float | None = None, max_tilt: float = math.radians(10)) -> bool:
+    def in_hole(self, hole: Hole, pose: Sequence[float], *, xy_tol: float | None = None,
+                max_tilt: float = math.radians(10)) -> bool:
         """Whether an object at bin-frame ``pose`` ``(x, y, z, theta, tilt)`` sits inside ``hole``.
 
         Inside = resting below half the plate's thickness (only a hole lets it get there), upright
@@ -232,7 +241,7 @@ class PegBoard:
         return bool(math.hypot(x - hole.x, y - hole.y) <= tol and z < 0.5 * self.thickness and tilt <= max_tilt)
 
     # ---------------------------------------------------------------- SAPIEN
-    def build(self, cell) -> list:
+    def build(self, cell: Cell) -> list[sapien.Entity]:
         """Add the board to ``cell``'s scene as one static entity; returns ``[entity]``."""
         import sapien
         import sapien.physx as physx

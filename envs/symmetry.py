@@ -31,8 +31,12 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["symmetry_order", "symmetry_residual", "surface_centroid", "MAX_ORDER", "SYMMETRY_TOL", "REVOLUTION_TURNS"]
 
@@ -58,7 +62,7 @@ def _triangles(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return tri[keep], area[keep]
 
 
-def surface_centroid(vertices, faces) -> np.ndarray:
+def surface_centroid(vertices: ArrayLike, faces: ArrayLike) -> np.ndarray:
     """The area-weighted centroid ``(x, y, z)`` of a mesh's surface: on every rotation axis it has.
 
     Examples:
@@ -134,7 +138,7 @@ class _Residuals:
         return self.cache[key]
 
 
-def symmetry_residual(vertices, faces, angle: float, *, seed: int = 0) -> float:
+def symmetry_residual(vertices: ArrayLike, faces: ArrayLike, angle: float, *, seed: int = 0) -> float:
     """The residual of turning a mesh by ``angle`` (rad) about its vertical axis (see the module).
 
     Returns about 0 for a turn that maps the surface onto itself, and a positive share of the
@@ -149,7 +153,8 @@ def symmetry_residual(vertices, faces, angle: float, *, seed: int = 0) -> float:
     return _Residuals(vertices, faces, seed)(float(angle), math.inf)
 
 
-def symmetry_order(vertices, faces, *, max_order: int = MAX_ORDER, tol: float = SYMMETRY_TOL, seed: int = 0) -> int:
+def symmetry_order(vertices: ArrayLike, faces: ArrayLike, *, max_order: int = MAX_ORDER, tol: float = SYMMETRY_TOL,
+                   seed: int = 0) -> int:
     """The order of rotational symmetry of a mesh about the vertical (z) axis through its surface centroid.
 
     Args:

@@ -8,12 +8,16 @@ cell's cameras give them; this module imports neither side.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from torchrl_pp import geometry as geo
 from torchrl_pp.placement_error import object_mask
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = ["STAGES", "TURN_PRIOR", "valid_pixels", "fit_costs", "goal_template", "search_fit", "carried_pose"]
 
@@ -33,7 +37,9 @@ def valid_pixels(image: torch.Tensor) -> torch.Tensor:
     return torch.ones_like(zero) if float(zero.float().mean()) >= 0.2 else ~zero
 
 
-def fit_costs(grasp, points, heights, weights, origins, turns, shifts, pixel_size):
+def fit_costs(grasp: torch.Tensor, points: torch.Tensor, heights: torch.Tensor, weights: torch.Tensor,
+              origins: torch.Tensor, turns: torch.Tensor, shifts: torch.Tensor,
+              pixel_size: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean clipped height difference of every (turn, shift) candidate, ``(A, S)``, and the
     grasp-bin points each sends the template to, ``(A, S, n, 2)``.
 
@@ -54,7 +60,8 @@ def fit_costs(grasp, points, heights, weights, origins, turns, shifts, pixel_siz
     return cost, back
 
 
-def goal_template(goal_image, place_image, place_xy, *, threshold, ring, max_gap, pixel_size):
+def goal_template(goal_image: torch.Tensor, place_image: torch.Tensor, place_xy: Sequence[float], *, threshold: float,
+                  ring: int, max_gap: float, pixel_size: float) -> dict[str, torch.Tensor] | None:
     """The goal's object nearest the planned place point and a ring around it, or ``None`` when the
     goal adds nothing within ``max_gap`` of that point.
 
@@ -83,7 +90,10 @@ def goal_template(goal_image, place_image, place_xy, *, threshold, ring, max_gap
                 centroid=points[inside].mean(0))
 
 
-def search_fit(grasp, template, g, place_pose, *, turn_deg, pixel_size, pivot=None, turn_prior=TURN_PRIOR):
+def search_fit(grasp: torch.Tensor, template: dict[str, torch.Tensor], g: Sequence[float],
+               place_pose: Sequence[float] | torch.Tensor, *, turn_deg: float, pixel_size: float,
+               pivot: Sequence[float] | torch.Tensor | None = None,
+               turn_prior: float = TURN_PRIOR) -> tuple[float, float, torch.Tensor, float, torch.Tensor, torch.Tensor]:
     """The motion (grasp bin -> place bin) that lays ``grasp`` (``(1, 2, H, W)``: heights and where
     they are valid) best onto ``template`` (:func:`goal_template`), searched coarse to fine
     (:data:`STAGES`) within ``turn_deg`` of the plan's turn, ``place_pose`` carrying the grasp ``g``.
@@ -134,7 +144,9 @@ def search_fit(grasp, template, g, place_pose, *, turn_deg, pixel_size, pivot=No
     return float(cost[a, k]), float(plan_cost[0, 0]), back[a, k], best_turn, best_shift, best_pivot.double()
 
 
-def carried_pose(g, template, turn, shift, pivot) -> tuple[float, float, float]:
+def carried_pose(g: Sequence[float], template: dict[str, torch.Tensor], turn: float,
+                 shift: Sequence[float] | torch.Tensor,
+                 pivot: Sequence[float] | torch.Tensor) -> tuple[float, float, float]:
     """Where the motion of :func:`search_fit` carries the grasp pose ``g``: ``(x, y, theta)``."""
     ex, ey = g[0] - float(pivot[0]), g[1] - float(pivot[1])
     c = template["centroid"]

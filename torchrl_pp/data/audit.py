@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -50,6 +51,11 @@ from torchrl_pp import geometry
 from torchrl_pp import keys as K
 from torchrl_pp.errors import UserError
 from torchrl_pp.keys import SampleType
+
+if TYPE_CHECKING:
+    import argparse
+
+    from tensordict import TensorDictBase
 
 __all__ = ["audit_store", "audit_cli", "format_audit", "sample_sheet"]
 
@@ -118,7 +124,7 @@ def _source_windows(index, rows: torch.Tensor):
     return before, result, grasp, goal
 
 
-def audit_store(path, *, batches: int = 8, batch_size: int = 128, seed: int = 0) -> dict:
+def audit_store(path: Path | str, *, batches: int = 8, batch_size: int = 128, seed: int = 0) -> dict:
     """Audit the samples a run's sampler draws; returns the report as a dict (see the module).
 
     Args:
@@ -206,7 +212,7 @@ def format_audit(report: dict) -> str:
     return "\n".join(lines)
 
 
-def sample_sheet(batch, path, *, rows: int = 16, scale: int = 3) -> Path:
+def sample_sheet(batch: TensorDictBase, path: Path | str, *, rows: int = 16, scale: int = 3) -> Path:
     """A PNG of drawn samples: grasp, place and target window and the label, one sample per line."""
     import cv2
 
@@ -241,7 +247,7 @@ def sample_sheet(batch, path, *, rows: int = 16, scale: int = 3) -> Path:
     return path
 
 
-def audit_cli(args) -> None:
+def audit_cli(args: argparse.Namespace) -> None:
     """``torchrl-pp audit PATH [--batches N] [--batch-size B] [--out DIR] [--seed S]``."""
     if args.batches < 1 or args.batch_size < 1:
         raise UserError("--batches and --batch-size must be at least 1.", "e.g. --batches 8 --batch-size 128")

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import torch
 from tensordict import TensorDictBase
@@ -69,6 +69,15 @@ from torchrl_pp.data.samples import (
     type_log_p,
     check_share,
 )
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from tensordict.nn import TensorDictModuleBase
+    from tensordict.utils import NestedKey
+    from torchrl.data import ReplayBuffer, Storage
+
+    from torchrl_pp.nets.networks import PickPlaceNets
 
 __all__ = ["DEFAULT_MIX", "TransitionStore", "make_transition_buffer", "save_transition_buffer", "TrainingSampler",
            "successful_rows"]
@@ -98,7 +107,7 @@ def make_transition_buffer(
     max_size: int = 100_000,
     resume: bool = True,
     batch_size: int | None = None,
-    **kwargs,
+    **kwargs: Any,
 ) -> TensorDictReplayBuffer:
     """The transition store: a ``TensorDictReplayBuffer`` on ``LazyMemmapStorage`` in ``path``.
 
@@ -215,7 +224,7 @@ class TransitionStore:
         self.version = 0  # bumped on every extend
 
     @property
-    def storage(self):
+    def storage(self) -> Storage:
         return self.buffer.storage
 
     def extend(self, transitions: TensorDictBase) -> None:
@@ -346,7 +355,7 @@ class TrainingSampler(torch.nn.Module):
 
     def __init__(
         self,
-        source,
+        source: TransitionIndex | ReplayBuffer | Storage | TensorDictBase,
         *,
         mix: Mapping[SampleType, float] | None = None,
         transforms: Mapping[SampleType, SampleTransform] | None = None,
@@ -445,7 +454,7 @@ class TrainingSampler(torch.nn.Module):
         self.add_types(weights)
         self.mix = {t: weights[t] for t in self.sample_types if t in weights}
 
-    def add_types(self, types) -> None:
+    def add_types(self, types: Iterable[SampleType | str]) -> None:
         """Give the sampler transforms for ``types`` (names or :class:`SampleType`) it lacks, at weight 0.
 
         :meth:`set_mix` does this itself; a trainer calls it up front for a later phase's types, so
@@ -485,8 +494,9 @@ class TrainingSampler(torch.nn.Module):
                                           probability=p[m], epoch=epoch)
 
     @torch.no_grad()
-    def apply_confident_learning(self, model, *, threshold: float | None = None, max_samples: int = 256,
-                                 epoch: int | None = None, merge_reward_key=K.MERGE_REWARD) -> int:
+    def apply_confident_learning(self, model: TensorDictModuleBase | PickPlaceNets, *, threshold: float | None = None,
+                                 max_samples: int = 256, epoch: int | None = None,
+                                 merge_reward_key: NestedKey = K.MERGE_REWARD) -> int:
         """Run the model on goal samples and remove those it already judges real (paper §III-C).
 
         Draws up to ``max_samples`` goal samples still in the noise distribution, evaluates
@@ -535,13 +545,13 @@ class TrainingSampler(torch.nn.Module):
                                      bin_step=td.get(goal.tensor_keys.bin_step)[valid],
                                      probability=xi[valid], epoch=epoch)
 
-    def get_extra_state(self):
+    def get_extra_state(self) -> dict:
         # the transforms' streams too, so that a phase killed and resumed draws what it would have drawn
         return {"generator": None if self.generator is None else self.generator.get_state(),
                 "transforms": {name: tr.generator.get_state() for name, tr in self.sample_transforms.items()
                                if getattr(tr, "generator", None) is not None}}
 
-    def set_extra_state(self, state):
+    def set_extra_state(self, state: dict) -> None:
         if state.get("generator") is not None:
             if self.generator is None:
                 self.generator = torch.Generator()

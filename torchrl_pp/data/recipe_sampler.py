@@ -10,6 +10,8 @@ Examples:
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from tensordict import TensorDict
 
 from torchrl_pp.config.recipe import RecipeConfig
@@ -18,10 +20,17 @@ from torchrl_pp.data.samples import check_share
 from torchrl_pp.errors import UserError
 from torchrl_pp.keys import SampleType
 
+if TYPE_CHECKING:
+    from tensordict import TensorDictBase
+    from torchrl.data import ReplayBuffer, Storage
+
+    from torchrl_pp.data.samples import TransitionIndex
+
 __all__ = ["make_training_sampler", "sample_options"]
 
 
-def make_training_sampler(cfg: RecipeConfig, source):
+def make_training_sampler(cfg: RecipeConfig,
+                          source: TransitionIndex | ReplayBuffer | Storage | TensorDictBase | None) -> TrainingSampler:
     """The sampler of the paper's types with the recipe's mix and jiggle ranges (``source=None``: validate only,
     the offline phase's mix too)."""
     try:  # without a source: an empty store, which the sampler's checks of the mix and options need no rows of

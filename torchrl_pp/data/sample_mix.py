@@ -35,7 +35,7 @@ Examples:
 """
 from __future__ import annotations
 
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import torch
 from tensordict import TensorDictBase
@@ -43,6 +43,9 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_pp.data.buffer import as_sample_type, largest_remainder
 from torchrl_pp.data.samples import SAMPLE_TRANSFORMS, TRAINING_KEYS, SampleTransform, TransitionIndex, make_generator
+
+if TYPE_CHECKING:
+    from torchrl.data import ReplayBuffer, Storage
 
 __all__ = ["SampleMix"]
 
@@ -61,7 +64,8 @@ class SampleMix(Transform):
     over the rows, so every batch has the same composition.
     """
 
-    def __init__(self, mix: Mapping, *, source=None, seed: int | None = None):
+    def __init__(self, mix: Mapping, *, source: TransitionIndex | ReplayBuffer | Storage | TensorDictBase | None = None,
+                 seed: int | None = None):
         super().__init__(in_keys=[], out_keys=list(TRAINING_KEYS))
         if not mix:
             raise ValueError("SampleMix needs at least one sample type")

@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -63,6 +63,9 @@ from torchrl.envs.transforms import Transform
 from torchrl_pp import geometry
 from torchrl_pp import keys as K
 from torchrl_pp.keys import SampleType
+
+if TYPE_CHECKING:
+    from torchrl.data import ReplayBuffer, Storage
 
 __all__ = [
     "PLACE_VALID",
@@ -111,7 +114,7 @@ def _crop(images: torch.Tensor, poses: torch.Tensor, size: int) -> torch.Tensor:
     return geometry.crop_windows(images.float(), poses.float(), size=size)
 
 
-def require(td: TensorDictBase, key) -> torch.Tensor:
+def require(td: TensorDictBase, key: NestedKey) -> torch.Tensor:
     """``td.get(key)``, raising a clear KeyError (tensordict 0.15's ``get`` returns None)."""
     v = td.get(key, None)
     if v is None:
@@ -349,7 +352,7 @@ class TransitionIndex:
 
     def __init__(
         self,
-        source,
+        source: ReplayBuffer | Storage | TensorDictBase,
         *,
         bin_episode_key: NestedKey = ("next", K.BIN_EPISODE),
         bin_step_key: NestedKey = ("next", K.BIN_STEP),
@@ -530,7 +533,8 @@ class TransitionIndex:
         lo, hi = self._pair_range(rows, t_bin)
         return hi - lo
 
-    def draw_kept(self, rows: torch.Tensor, *, t_bin: int | None, generator=None) -> torch.Tensor:
+    def draw_kept(self, rows: torch.Tensor, *, t_bin: int | None,
+                  generator: torch.Generator | None = None) -> torch.Tensor:
         """For each storage row, a uniformly drawn later row that still shows its object (-1: none)."""
         lo, hi = self._pair_range(rows.long(), t_bin)
         count = hi - lo
@@ -552,14 +556,16 @@ class TransitionIndex:
         hi = torch.searchsorted(self._sorted_key, base + (step.long() + span).clamp_max(self._SPAN - 1), right=True)
         return lo, hi
 
-    def later_counts(self, *, t_bin: int | None, episode=None, step=None) -> torch.Tensor:
+    def later_counts(self, *, t_bin: int | None, episode: torch.Tensor | None = None,
+                     step: torch.Tensor | None = None) -> torch.Tensor:
         """How many stored transitions lie 1..t_bin steps later in the same bin episode."""
         episode = self.episode if episode is None else episode
         step = self.step if step is None else step
         lo, hi = self._later_range(episode, step, t_bin)
         return hi - lo
 
-    def draw_later(self, episode, step, *, t_bin: int | None, generator=None):
+    def draw_later(self, episode: torch.Tensor, step: torch.Tensor, *, t_bin: int | None,
+                   generator: torch.Generator | None = None) -> torch.Tensor:
         """For each (episode, step), a uniformly drawn storage index of a later step (-1: none)."""
         lo, hi = self._later_range(episode, step, t_bin)
         count = hi - lo
@@ -570,7 +576,8 @@ class TransitionIndex:
         out[ok] = self._order[pos[ok]]
         return out
 
-    def draw_independent(self, episode, *, generator=None, tries: int = 16):
+    def draw_independent(self, episode: torch.Tensor, *, generator: torch.Generator | None = None,
+                         tries: int = 16) -> torch.Tensor:
         """For each row, a storage index of a successful transition of another bin episode (-1: none)."""
         cand = torch.nonzero(self.success, as_tuple=False).flatten()
         out = torch.full(episode.shape, -1, dtype=torch.long)
@@ -664,7 +671,7 @@ class SampleTransform(Transform):
         self.half_turn = check_share("half_turn", half_turn)
         self.generator = _generator(seed)
 
-    def set_keys(self, **kwargs) -> "SampleTransform":
+    def set_keys(self, **kwargs: NestedKey | None) -> "SampleTransform":
         """Rename tensordict keys, e.g. ``set_keys(place_image="depth_place")``."""
         names = {f.name for f in fields(self._AcceptedKeys)}
         for k, v in kwargs.items():
@@ -801,7 +808,7 @@ class HindsightSample(SampleTransform):
         before, after = self._hindsight_windows(td)
         return before, after, torch.ones(td.shape[0], dtype=torch.bool)
 
-    def eligible(self, index):
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
         return torch.ones_like(index.success)
 
 
@@ -818,13 +825,14 @@ class PartneredSample(SampleTransform):
             and refreshes once per batch.
     """
 
-    def __init__(self, *, source=None, auto_refresh: bool = True, **kwargs):
+    def __init__(self, *, source: TransitionIndex | ReplayBuffer | Storage | TensorDictBase | None = None,
+                 auto_refresh: bool = True, **kwargs: Any):
         super().__init__(**kwargs)
         self.auto_refresh = auto_refresh
         self.index = source if isinstance(source, TransitionIndex) or source is None else TransitionIndex(source)
         self.partner_key: NestedKey | None = None  # set to a key to record the partner's storage index
 
-    def set_source(self, source) -> "PartneredSample":
+    def set_source(self, source: TransitionIndex | ReplayBuffer | Storage | TensorDictBase) -> "PartneredSample":
         self.index = source if isinstance(source, TransitionIndex) else TransitionIndex(source)
         return self
 
@@ -885,13 +893,13 @@ class FurtherHindsightSample(PartneredSample):
 
     sample_type = SampleType.FURTHER_HINDSIGHT
 
-    def __init__(self, *, t_bin: int | None = None, **kwargs):
+    def __init__(self, *, t_bin: int | None = None, **kwargs: Any):
         super().__init__(**kwargs)
         if t_bin is not None and t_bin < 1:
             raise ValueError("t_bin must be >= 1")
         self.t_bin = t_bin
 
-    def eligible(self, index):
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
         return index.kept_counts(t_bin=self.t_bin) > 0
 
     def _place_pair(self, td):
@@ -946,7 +954,7 @@ class NegativeForesightSample(SampleTransform):
     IDENTICAL_BEFORE, IDENTICAL_RESULT, REVERSED = 0, 1, 2
 
     def __init__(self, *, variant_probs: Sequence[float] = (0.25, 0.25, 0.5),
-                 variant_key: NestedKey | None = None, **kwargs):
+                 variant_key: NestedKey | None = None, **kwargs: Any):
         super().__init__(**kwargs)
         p = torch.tensor(variant_probs, dtype=torch.float)
         if p.numel() != 3 or bool((p < 0).any()) or float(p.sum()) <= 0:
@@ -1042,7 +1050,7 @@ class AugmentedHindsightSample(SampleTransform):
                  mode: Sequence[float] = (0.006, 0.006, 0.32),
                  maximum: Sequence[float] = (0.05, 0.05, 1.5),
                  turn_only: float = 0.0, move_only: float = 0.0, log_uniform: bool = False,
-                 jiggle_key: NestedKey | None = None, **kwargs):
+                 jiggle_key: NestedKey | None = None, **kwargs: Any):
         super().__init__(**kwargs)
         self.log_uniform = bool(log_uniform)
         self.minimum, self.mode, self.maximum = tuple(minimum), tuple(mode), tuple(maximum)
@@ -1117,7 +1125,7 @@ class TurnJiggleSample(AugmentedHindsightSample):
 
     sample_type = SampleType.TURN_JIGGLE
 
-    def __init__(self, *, turn_only: float = 1.0, move_only: float = 0.0, **kwargs):
+    def __init__(self, *, turn_only: float = 1.0, move_only: float = 0.0, **kwargs: Any):
         if turn_only != 1.0 or move_only != 0.0:
             raise ValueError(f"a turn jiggle only turns (turn_only 1, move_only 0), got {turn_only!r}, {move_only!r}")
         super().__init__(turn_only=1.0, move_only=0.0, **kwargs)
@@ -1157,7 +1165,7 @@ class GoalSample(SampleTransform):
 
     sample_type = SampleType.GOAL
 
-    def __init__(self, *, loss_threshold: float = 0.7, start_epoch: int = 100, **kwargs):
+    def __init__(self, *, loss_threshold: float = 0.7, start_epoch: int = 100, **kwargs: Any):
         super().__init__(**kwargs)
         self.loss_threshold = float(loss_threshold)
         self.start_epoch = int(start_epoch)
@@ -1171,14 +1179,15 @@ class GoalSample(SampleTransform):
     def num_excluded(self) -> int:
         return int(self._excluded.numel())
 
-    def is_excluded(self, bin_episode, bin_step) -> torch.Tensor:
+    def is_excluded(self, bin_episode: torch.Tensor, bin_step: torch.Tensor) -> torch.Tensor:
         ids = self._ids(bin_episode, bin_step)
         if self._excluded.numel() == 0:
             return torch.zeros(ids.shape, dtype=torch.bool)
         pos = torch.searchsorted(self._excluded, ids).clamp_max(self._excluded.numel() - 1)
         return self._excluded[pos] == ids
 
-    def update_confident(self, *, bin_episode, bin_step, probability, epoch: int | None = None) -> int:
+    def update_confident(self, *, bin_episode: torch.Tensor, bin_step: torch.Tensor, probability: torch.Tensor,
+                         epoch: int | None = None) -> int:
         """Confident-learning hook: remove goal samples the classifier already judges real.
 
         Args:
@@ -1201,16 +1210,16 @@ class GoalSample(SampleTransform):
         self._excluded = torch.unique(torch.cat([self._excluded, ids]))  # unique sorts
         return int(self._excluded.numel() - before)
 
-    def get_extra_state(self):
+    def get_extra_state(self) -> dict:
         return {"excluded": self._excluded.clone(), "key": "transition_key"}
 
-    def set_extra_state(self, state):
+    def set_extra_state(self, state: dict) -> None:
         ids = torch.as_tensor(state["excluded"]).long()
         if state.get("key") != "transition_key":  # a checkpoint keyed episode * 2**32 + step
             ids = transition_key(ids >> 32, ids & 0xFFFFFFFF)
         self._excluded = ids.sort().values
 
-    def eligible(self, index):
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
         # a goal that shows nothing to place is no goal (an empty bin is a trivial negative)
         return index.success & index.goal_shown & ~self.is_excluded(index.episode, index.step)
 
@@ -1258,7 +1267,7 @@ class OtherHindsightSample(PartneredSample):
 
     sample_type = SampleType.OTHER_HINDSIGHT
 
-    def eligible(self, index):
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
         return _has_independent_partner(index)
 
     def _place_pair(self, td):
@@ -1323,7 +1332,7 @@ class OtherGraspSample(PartneredSample):
 
     sample_type = SampleType.OTHER_GRASP
 
-    def eligible(self, index):
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
         return _has_independent_partner(index)
 
     def _write_samples(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -1387,7 +1396,7 @@ class GraspJiggleSample(SampleTransform):
     sample_type = SampleType.GRASP_JIGGLE
 
     def __init__(self, *, minimum: float = 0.002, mode: float = 0.008, maximum: float = 0.03, flip: float = 0.3,
-                 jiggle_key: NestedKey | None = None, **kwargs):
+                 jiggle_key: NestedKey | None = None, **kwargs: Any):
         super().__init__(**kwargs)
         if not 0.001 <= minimum <= mode <= maximum:
             raise ValueError(f"need 1 mm <= minimum <= mode <= maximum, got {minimum}, {mode}, {maximum}")
@@ -1447,7 +1456,7 @@ class GraspOnlySample(SampleTransform):
         z = torch.zeros(B, C, self.window, self.window)
         return z, z.clone(), torch.zeros(B, dtype=torch.bool)
 
-    def eligible(self, index):
+    def eligible(self, index: TransitionIndex) -> torch.Tensor:
         return torch.ones_like(index.success)
 
 

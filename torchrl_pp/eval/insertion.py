@@ -24,6 +24,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,17 @@ from torchrl_pp import keys as K
 
 from .common import System, act, advance, progress_note, scene_env, seed_scene, stats
 from .placement import CLUTTER_OBJECTS
+
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Callable, Sequence
+    from typing import Any
+
+    from tensordict import TensorDictBase
+    from tqdm import tqdm
+
+    from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.pick_place_env import PickPlaceEnv
 
 __all__ = ["insertion_experiment", "insertion_tolerance", "insertion_count", "tolerance_count", "TOLERANCE_SHIFTS_MM",
            "TOLERANCE_TURNS_DEG", "SETTINGS", "OUTCOMES"]
@@ -42,9 +54,11 @@ SETTINGS = ("isolation", "clutter")  # each seeds its tries apart, so one alone 
 OUTCOMES = ("empty", "other_set_back", "other_placed", "goal_set_back", "goal_placed")
 
 
-def insertion_experiment(systems, *, tries: int, seed: int, settings=SETTINGS, noise=True,
-                         rgb: bool = False, clearance: float = 0.001, record=None, log=print,
-                         clutter_cap: int | None = None, grasp_retries: int = 0, env=None, progress=None) -> dict:
+def insertion_experiment(systems: Sequence[System], *, tries: int, seed: int, settings: Sequence[str] = SETTINGS,
+                         noise: bool | DepthNoise = True, rgb: bool = False, clearance: float = 0.001,
+                         record: Callable[[str, Any, TensorDictBase], None] | None = None,
+                         log: Callable[..., Any] | None = print, clutter_cap: int | None = None, grasp_retries: int = 0,
+                         env: PickPlaceEnv | None = None, progress: tqdm | None = None) -> dict:
     """Insertion success per system, setting and shape.
 
     Args:
@@ -89,7 +103,7 @@ def insertion_experiment(systems, *, tries: int, seed: int, settings=SETTINGS, n
                           progress=progress)
 
 
-def insertion_count(systems: int, *, tries: int, settings=SETTINGS) -> int:
+def insertion_count(systems: int, *, tries: int, settings: Sequence[str] = SETTINGS) -> int:
     """The tries :func:`insertion_experiment` makes (its progress bar's total): every system, setting and hole.
 
     Examples:
@@ -101,7 +115,8 @@ def insertion_count(systems: int, *, tries: int, settings=SETTINGS) -> int:
     return int(systems) * len(settings) * len(HOLE_OBJECTS) * int(tries)
 
 
-def tolerance_count(*, tries: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLERANCE_TURNS_DEG) -> int:
+def tolerance_count(*, tries: int, shifts_mm: Sequence[float] = TOLERANCE_SHIFTS_MM,
+                    turns_deg: Sequence[float] = TOLERANCE_TURNS_DEG) -> int:
     """The tries :func:`insertion_tolerance` makes: one isolation insertion per perturbation.
 
     Examples:
@@ -111,8 +126,10 @@ def tolerance_count(*, tries: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLE
     return insertion_count(len(shifts_mm) + len(turns_deg), tries=tries, settings=("isolation",))
 
 
-def insertion_tolerance(*, tries: int, seed: int, shifts_mm=TOLERANCE_SHIFTS_MM, turns_deg=TOLERANCE_TURNS_DEG,
-                        noise=True, clearance: float = 0.001, log=print, env=None, progress=None) -> dict:
+def insertion_tolerance(*, tries: int, seed: int, shifts_mm: Sequence[float] = TOLERANCE_SHIFTS_MM,
+                        turns_deg: Sequence[float] = TOLERANCE_TURNS_DEG, noise: bool | DepthNoise = True,
+                        clearance: float = 0.001, log: Callable[..., Any] | None = print,
+                        env: PickPlaceEnv | None = None, progress: tqdm | None = None) -> dict:
     """The cell's insertion tolerance: success of the oracle's place moved by each of ``shifts_mm``
     (in a direction drawn per try) or turned by each of ``turns_deg`` (about the TCP, either way),
     on :func:`insertion_experiment`'s isolation scenes.

@@ -21,6 +21,7 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,19 @@ from torchrl_pp import keys as K
 from torchrl_pp.geometry import BIN_HALF_SIZE
 
 from .common import act, advance, progress_note, scene_env, seed_scene, stats
+
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Callable, Sequence
+    from typing import Any
+
+    from tensordict import TensorDictBase
+    from tqdm import tqdm
+
+    from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.pick_place_env import PickPlaceEnv
+
+    from .common import System
 
 __all__ = ["multistep_experiment", "sequence_experiment", "random_layout", "final_errors", "STRUCTURE", "DONE_MM"]
 
@@ -37,7 +51,8 @@ STRUCTURE = [("cube", -0.030, -0.015, 0.0), ("cube", 0.030, -0.015, 0.0), ("cubo
              ("triangular_prism", 0.0, -0.070, 0.0)]
 
 
-def random_layout(names, radii: dict, rng, *, margin: float = 0.035, gap: float = 0.012, tries: int = 200) -> list:
+def random_layout(names: Sequence[str], radii: dict, rng: np.random.Generator, *, margin: float = 0.035,
+                  gap: float = 0.012, tries: int = 200) -> list:
     """Non-overlapping random poses ``[(name, x, y, theta)]`` in a bin for the named objects."""
     out, placed = [], []
     for name in names:
@@ -52,7 +67,7 @@ def random_layout(names, radii: dict, rng, *, margin: float = 0.035, gap: float 
     return out
 
 
-def final_errors(env, layout) -> list:
+def final_errors(env: PickPlaceEnv, layout: Sequence[tuple[str, float, float, float]]) -> list:
     """Per goal object ``(name, mm, deg)`` against the nearest unused placed object of its type (nan: none),
     measured at the centres as the placement experiment measures (``Cell.slot_centre``)."""
     from torchrl_pp.envs.metrics import placement_error
@@ -83,9 +98,11 @@ def _summary(errors: list, steps: list, step_errors: list) -> dict:
             "episodes": len(errors)}
 
 
-def multistep_experiment(systems, *, object_set, episodes: int, seed: int, n_objects: int = 6, noise=True,
-                         rgb: bool = False, max_steps: int | None = None, record=None, log=print, env=None,
-                         progress=None) -> dict:
+def multistep_experiment(systems: Sequence[System], *, object_set: str | os.PathLike, episodes: int, seed: int,
+                         n_objects: int = 6, noise: bool | DepthNoise = True, rgb: bool = False,
+                         max_steps: int | None = None, record: Callable[[str, Any, TensorDictBase], None] | None = None,
+                         log: Callable[..., Any] | None = print, env: PickPlaceEnv | None = None,
+                         progress: tqdm | None = None) -> dict:
     """One goal image with ``n_objects`` objects, reached action after action (module docstring).
 
     Args:
@@ -156,8 +173,12 @@ def _system_summary(errors, steps, step_err, *, log, label: str, n: str) -> dict
     return out
 
 
-def sequence_experiment(systems, *, object_set, episodes: int, seed: int, structure=None, attempts: int = 2,
-                        noise=True, rgb: bool = False, record=None, log=print, env=None, progress=None) -> dict:
+def sequence_experiment(systems: Sequence[System], *, object_set: str | os.PathLike, episodes: int, seed: int,
+                        structure: Sequence[tuple[str, float, float, float]] | None = None, attempts: int = 2,
+                        noise: bool | DepthNoise = True, rgb: bool = False,
+                        record: Callable[[str, Any, TensorDictBase], None] | None = None,
+                        log: Callable[..., Any] | None = print, env: PickPlaceEnv | None = None,
+                        progress: tqdm | None = None) -> dict:
     """A list of goal images (goal ``k`` = the first ``k`` objects of ``structure``), one at a time.
 
     ``progress``: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per system's episode:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,12 +31,25 @@ from torchrl_pp.geometry import chance_rotation_error
 
 from .common import act, advance, progress_note, reseed_policy, scene_env, stats
 
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Callable, Sequence
+    from typing import Any
+
+    from tensordict import TensorDictBase
+    from tqdm import tqdm
+
+    from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.pick_place_env import PickPlaceEnv
+
+    from .common import System
+
 __all__ = ["placement_experiment", "run_placement", "CLUTTER_OBJECTS", "agreement", "goal_symmetry"]
 
 CLUTTER_OBJECTS = {"primitives": 25, "screws": 80, "unknown": 10}
 
 
-def agreement(truth, image) -> dict:
+def agreement(truth: Sequence[float], image: Sequence[float]) -> dict:
     """How far the image measure agrees with the ground truth, over placements both measured.
 
     Returns ``n``, the median and mean absolute difference, and the Pearson correlation.
@@ -52,7 +66,7 @@ def agreement(truth, image) -> dict:
     return {"n": int(len(pairs)), "median_abs": float(np.median(d)), "mean_abs": float(d.mean()), "corr": corr}
 
 
-def goal_symmetry(env) -> int | None:
+def goal_symmetry(env: PickPlaceEnv) -> int | None:
     """Rotational symmetry order of the object a one-object goal shows (``None`` otherwise).
 
     The image measure uses it as the ground truth does: the paper's authors, aligning by hand,
@@ -64,9 +78,10 @@ def goal_symmetry(env) -> int | None:
     return int(env.catalogue[int(objs[0][0])].symmetry)
 
 
-def placement_experiment(env, policy, *, episodes: int, max_steps: int | None = None, record=None,
-                         tag: str = "placement", types=None, seed: int = 0, tries: int = 4,
-                         scene_seeded: bool = False, progress=None) -> dict:
+def placement_experiment(env: PickPlaceEnv, policy: Callable[[TensorDictBase], TensorDictBase], *, episodes: int,
+                         max_steps: int | None = None, record: Callable[[str, Any, TensorDictBase], None] | None = None,
+                         tag: str = "placement", types: Sequence[int] | None = None, seed: int = 0, tries: int = 4,
+                         scene_seeded: bool = False, progress: tqdm | None = None) -> dict:
     """Run ``policy`` until ``episodes`` placements against a goal were scored (or ``max_steps``).
 
     Args:
@@ -246,9 +261,12 @@ class _Placements:
         }
 
 
-def run_placement(systems, *, object_sets, settings=("isolation", "clutter"), episodes: int, seed: int, noise=True,
-                  rgb: bool = False, record=None, log=print, budget: float = 3.0, clutter_cap: int | None = None,
-                  env=None, progress=None) -> dict:
+def run_placement(systems: Sequence[System], *, object_sets: Sequence[str | os.PathLike],
+                  settings: Sequence[str] = ("isolation", "clutter"), episodes: int, seed: int,
+                  noise: bool | DepthNoise = True, rgb: bool = False,
+                  record: Callable[[str, Any, TensorDictBase], None] | None = None,
+                  log: Callable[..., Any] | None = print, budget: float = 3.0, clutter_cap: int | None = None,
+                  env: PickPlaceEnv | None = None, progress: tqdm | None = None) -> dict:
     """Placement error of every system on every object set and setting.
 
     Args:

@@ -9,11 +9,17 @@ Examples:
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 
 import numpy as np
 
 from .common import fmt, fmt_rate
 from .insertion import OUTCOMES
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from pathlib import Path
 
 __all__ = ["PAPER_PLACEMENT", "PAPER_SELECTION", "PAPER_INSERTION", "PAPER_GRASP_CLUTTER", "report_markdown",
            "placement_chart", "selection_chart", "bar_panel"]
@@ -327,7 +333,9 @@ def _profile_line(profile: dict) -> str:
 BLUE, ORANGE, GREEN, GREY, RED = (200, 120, 40), (40, 140, 230), (60, 170, 60), (150, 150, 150), (60, 60, 200)
 
 
-def bar_panel(title: str, groups, *, ymax: float | None = None, unit: str = "") -> np.ndarray:
+def bar_panel(title: str,
+              groups: Sequence[tuple[str, str, Sequence[tuple[float, tuple[int, int, int], float | None, str]]]], *,
+              ymax: float | None = None, unit: str = "") -> np.ndarray:
     """A BGR bar chart: ``groups`` = ``[(label, sublabel, [(value, colour, paper or None, text), ...]), ...]``;
     the paper's value is a black mark over its bar."""
     import cv2
@@ -366,7 +374,7 @@ def _stack(panels) -> np.ndarray:
     return np.concatenate([np.pad(p, ((0, 0), (0, W - p.shape[1]), (0, 0)), constant_values=255) for p in panels], 0)
 
 
-def placement_chart(placement: dict, path) -> str:
+def placement_chart(placement: dict, path: Path | str) -> str:
     """Fig. 5: translation (mm) and rotation (deg) bars per system and setting, one panel per object set."""
     import cv2
 
@@ -385,7 +393,7 @@ def placement_chart(placement: dict, path) -> str:
     return str(path)
 
 
-def selection_chart(selection: dict, path) -> str:
+def selection_chart(selection: dict, path: Path | str) -> str:
     """Fig. 7: selection success (%) per object set: the systems, template matching and chance."""
     import cv2
 

@@ -20,9 +20,12 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from torchrl_pp.eval.report import PAPER_INSERTION, PAPER_PLACEMENT, PAPER_SELECTION
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = ["Column", "Row", "ROWS", "COLUMNS", "load_results", "results_table", "replace_block", "BEGIN", "END"]
 
@@ -157,7 +160,7 @@ def load_results(folder: str | Path) -> dict:
     return merged
 
 
-def results_table(root: str | Path, *, columns=COLUMNS, rows=ROWS) -> str:
+def results_table(root: str | Path, *, columns: Sequence[Column] = COLUMNS, rows: Sequence[Row] = ROWS) -> str:
     """The Markdown table of ``rows`` for the ``columns``' folders under ``root`` (``docs/results``)."""
     reports = [load_results(Path(root) / c.folder) for c in columns]
     lines = ["| experiment (the paper's) | paper (real robot) | " + " | ".join(c.heading for c in columns) + " |",

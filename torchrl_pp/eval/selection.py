@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,13 +36,30 @@ from torchrl_pp.policy.goal_match import goal_template, match_template
 
 from .common import act, advance, progress_note, scene_env, seed_scene, stats
 
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Callable, Sequence
+    from typing import Any
+
+    from tensordict import TensorDictBase
+    from tqdm import tqdm
+
+    from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.pick_place_env import PickPlaceEnv
+
+    import torch
+
+    from .common import System
+
 __all__ = ["goal_template", "match_template", "template_choice", "selection_experiment", "selection_success",
            "SELECTION_OBJECTS"]
 
 SELECTION_OBJECTS = 5
 
 
-def template_choice(grasp_image, place_image, goal_image, grasp_objects, *, angles: int = 36):
+def template_choice(grasp_image: np.ndarray | torch.Tensor, place_image: np.ndarray | torch.Tensor,
+                    goal_image: np.ndarray | torch.Tensor, grasp_objects: Sequence[Sequence[float]], *,
+                    angles: int = 36) -> int:
     """The template-matching baseline's chosen object: the grasp-bin object nearest the best match.
 
     Args:
@@ -70,8 +88,11 @@ def selection_success(target: int, grasped: int, grasp_success: bool) -> bool:
     return bool(grasp_success) and int(grasped) == int(target) and int(target) >= 0
 
 
-def selection_experiment(systems, *, object_set, trials: int, seed: int, noise=True, rgb: bool = False,
-                         n_objects: int = SELECTION_OBJECTS, record=None, log=print, env=None, progress=None) -> dict:
+def selection_experiment(systems: Sequence[System], *, object_set: str | os.PathLike, trials: int, seed: int,
+                         noise: bool | DepthNoise = True, rgb: bool = False, n_objects: int = SELECTION_OBJECTS,
+                         record: Callable[[str, Any, TensorDictBase], None] | None = None,
+                         log: Callable[..., Any] | None = print, env: PickPlaceEnv | None = None,
+                         progress: tqdm | None = None) -> dict:
     """Run the selection trials (module docstring) for every system and the template baseline.
 
     ``progress``: a progress bar (:func:`~torchrl_pp.eval.common.progress_bar`) advanced per system's trial:

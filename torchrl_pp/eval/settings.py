@@ -15,8 +15,13 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from torchrl_pp.errors import UserError
+
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Iterable
 
 __all__ = ["SuiteSettings", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS", "FULL_OPTIONS", "QUICK_OPTIONS",
            "parse_counts"]
@@ -125,7 +130,7 @@ selection, insertion, tolerance, multistep, sequence
         object.__setattr__(self, "objects", _resolve_objects(self.objects))
 
     @classmethod
-    def from_args(cls, args) -> SuiteSettings:
+    def from_args(cls, args: argparse.Namespace) -> SuiteSettings:
         """The settings of ``torchrl-pp eval``'s parsed flags (after :func:`~torchrl_pp.eval.suite.split_overrides`
         took the profile fields out of ``--only`` and ``--counts``).
 
@@ -172,7 +177,7 @@ selection, insertion, tolerance, multistep, sequence
             opt["clutter_cap"] = int(self.clutter_cap)
         return opt
 
-    def replace(self, **changes) -> SuiteSettings:
+    def replace(self, **changes: Any) -> SuiteSettings:
         """A copy with ``changes`` (field names), checked again.
 
         Examples:
@@ -182,7 +187,7 @@ selection, insertion, tolerance, multistep, sequence
         return dataclasses.replace(self, **changes)
 
 
-def parse_counts(items) -> dict:
+def parse_counts(items: Iterable[str] | None) -> dict[str, int]:
     """``["selection=20", ...]`` -> ``{"selection": 20}``; a one-line UserError on a bad item.
 
     Examples:

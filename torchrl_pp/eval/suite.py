@@ -50,6 +50,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from torchrl_pp.config.profile import Profile, load_profile, model_profile
 from torchrl_pp.errors import UserError
@@ -70,12 +71,21 @@ from torchrl_pp.eval.settings import (  # noqa: F401
 )
 from torchrl_pp.nets.model_io import load_model
 
+if TYPE_CHECKING:
+    import argparse
+    from collections.abc import Callable, Sequence
+
+    from torchrl.record.loggers import Logger
+
+    from torchrl_pp.nets.model_io import LoadedModel
+
 __all__ = ["evaluate_model", "evaluate_cli", "resolve_profile", "SuiteSettings", "EXPERIMENTS", "FULL_COUNTS",
            "QUICK_COUNTS", "placement_experiment", "make_systems", "report_markdown", "next_steps"]
 
 
-def evaluate_model(model_path, profile=None, settings: SuiteSettings | None = None, *, overrides=(), logger=None,
-                   log=print, **options) -> dict:
+def evaluate_model(model_path: Path | str, profile: str | Profile | dict | None = None,
+                   settings: SuiteSettings | None = None, *, overrides: Sequence[str] = (),
+                   logger: Logger | None = None, log: Callable[..., Any] | None = print, **options: Any) -> dict:
     """Run the evaluation suite on a model and write the report.
 
     How the models act (the proposals, the re-ranking, the place alignment, the goal prior, the avoided grasps,
@@ -131,7 +141,8 @@ def evaluate_model(model_path, profile=None, settings: SuiteSettings | None = No
         torch.set_num_threads(old_threads)
 
 
-def resolve_profile(loaded, profile=None, overrides=()) -> Profile:
+def resolve_profile(loaded: LoadedModel, profile: str | Profile | dict | None = None,
+                    overrides: Sequence[str] = ()) -> Profile:
     """The profile an evaluation or an inference of ``loaded`` (:class:`~torchrl_pp.nets.model_io.LoadedModel`) acts
     with: ``profile`` (default: the model's own) with ``overrides``, resolved against the model's recipe.
 
@@ -349,7 +360,7 @@ def split_overrides(args) -> list:
     return out
 
 
-def evaluate_cli(args) -> None:
+def evaluate_cli(args: argparse.Namespace) -> None:
     """``torchrl-pp eval CHECKPOINT [--profile NAME|FILE] [profile.FIELD=VALUE ...] [--quick] [--only EXP ...] ...``.
 
     The model's own profile unless ``--profile``; a progress bar per experiment on stderr unless ``--no-progress``.

@@ -14,10 +14,14 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
 from torchrl_pp.errors import UserError
+
+if TYPE_CHECKING:
+    import argparse
 
 __all__ = ["manifest_path", "load_manifest", "shipped_paths", "file_sha256", "check_files", "models_cli",
            "MANIFEST_FIELDS"]
@@ -36,7 +40,7 @@ def manifest_path() -> Path:
                     "run from a clone of the repository, or `git clone` it to get models/")
 
 
-def load_manifest(path=None) -> list[dict]:
+def load_manifest(path: Path | str | None = None) -> list[dict]:
     """The manifest's entries, in order (the first is the general model); a one-line error where one lacks a field."""
     p = Path(path) if path else manifest_path()
     try:
@@ -60,7 +64,7 @@ def shipped_paths() -> set:
     return {Path(m["path"]).resolve() for m in load_manifest()}
 
 
-def file_sha256(path) -> str:
+def file_sha256(path: Path | str) -> str:
     """The sha256 of a file, in hex."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -100,7 +104,7 @@ def _text(models: list[dict]) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def models_cli(args) -> None:
+def models_cli(args: argparse.Namespace) -> None:
     """``torchrl-pp models [--json]``: the shipped models, their files checked against the manifest."""
     models = check_files(load_manifest())
     if getattr(args, "json", False):

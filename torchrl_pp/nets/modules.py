@@ -10,6 +10,8 @@ Examples:
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
 from torchrl_pp.keys import (
@@ -25,11 +27,17 @@ from torchrl_pp.keys import (
 )
 from torchrl_pp.nets.networks import GraspNet, MergeNet, NetConfig, PickPlaceNets, PlaceNet, WindowMatchNet
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from tensordict.utils import NestedKey
+
 __all__ = ["make_grasp_module", "make_place_module", "make_merge_module", "make_match_module", "make_training_graph"]
 
 
 def make_grasp_module(net: GraspNet | None = None, *, config: NetConfig | None = None,
-                      in_key=GRASP_WINDOW, out_keys=(GRASP_REWARD, GRASP_EMBEDDING)) -> TensorDictModule:
+                      in_key: NestedKey = GRASP_WINDOW,
+                      out_keys: Sequence[NestedKey] = (GRASP_REWARD, GRASP_EMBEDDING)) -> TensorDictModule:
     """The Grasp NN on windows as a :class:`~tensordict.nn.TensorDictModule`.
 
     Args:
@@ -51,8 +59,8 @@ def make_grasp_module(net: GraspNet | None = None, *, config: NetConfig | None =
 
 
 def make_place_module(net: PlaceNet | None = None, *, config: NetConfig | None = None,
-                      in_keys=(PLACE_WINDOW, TARGET_WINDOW),
-                      out_keys=(PLACE_REWARD, PLACE_EMBEDDING)) -> TensorDictModule:
+                      in_keys: Sequence[NestedKey] = (PLACE_WINDOW, TARGET_WINDOW),
+                      out_keys: Sequence[NestedKey] = (PLACE_REWARD, PLACE_EMBEDDING)) -> TensorDictModule:
     """The Place NN on (place-before, target) windows as a TensorDictModule.
 
     Args:
@@ -74,7 +82,8 @@ def make_place_module(net: PlaceNet | None = None, *, config: NetConfig | None =
 
 
 def make_merge_module(net: MergeNet | None = None, *, config: NetConfig | None = None,
-                      in_keys=(GRASP_EMBEDDING, PLACE_EMBEDDING), out_key=MERGE_REWARD) -> TensorDictModule:
+                      in_keys: Sequence[NestedKey] = (GRASP_EMBEDDING, PLACE_EMBEDDING),
+                      out_key: NestedKey = MERGE_REWARD) -> TensorDictModule:
     """The Merge NN (``z_g - z_p`` -> xi logit) as a TensorDictModule.
 
     Examples:
@@ -90,7 +99,8 @@ def make_merge_module(net: MergeNet | None = None, *, config: NetConfig | None =
 
 
 def make_match_module(net: WindowMatchNet | None = None, *, config: NetConfig | None = None,
-                      in_keys=(GRASP_WINDOW, PLACE_WINDOW, TARGET_WINDOW), out_key=MATCH_REWARD) -> TensorDictModule:
+                      in_keys: Sequence[NestedKey] = (GRASP_WINDOW, PLACE_WINDOW, TARGET_WINDOW),
+                      out_key: NestedKey = MATCH_REWARD) -> TensorDictModule:
     """The Window Match NN (three windows -> xi_w logit) as a TensorDictModule.
 
     Examples:
@@ -106,11 +116,11 @@ def make_match_module(net: WindowMatchNet | None = None, *, config: NetConfig | 
 
 
 def make_training_graph(nets: PickPlaceNets | None = None, *, config: NetConfig | None = None,
-                        grasp_window_key=GRASP_WINDOW, place_window_key=PLACE_WINDOW,
-                        target_window_key=TARGET_WINDOW, grasp_reward_key=GRASP_REWARD,
-                        grasp_embedding_key=GRASP_EMBEDDING, place_reward_key=PLACE_REWARD,
-                        place_embedding_key=PLACE_EMBEDDING, merge_reward_key=MERGE_REWARD,
-                        match_reward_key=MATCH_REWARD) -> TensorDictSequential:
+                        grasp_window_key: NestedKey = GRASP_WINDOW, place_window_key: NestedKey = PLACE_WINDOW,
+                        target_window_key: NestedKey = TARGET_WINDOW, grasp_reward_key: NestedKey = GRASP_REWARD,
+                        grasp_embedding_key: NestedKey = GRASP_EMBEDDING, place_reward_key: NestedKey = PLACE_REWARD,
+                        place_embedding_key: NestedKey = PLACE_EMBEDDING, merge_reward_key: NestedKey = MERGE_REWARD,
+                        match_reward_key: NestedKey = MATCH_REWARD) -> TensorDictSequential:
     """Grasp, Place and Merge NN on windows, chained: all heads for the loss.
 
     With a Window Match NN (``NetConfig(window_match=True)``) it runs last and writes ``match_reward_key``.

@@ -210,8 +210,10 @@ class FCNN(nn.Module):
     window: int = 32
     trunk_window: int = 1
 
-    def __init__(self, cin: int, trunk_spec, reward_spec, embedding_spec, reward_out: int,
-                 embedding_out: int, *, config: NetConfig):
+    def __init__(self, cin: int, trunk_spec: Sequence[int | tuple[int, int, int]],
+                 reward_spec: Sequence[int | tuple[int, int, int]],
+                 embedding_spec: Sequence[int | tuple[int, int, int]], reward_out: int, embedding_out: int, *,
+                 config: NetConfig):
         super().__init__()
         cfg = config
         self.config = cfg
@@ -222,7 +224,7 @@ class FCNN(nn.Module):
         self.embedding = nn.Sequential(*eb, nn.Conv2d(ce, embedding_out, 1))
         self.in_channels = cin
 
-    def forward_maps(self, x: torch.Tensor):
+    def forward_maps(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, C, H, W)`` -> reward logits ``(N, R, h, w)`` and embeddings ``(N, E, h, w)``."""
         t = self.trunk(x)
         return self.reward(t), self.embedding(t)
@@ -271,7 +273,7 @@ class GraspNet(FCNN):
             config=cfg,
         )
 
-    def forward(self, window: torch.Tensor):
+    def forward(self, window: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(..., C, 32, 32)`` -> ``psi`` logits ``(..., P)``, ``z_g`` ``(..., E)``."""
         return self._windows(window)
 
@@ -309,7 +311,8 @@ class PlaceNet(FCNN):
             config=cfg,
         )
 
-    def forward(self, place_window: torch.Tensor, target_window: torch.Tensor | None = None):
+    def forward(self, place_window: torch.Tensor,
+                target_window: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(..., C, 32, 32)`` twice (or one pre-stacked ``(..., 2C, 32, 32)``) -> ``(..., 1)``, ``(..., E)``."""
         x = place_window if target_window is None else torch.cat([place_window, target_window], -3)
         return self._windows(x)
@@ -453,7 +456,7 @@ class PickPlaceNets(nn.Module):
         return {"config": self.config.to_dict(), "state_dict": self.state_dict()}
 
     @classmethod
-    def from_checkpoint(cls, ckpt: dict, *, map_location=None) -> "PickPlaceNets":
+    def from_checkpoint(cls, ckpt: dict, *, map_location: str | torch.device | None = None) -> "PickPlaceNets":
         """Rebuild from :meth:`checkpoint`'s dict (or a path to a ``torch.save`` of it)."""
         if not isinstance(ckpt, dict):
             ckpt = torch.load(ckpt, map_location=map_location, weights_only=False)

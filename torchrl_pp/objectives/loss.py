@@ -196,14 +196,14 @@ class PickPlaceLoss(LossModule):
         pass  # no value estimator
 
     @property
-    def in_keys(self):
+    def in_keys(self) -> list[NestedKey]:
         tk = self.tensor_keys
         graph_in = list(getattr(self.training_graph, "in_keys", []))
         return graph_in + [tk.grasp_label, tk.contrastive_label, tk.sample_type, tk.log_p, tk.primitive,
                            tk.place_valid, tk.grasp_valid]
 
     @property
-    def out_keys(self):
+    def out_keys(self) -> list[NestedKey]:
         return ["loss_grasp", "loss_place", "loss_merge"]
 
     def corrected_logits(self, logits: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:

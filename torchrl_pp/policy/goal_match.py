@@ -33,10 +33,14 @@ Examples:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from torchrl_pp import geometry as geo
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["goal_template", "match_map", "match_template", "goal_matches"]
 
@@ -46,7 +50,8 @@ def _height(a) -> np.ndarray:
     return a[0] if a.ndim == 3 else a
 
 
-def goal_template(before, goal, *, threshold: float = 0.003, pad: int = 2) -> np.ndarray | None:
+def goal_template(before: np.ndarray | torch.Tensor, goal: np.ndarray | torch.Tensor, *, threshold: float = 0.003,
+                  pad: int = 2) -> np.ndarray | None:
     """The target's template: the goal's heights where the goal adds an object to ``before``.
 
     Args:
@@ -77,7 +82,8 @@ def goal_template(before, goal, *, threshold: float = 0.003, pad: int = 2) -> np
     return cv2.warpAffine(obj, M, (size, size), flags=cv2.INTER_NEAREST, borderValue=0)
 
 
-def match_map(image, template, *, angles: int = 36, masked: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def match_map(image: np.ndarray | torch.Tensor, template: np.ndarray, *, angles: int = 36,
+              masked: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Every pixel of ``image`` scored as the centre of ``template`` at its best rotation.
 
     Args:
@@ -121,7 +127,8 @@ def match_map(image, template, *, angles: int = 36, masked: bool = False) -> tup
     return score, rot_angle
 
 
-def match_template(image, template, *, angles: int = 36) -> tuple[float, float, float, float]:
+def match_template(image: np.ndarray | torch.Tensor, template: np.ndarray, *,
+                   angles: int = 36) -> tuple[float, float, float, float]:
     """Best match of ``template`` in a heightmap over ``angles`` rotations (``cv2.matchTemplate``, squared difference).
 
     Args:
@@ -138,8 +145,10 @@ def match_template(image, template, *, angles: int = 36) -> tuple[float, float, 
     return float(r), float(c), float(angle[r, c]), float(score[r, c])
 
 
-def goal_matches(grasp_image, place_image, goal_image, *, count: int = 3, spacing: float = 0.02,
-                 pixel_size: float = geo.PIXEL_SIZE, angles: int = 36, masked: bool = True) -> list:
+def goal_matches(grasp_image: np.ndarray | torch.Tensor, place_image: np.ndarray | torch.Tensor,
+                 goal_image: np.ndarray | torch.Tensor, *, count: int = 3, spacing: float = 0.02,
+                 pixel_size: float = geo.PIXEL_SIZE, angles: int = 36,
+                 masked: bool = True) -> list[tuple[float, float, float]]:
     """The best ``count`` places of the goal's object in the grasp image, each at least ``spacing`` from the others.
 
     The goal's object pixels only are matched (``masked``), at their heights: an object of another

@@ -27,7 +27,7 @@ Examples:
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import cv2
 import numpy as np
@@ -35,6 +35,11 @@ import torch
 import torch.nn.functional as F
 
 from torchrl_pp import geometry as geo
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from torchrl_pp.policy.inference import PickPlacePolicy
 
 __all__ = ["rotation_averaged_map", "depth_to_rgb", "heatmap_picture", "draw_gripper", "draw_poses",
            "inference_picture", "save_png"]
@@ -137,7 +142,7 @@ def heatmap_picture(image: torch.Tensor, heat: torch.Tensor, *, proposals: torch
     return pic
 
 
-def draw_gripper(picture: np.ndarray, pose, *, opening: float, size: int = geo.CANVAS,
+def draw_gripper(picture: np.ndarray, pose: Sequence[float] | torch.Tensor, *, opening: float, size: int = geo.CANVAS,
                  pixel_size: float = geo.PIXEL_SIZE, jaw_length: float = 0.02,
                  color: Sequence[int] = (255, 255, 255), thickness: int = 2) -> np.ndarray:
     """Draw the two jaws of ``pose`` (``x, y, [z,] theta``) as lines across the closing
@@ -160,7 +165,8 @@ def draw_gripper(picture: np.ndarray, pose, *, opening: float, size: int = geo.C
     return picture
 
 
-def draw_poses(image: torch.Tensor, poses, *, openings, scale: int = 4, colors=None,
+def draw_poses(image: torch.Tensor, poses: Sequence[Sequence[float] | torch.Tensor] | torch.Tensor, *,
+               openings: Sequence[float], scale: int = 4, colors: Sequence[Sequence[int]] | None = None,
                pixel_size: float = geo.PIXEL_SIZE) -> np.ndarray:
     """The depth image with grippers drawn at ``poses`` (one opening per pose)."""
     size = image.shape[-1]
@@ -177,7 +183,7 @@ def _label(pic: np.ndarray, text: str) -> np.ndarray:
 
 
 def inference_picture(plan: dict, grasp_image: torch.Tensor, place_image: torch.Tensor,
-                      goal_image: torch.Tensor, *, policy, scale: int = 4) -> np.ndarray:
+                      goal_image: torch.Tensor, *, policy: PickPlacePolicy, scale: int = 4) -> np.ndarray:
     """Grasp heatmap | place heatmap | goal, proposals dotted, chosen grasp and place drawn (and, with the
     policy's ``goal_prior``, its disc around the goal's object's match, cyan).
 
@@ -215,7 +221,7 @@ def inference_picture(plan: dict, grasp_image: torch.Tensor, place_image: torch.
     return np.concatenate([g, sep, p, sep, goal], 1)
 
 
-def save_png(path, picture: np.ndarray) -> str:
+def save_png(path: Path | str, picture: np.ndarray) -> str:
     """Write an RGB ``uint8`` picture as PNG (cv2 writes BGR); returns the path."""
     if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(picture), cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {path}")
