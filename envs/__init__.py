@@ -10,6 +10,7 @@ Examples:
 """
 from .camera import DepthNoise, TopDownCamera
 from .cell import BIN_CENTERS, Cell
+from .cell_options import CellOptions
 from .goals import Goal, GoalDatabase, GoalObject, format_layout, load_layout, parse_layout
 from .gripper import OPENINGS, ParallelGripper
 from .metrics import is_toppled, placement_error, rotation_error
@@ -18,7 +19,7 @@ from .oracle import OraclePolicy, PerturbedOraclePolicy, oracle_action
 from .pick_place_env import GOAL_MODES, PickPlaceEnv
 
 __all__ = [
-    "PickPlaceEnv", "OraclePolicy", "PerturbedOraclePolicy", "oracle_action", "Cell", "BIN_CENTERS", "ParallelGripper", "OPENINGS",
+    "PickPlaceEnv", "CellOptions", "OraclePolicy", "PerturbedOraclePolicy", "oracle_action", "Cell", "BIN_CENTERS", "ParallelGripper", "OPENINGS",
     "TopDownCamera", "DepthNoise", "Goal", "GoalObject", "GoalDatabase", "parse_layout", "load_layout",
     "format_layout", "placement_error", "rotation_error", "is_toppled", "ObjectSpec", "make_object_set",
     "load_mesh_folder", "OBJECT_SETS", "GOAL_MODES", "render_demo",

@@ -1,6 +1,7 @@
 """``PickPlaceEnv``: the two-bin SAPIEN cell as a TorchRL environment, one step = one pick-and-place."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -15,6 +16,7 @@ from torchrl_pp.geometry import BIN_HALF_SIZE, CANVAS, PIXEL_SIZE, pad_floor_hei
 
 from .camera import DepthNoise
 from .cell import BIN_CENTERS, Cell
+from .cell_options import CELL_OPTION_NAMES, CellOptions
 from .goals import Goal, GoalDatabase, GoalObject, load_layout
 from .gripper import OPENINGS
 from .metrics import TOPPLE_TILT, is_toppled, placement_error
@@ -127,49 +129,16 @@ class PickPlaceEnv(EnvBase):
         clear_place_bin: after every action, put the place bin's objects back into the grasp bin
             (dropped at free spots, onto the pile where none is free) and never swap the bins.
         seed: seed; the same seed gives bitwise-identical images and poses.
-        in_hand_look: after the lift, raise the hand to :data:`IN_HAND_LOOK_Z` and take a picture of the
-            held object from under it (:class:`~torchrl_pp.envs.camera.InHandCamera`), and move the
-            place by laying its silhouette onto the goal's object
-            (:func:`~torchrl_pp.envs.in_hand_alignment.refine_place_in_hand`: images only, no ground truth;
-            ours, the paper's cell has no such camera). The refinement reads the fine pictures where
-            there are some (``fine_images``). The look's noise has a stream of its own: the env's draws are the
-            same with or without (the place, and so what follows, may differ); the action's
-            diagnostic (``last_diag``) gains ``look_aligned``, ``look_shift_mm``, ``look_turn_deg``,
-            ``look_mismatch``, ``look_tilt_deg``, ``look_height_mm`` and ``goal_height_mm`` (the held
-            object's height and the goal's object's, for ``reject_height``), and
-            :attr:`last_in_hand_picture` keeps the picture.
-        place_search: a guarded place out to this radius (m; 0, the default: the paper's place). Ours,
-            for tight fits such as the peg board's holes: the place's last 3 cm are slower and stop at
-            a lighter touch, and where the action says how much higher the object should rest than it
-            lay (``action.place_rise``, :class:`~torchrl_pp.policy.inference.PickPlacePolicy` with
-            ``align_place``; images only) and the descent stops more than :data:`PLACE_SEARCH_MARGIN`
-            above that (or above where the place image puts the jaws' pads,
-            :func:`~torchrl_pp.geometry.pad_floor_height`, if that is higher), the hand searches a spiral around the place for a point where it goes deeper
-            (:meth:`~torchrl_pp.envs.gripper.ParallelGripper.place`). ``last_diag`` gains
-            ``search_probes``, ``search_found`` and ``contact_above_mm`` (the first stop above the
-            expected height).
-        reject_mismatch: with ``in_hand_look``, where the look's best fit still differs from the goal's
-            object on more than this share of the pixels (another object than the goal's: measured on
-            the shipped model's clutter insertion, the goal's objects 0.003-0.035, 14 of 19 others above
-            0.05), the hand sets the object back down where it took it and does not place
-            (``next.grasp_rejected`` true, an observation only with the option on; ``last_diag["rejected"]``;
-            0, the default: never; ours, for evaluation: the grasp's reward stays the grasp's). A look that
-            cannot tell (no fit, a hanging object) rejects nothing.
-        reject_height: with ``in_hand_look``, also set back an object whose height differs from the
-            goal's object's by more than this (m; 0, the default: not): the look's silhouette does not
-            tell undersides alike (a triangular prism on its side and a cube, a hexagon and a cylinder),
-            their heights do (:func:`~torchrl_pp.envs.in_hand_alignment.held_height`, images and the TCP's
-            height only; measured on the shipped model's clutter insertion, the goal's objects within
-            1.8 mm, 4 of the 5 others the silhouette passes 4.8 mm or more off); ours, for evaluation,
-            as ``reject_mismatch``.
-        fine_images: also observe every image's height channel this many times finer (3: 1.04 mm
-            pixels), as ``fine_grasp_image``, ``fine_place_image`` and ``fine_goal_image``, for the
-            place alignment (:mod:`torchrl_pp.policy.place_alignment`); 1 (default): not. The other
-            observations are the same with or without them.
         device: torch device of the outputs.
+        goal_capacity: goal images the database keeps (the oldest go first).
+        cell_options: the cell's options of ours, a :class:`~torchrl_pp.envs.cell_options.CellOptions`
+            (default: none, the paper's cell): the look under the hand (``in_hand_look``), the guarded place
+            (``place_search``), the set-backs (``reject_mismatch``, ``reject_height``) and the fine pictures
+            (``fine_images``); they are also attributes of the env.
+        **options: those fields as keywords (``PickPlaceEnv(in_hand_look=True, fine_images=3)``), replacing
+            ``cell_options``' (:meth:`options_from`).
 
-    The cell's options of ours (``in_hand_look``, ``place_search``, ``reject_mismatch``, ``reject_height``,
-    ``fine_images``) are also fields of a :class:`~torchrl_pp.config.profile.Profile` (in mm and percent):
+    The cell's options of ours are also fields of a :class:`~torchrl_pp.config.profile.Profile` (in mm and percent):
     :meth:`from_profile` takes them from one, as ``PickPlacePolicy.from_profile`` does the inference's.
 
     Examples:
@@ -186,25 +155,11 @@ class PickPlaceEnv(EnvBase):
     def __init__(self, *, object_set="primitives", mesh_size: float | None = None, num_objects=5, goal_mode: str = "database", layouts=None,
                  noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
                  seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
-                 clear_place_bin: bool = False, fine_images: int = 1, in_hand_look: bool = False,
-                 place_search: float = 0.0, reject_mismatch: float = 0.0, reject_height: float = 0.0):
+                 clear_place_bin: bool = False, cell_options: CellOptions | None = None, **options):
         super().__init__(device=device, batch_size=torch.Size([]))
-        if not 0.0 <= float(reject_mismatch) < 1.0:
-            raise ValueError(f"reject_mismatch must be a share in [0, 1) (0: off), got {reject_mismatch!r}")
-        if reject_mismatch and not in_hand_look:
-            raise ValueError("reject_mismatch needs in_hand_look=True: only the look under the hand tells the held object")
-        self.reject_mismatch = float(reject_mismatch)
-        if not 0.0 <= float(reject_height) <= 0.1:
-            raise ValueError(f"reject_height must be a height in [0, 0.1] m (0: off), got {reject_height!r}")
-        if reject_height and not in_hand_look:
-            raise ValueError("reject_height needs in_hand_look=True: only the look under the hand sees the held object's underside")
-        self.reject_height = float(reject_height)
-        if not 0.0 <= float(place_search) <= 0.01:
-            raise ValueError(f"place_search must be a radius in [0, 0.01] m (0: off), got {place_search!r}")
-        self.place_search = float(place_search)
-        if int(fine_images) < 1:
-            raise ValueError(f"fine_images must be a factor >= 1 (1: none, 3: 1.04 mm pixels), got {fine_images!r}")
-        self.fine_images = int(fine_images)
+        self.cell_options = opts = self.options_from(cell_options, **options)
+        self.fine_images, self.in_hand_look, self.place_search = opts.fine_images, opts.in_hand_look, opts.place_search
+        self.reject_mismatch, self.reject_height = opts.reject_mismatch, opts.reject_height
         self.rgb = bool(rgb)
         self.channels = 4 if self.rgb else 1
         self.max_failed_grasps = int(max_failed_grasps)
@@ -218,7 +173,6 @@ class PickPlaceEnv(EnvBase):
                        clear_place_bin=clear_place_bin)
         self._apply_config()
         self.goal_db = GoalDatabase(capacity=goal_capacity)
-        self.in_hand_look = bool(in_hand_look)
         self.last_in_hand_picture = None  # the last action's in-hand picture (in_hand_look)
         self.cell = Cell(catalogue=self.catalogue, rgb=self.rgb, noise=self.noise, fine_images=self.fine_images,
                          in_hand_look=self.in_hand_look)
@@ -243,7 +197,23 @@ class PickPlaceEnv(EnvBase):
             >>> env.in_hand_look, env.place_search, env.fine_images  # doctest: +SKIP
             (True, 0.0028, 3)
         """
-        return cls(**{**profile.env_kwargs(), **kwargs})
+        return cls(cell_options=CellOptions(**profile.env_kwargs()), **kwargs)
+
+    @staticmethod
+    def options_from(cell_options: CellOptions | None = None, **options) -> CellOptions:
+        """``cell_options`` (default: none of ours) with the fields named in ``options`` replaced: the keywords
+        ``fine_images``, ``in_hand_look``, ``place_search``, ``reject_mismatch`` and ``reject_height`` of
+        :class:`PickPlaceEnv` (a ``ValueError`` where a value is out of range, a ``TypeError`` for another name).
+
+        Examples:
+            >>> PickPlaceEnv.options_from(CellOptions(in_hand_look=True), fine_images=3)
+            CellOptions(fine_images=3, in_hand_look=True, place_search=0.0, reject_mismatch=0.0, reject_height=0.0)
+        """
+        unknown = [k for k in options if k not in CELL_OPTION_NAMES]
+        if unknown:
+            raise TypeError(f"PickPlaceEnv() got an unexpected keyword argument {unknown[0]!r}")
+        base = CellOptions() if cell_options is None else cell_options
+        return dataclasses.replace(base, **options) if options else base
 
     # ------------------------------------------------------------------ configuration
     def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,

@@ -24,7 +24,7 @@ import json
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
@@ -281,10 +281,7 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     Returns:
         the run folder.
     """
-    from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer
-
     from torchrl_pp.data.buffer import TransitionStore
-    from torchrl_pp.objectives.loss import PickPlaceLoss
 
     # 1. run folder --------------------------------------------------------------------------
     check_run_config(cfg)  # before a folder exists
@@ -299,72 +296,40 @@ def train(cfg: RecipeConfig, *, run_dir=None, evaluate: bool = True, _resume: bo
     state = RunState(run_id=f"{run_dir.name}".replace(".", "-"))
 
     # 2. nets, loss, optimiser, policy ------------------------------------------------------
-    nets = PickPlaceNets(net_config(cfg))
-    if initial is not None:
-        nets.load_state_dict(initial)
-    graph = make_training_graph(nets)
-    loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight, place_weight=cfg.train.place_weight,
-                            merge_weight=cfg.train.merge_weight, match_weight=cfg.train.match_weight)
-    optim = make_optimizer(cfg, nets)
-    # With train.ema_decay, the weights written, selected and evaluated are an average (weight_average).
-    ema = make_weight_average(nets, decay=cfg.train.ema_decay)
+    learner = make_learner(cfg, initial)
     # The collectors act with their own copy in eval mode (BatchNorm statistics, no dropout);
     # it gets the learner's weights after every training phase.
-    policy_nets = copy.deepcopy(nets).eval()
+    policy_nets = copy.deepcopy(learner.nets).eval()
     model_policy, policy = make_exploration(cfg, policy_nets)
 
     # 3. transition store and the sampler of the paper's sample types -------------------------
     store = TransitionStore(run_dir / "buffer", capacity=cfg.collect.buffer_size)
-    sampler = make_training_sampler(cfg, store.buffer)
-
-    checkpoint = Checkpoint(nets=nets, optimizer=OptimizerState(optim), exploration=policy, run_state=state, sampler=sampler,
-                            rng=GlobalRNGState(), **({"ema": ema} if ema is not None else {}))
-    ckpt_dir = run_dir / "checkpoints"
-    runner = RunCheckpointer(checkpoint, directory=ckpt_dir, interval=max(1, cfg.checkpoint.every_actions),
-                             keep_last=cfg.checkpoint.keep_last, optional=("logger", "replay_buffer", "ema"),
-                             resume_path=ckpt_dir if restores else None)
-    if _resume and runner.resume_path is not None:
-        runner.restore()
-        drop_mismatched_optimizer_state(optim)
-    # Transitions written after the last checkpoint are on disk too: count them as collected.
-    if len(store) > state.actions:
-        policy.step(len(store) - state.actions)
-        state.actions = len(store)
-    policy_nets.load_state_dict(nets.state_dict())
-    logger = make_logger(cfg, run_dir, state.run_id)
-    selector = None
-    if cfg.checkpoint.select_placements > 0:
-        from torchrl_pp.training.model_selection import BestModelSelector
-
-        selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
-        if initial is not None and 0 not in selector.scored:
-            # the model the run starts from competes too: best_model.pt is never worse on these scenes
-            selector(nets, step=0)
+    run = TrainingRun(cfg, run_dir=run_dir, lock=lock, state=state, learner=learner, policy=policy,
+                      model_policy=model_policy, policy_nets=policy_nets, store=store,
+                      sampler=make_training_sampler(cfg, store.buffer))
+    # checkpoints (restored on a resume), the logger, the selector of the best checkpoint
+    run.runner = restore_checkpoint(run, restores=restores)
+    run.logger = make_logger(cfg, run_dir, state.run_id)
+    run.selector = make_selector(cfg, run_dir, learner.nets, initial)
 
     # 4. collector, learner, checkpoints (5a-5d) ------------------------------------------------------
     if state.actions >= cfg.collect.total_actions:
         print(f"run {run_dir} already collected {state.actions} actions (collect.total_actions={cfg.collect.total_actions})")
     else:
-        collect_and_learn(cfg, run_dir=run_dir, lock=lock, state=state, policy=policy, model_policy=model_policy,
-                          policy_nets=policy_nets, learner=Learner(nets, graph, loss_fn, optim, ema), sampler=sampler,
-                          store=store, runner=runner, logger=logger, selector=selector)
-
-    if selector is not None:
-        if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
-                and state.actions not in selector.scored):
-            selector(served(nets, ema), step=state.actions)  # the final weights compete too
-        selector.close()
+        collect_and_learn(run)
+    finish_selection(run)
 
     # 5e. offline phase: more gradient steps on everything collected ---------------------------
     if state.actions >= cfg.collect.total_actions and state.offline_updates < cfg.train.offline_updates:
-        run_offline_phase(cfg, run_dir=run_dir, nets=nets, loss_fn=loss_fn, optim=optim, sampler=sampler, store=store,
-                          state=state, runner=runner, logger=logger, lock=lock, ema=ema)
+        run_offline_phase(cfg, run_dir=run_dir, nets=learner.nets, loss_fn=learner.loss_fn, optim=learner.optim,
+                          sampler=run.sampler, store=store, state=state, runner=run.runner, logger=run.logger,
+                          lock=lock, ema=learner.ema)
 
     # 6. evaluation ------------------------------------------------------------------------------------
     if evaluate and state.actions >= cfg.collect.total_actions and state.offline_updates >= cfg.train.offline_updates:
-        final_evaluation(cfg, run_dir, logger)
-    if logger is not None and hasattr(logger, "experiment") and type(logger).__name__ == "WandbLogger":
-        logger.experiment.finish()
+        final_evaluation(cfg, run_dir, run.logger)
+    if run.logger is not None and hasattr(run.logger, "experiment") and type(run.logger).__name__ == "WandbLogger":
+        run.logger.experiment.finish()
     print(f"run folder: {run_dir}")
     return run_dir
 
@@ -380,95 +345,139 @@ class Learner:
     ema: object = None
 
 
-def collect_and_learn(cfg: RecipeConfig, *, run_dir: Path, lock, state: RunState, policy, model_policy, policy_nets,
-                      learner: Learner, sampler, store, runner, logger, selector) -> None:
+@dataclass
+class TrainingRun:
+    """What the steps of :func:`train` hand on to each other: the recipe, the run folder and its lock, the
+    counters, the learner, the collectors' policy (and the model's policy behind it, and its nets), the
+    transition store and its sampler, the checkpointer, the logger and the checkpoint selector (or ``None``)."""
+
+    cfg: RecipeConfig
+    run_dir: Path
+    lock: object
+    state: RunState
+    learner: Learner
+    policy: PickPlaceExploration
+    model_policy: object
+    policy_nets: PickPlaceNets
+    store: object
+    sampler: object
+    runner: object = None
+    logger: object = None
+    selector: object = None
+
+
+def make_learner(cfg: RecipeConfig, initial: dict | None = None) -> Learner:
+    """The recipe's nets (with the ``initial`` weights, if any), their training graph, loss, optimiser and
+    weight average (``train.ema_decay``: the weights written, selected and evaluated are an average)."""
+    from torchrl_pp.objectives.loss import PickPlaceLoss
+
+    nets = PickPlaceNets(net_config(cfg))
+    if initial is not None:
+        nets.load_state_dict(initial)
+    graph = make_training_graph(nets)
+    loss_fn = PickPlaceLoss(graph, grasp_weight=cfg.train.grasp_weight, place_weight=cfg.train.place_weight,
+                            merge_weight=cfg.train.merge_weight, match_weight=cfg.train.match_weight)
+    optim = make_optimizer(cfg, nets)
+    return Learner(nets, graph, loss_fn, optim, make_weight_average(nets, decay=cfg.train.ema_decay))
+
+
+def restore_checkpoint(run: TrainingRun, *, restores: bool):
+    """The run's checkpointer (nets, optimiser, schedule, counters, sampler, RNG, weight average); ``restores``:
+    the last checkpoint restored. Transitions stored after it count as collected too, and the collectors' nets
+    get the learner's weights."""
+    from torchrl.checkpoint import Checkpoint, GlobalRNGState, RunCheckpointer
+
+    cfg, state, policy, learner = run.cfg, run.state, run.policy, run.learner
+    ema = learner.ema
+    checkpoint = Checkpoint(nets=learner.nets, optimizer=OptimizerState(learner.optim), exploration=policy,
+                            run_state=state, sampler=run.sampler, rng=GlobalRNGState(),
+                            **({"ema": ema} if ema is not None else {}))
+    ckpt_dir = run.run_dir / "checkpoints"
+    runner = RunCheckpointer(checkpoint, directory=ckpt_dir, interval=max(1, cfg.checkpoint.every_actions),
+                             keep_last=cfg.checkpoint.keep_last, optional=("logger", "replay_buffer", "ema"),
+                             resume_path=ckpt_dir if restores else None)
+    if restores and runner.resume_path is not None:
+        runner.restore()
+        drop_mismatched_optimizer_state(learner.optim)
+    # Transitions written after the last checkpoint are on disk too: count them as collected.
+    if len(run.store) > state.actions:
+        policy.step(len(run.store) - state.actions)
+        state.actions = len(run.store)
+    run.policy_nets.load_state_dict(learner.nets.state_dict())
+    return runner
+
+
+def make_selector(cfg: RecipeConfig, run_dir: Path, nets: PickPlaceNets, initial: dict | None):
+    """The selector of the best checkpoint (``checkpoint.select_placements``; ``None``: off). A run that starts
+    from a model (``initial``) scores it first: ``best_model.pt`` is never worse on these scenes."""
+    if cfg.checkpoint.select_placements <= 0:
+        return None
+    from torchrl_pp.training.model_selection import BestModelSelector
+
+    selector = BestModelSelector(cfg, run_dir, placements=cfg.checkpoint.select_placements)
+    if initial is not None and 0 not in selector.scored:
+        selector(nets, step=0)
+    return selector
+
+
+def finish_selection(run: TrainingRun) -> None:
+    """After collection: the final weights compete too (once), and the selector closes."""
+    cfg, state, selector = run.cfg, run.state, run.selector
+    if selector is None:
+        return
+    if (state.actions >= max(cfg.collect.total_actions, cfg.checkpoint.select_after_actions)
+            and state.actions not in selector.scored):
+        selector(served(run.learner.nets, run.learner.ema), step=state.actions)
+    selector.close()
+
+
+@dataclass
+class CollectionProgress:
+    """The collection loop's own counts (not checkpointed): recent grasp outcomes, the last loss, the next
+    picture's action count, throughput clocks, and ``t_wall``, up to which ``state.wall_time`` is counted."""
+
+    done_before: int
+    next_picture: int
+    t0: float
+    t_wall: float
+    recent: deque = field(default_factory=lambda: deque(maxlen=200))
+    last_loss: float = float("nan")
+    samples_trained: int = 0
+    disk_checked: bool = False
+
+
+def collect_and_learn(run: TrainingRun) -> None:
     """Collect until ``collect.total_actions`` with a (restarting) TorchRL collector, store every batch,
     train on the paper's sample types after each, send the weights back, log and checkpoint; a stop signal
     or a crash checkpoints what was reached (5a-5d of :func:`train`)."""
     from torchrl.checkpoint import StopOnSignal
     from tqdm import tqdm
 
-    nets, optim, ema = learner.nets, learner.optim, learner.ema
-    done_before = state.actions
-    def on_restart(err, count):
-        tqdm.write(f"collector failed ({type(err).__name__}: {str(err)[:200]}); restart {count}, "
-                   f"continuing from action {state.actions}")
-        if logger is not None:
-            logger.log_scalar("collector_restarts", float(count), step=state.actions)
-
-    # A new collector continues from the run's current count, with a fresh seed per restart.
-    collector = RestartingCollector(
-        lambda: make_collector(cfg, policy, start_actions=state.actions,
-                               seed=cfg.run.seed + state.actions + 7919 * collector.restarts),
-        max_restarts=cfg.collect.max_restarts, on_restart=on_restart)
-    recent = deque(maxlen=200)
-    last_loss = float("nan")
-    next_picture = (state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every
-    t0, samples_trained = time.time(), 0
-    t_wall = t0  # state.wall_time holds the time up to here; every checkpoint carries it on
+    cfg, state = run.cfg, run.state
+    collector = make_restarting_collector(run)
+    now = time.time()
+    progress = CollectionProgress(done_before=state.actions, t0=now, t_wall=now,  # state.wall_time holds the time up to here
+                                  next_picture=(state.actions // cfg.logger.picture_every + 1) * cfg.logger.picture_every)
     bar = tqdm(total=cfg.collect.total_actions, initial=state.actions, unit="act", dynamic_ncols=True,
                desc=f"train {cfg.run.name}")
-    disk_checked = False
     try:
         with StopOnSignal() as stop:
             for batch in collector:
-                check_run_dir(lock, run_dir)
-                # 5a. store: memmapped on disk as soon as extend returns. The collector rounds its
-                # total up to whole batches: the run keeps exactly collect.total_actions.
-                batch = batch.reshape(-1)[: max(0, cfg.collect.total_actions - state.actions)]
-                n = batch.numel()
-                if n == 0:
+                check_run_dir(run.lock, run.run_dir)
+                batch = store_batch(run, batch, progress)  # 5a
+                if batch is None:
                     break
-                store.extend(batch)
-                if not disk_checked:  # the first extend tells a transition's size
-                    disk_checked = True
-                    warn_if_disk_short(store, total_actions=cfg.collect.total_actions, say=tqdm.write)
-                policy.step(n)
-                state.actions += n
-                success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
-                recent.extend(success.tolist())
-
                 # 5b. learn on the paper's sample types
                 loss_td = None
-                if len(store) >= cfg.train.min_transitions:
-                    loss_td, last_loss = learn_after_batch(cfg, learner, sampler, state)
-                    samples_trained += cfg.train.updates_per_batch * cfg.train.batch_size
-
+                if len(run.store) >= cfg.train.min_transitions:
+                    loss_td, progress.last_loss = learn_after_batch(cfg, run.learner, run.sampler, state)
+                    progress.samples_trained += cfg.train.updates_per_batch * cfg.train.batch_size
                 # 5c. new weights (and the schedule's state) to the collectors
-                policy_nets.load_state_dict(nets.state_dict())
+                run.policy_nets.load_state_dict(run.learner.nets.state_dict())
                 collector.update_policy_weights_()
-
                 # 5d. log and checkpoint
-                elapsed = max(time.time() - t0, 1e-6)
-                metrics = {
-                    "grasp_success": sum(recent) / max(1, len(recent)),
-                    "epsilon": float(policy.eps),
-                    "curriculum_stage": float(_stage_index(cfg, state.actions)),
-                    "actions_per_s": (state.actions - done_before) / elapsed,
-                    "train_samples_per_s": samples_trained / elapsed,
-                    "buffer": float(len(store)),
-                    "lr": float(optim.param_groups[0]["lr"]),
-                    **batch_metrics(batch, loss_td),
-                }
-                if logger is not None:
-                    for k, v in metrics.items():
-                        logger.log_scalar(k, v, step=state.actions)
-                with open(run_dir / "metrics.jsonl", "a") as f:  # logger-independent history (curves)
-                    f.write(json.dumps({"actions": state.actions, **metrics}) + "\n")
-                if state.actions >= next_picture:
-                    _log_pictures(logger, run_dir, model_policy, batch, state.actions)
-                    next_picture += cfg.logger.picture_every
-                bar.update(n)
-                bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
-                                loss=f"{last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
-                state.wall_time, t_wall = state.wall_time + time.time() - t_wall, time.time()
-                if runner.save(state.actions) is not None:
-                    _save_model(run_dir, served(nets, ema), cfg, state)
-                    if selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
-                        # the last checkpoint is not the best one (model_selection)
-                        mm = selector(served(nets, ema), step=state.actions)
-                        if logger is not None and math.isfinite(mm):
-                            logger.log_scalar("selection_translation_mm", mm, step=state.actions)
+                log_batch(run, batch, loss_td, progress, bar)
+                checkpoint_batch(run, progress)
                 if stop.requested:
                     print("\nstop requested: checkpointing; `torchrl-pp resume` continues")
                     break
@@ -477,11 +486,95 @@ def collect_and_learn(cfg: RecipeConfig, *, run_dir: Path, lock, state: RunState
     finally:
         bar.close()
         collector.shutdown()
-        state.wall_time += time.time() - t_wall
-        if holds_run_dir(lock, run_dir, say=tqdm.write):  # a folder deleted under the run gets nothing
-            runner.save(state.actions, force=True)
-            _save_model(run_dir, served(nets, ema), cfg, state)
-            store.flush()
+        state.wall_time += time.time() - progress.t_wall
+        if holds_run_dir(run.lock, run.run_dir, say=tqdm.write):  # a folder deleted under the run gets nothing
+            run.runner.save(state.actions, force=True)
+            _save_model(run.run_dir, served(run.learner.nets, run.learner.ema), cfg, state)
+            run.store.flush()
+
+
+def make_restarting_collector(run: TrainingRun) -> RestartingCollector:
+    """The run's collector, remade on a failure (``collect.max_restarts``): a new one continues from the run's
+    current count, with a fresh seed per restart; every restart is said and logged."""
+    from tqdm import tqdm
+
+    cfg, state, logger = run.cfg, run.state, run.logger
+
+    def on_restart(err, count):
+        tqdm.write(f"collector failed ({type(err).__name__}: {str(err)[:200]}); restart {count}, "
+                   f"continuing from action {state.actions}")
+        if logger is not None:
+            logger.log_scalar("collector_restarts", float(count), step=state.actions)
+
+    collector = RestartingCollector(
+        lambda: make_collector(cfg, run.policy, start_actions=state.actions,
+                               seed=cfg.run.seed + state.actions + 7919 * collector.restarts),
+        max_restarts=cfg.collect.max_restarts, on_restart=on_restart)
+    return collector
+
+
+def store_batch(run: TrainingRun, batch, progress: CollectionProgress):
+    """5a. Store a collected batch (memmapped on disk as soon as ``extend`` returns), step the schedule and the
+    counts; returns the batch as stored, ``None`` when nothing is left to collect. The collector rounds its
+    total up to whole batches: the run keeps exactly ``collect.total_actions``."""
+    from tqdm import tqdm
+
+    cfg, state = run.cfg, run.state
+    batch = batch.reshape(-1)[: max(0, cfg.collect.total_actions - state.actions)]
+    n = batch.numel()
+    if n == 0:
+        return None
+    run.store.extend(batch)
+    if not progress.disk_checked:  # the first extend tells a transition's size
+        progress.disk_checked = True
+        warn_if_disk_short(run.store, total_actions=cfg.collect.total_actions, say=tqdm.write)
+    run.policy.step(n)
+    state.actions += n
+    success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
+    progress.recent.extend(success.tolist())
+    return batch
+
+
+def log_batch(run: TrainingRun, batch, loss_td, progress: CollectionProgress, bar) -> None:
+    """5d. A batch's metrics to the logger and ``metrics.jsonl`` (a logger-independent history), the pictures
+    every ``logger.picture_every`` actions, and the progress bar."""
+    cfg, state, policy = run.cfg, run.state, run.policy
+    elapsed = max(time.time() - progress.t0, 1e-6)
+    metrics = {
+        "grasp_success": sum(progress.recent) / max(1, len(progress.recent)),
+        "epsilon": float(policy.eps),
+        "curriculum_stage": float(_stage_index(cfg, state.actions)),
+        "actions_per_s": (state.actions - progress.done_before) / elapsed,
+        "train_samples_per_s": progress.samples_trained / elapsed,
+        "buffer": float(len(run.store)),
+        "lr": float(run.learner.optim.param_groups[0]["lr"]),
+        **batch_metrics(batch, loss_td),
+    }
+    if run.logger is not None:
+        for k, v in metrics.items():
+            run.logger.log_scalar(k, v, step=state.actions)
+    with open(run.run_dir / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"actions": state.actions, **metrics}) + "\n")
+    if state.actions >= progress.next_picture:
+        _log_pictures(run.logger, run.run_dir, run.model_policy, batch, state.actions)
+        progress.next_picture += cfg.logger.picture_every
+    bar.update(batch.numel())
+    bar.set_postfix(phase=policy.phase, grasp=f"{metrics['grasp_success']:.2f}",
+                    loss=f"{progress.last_loss:.3f}", eps=f"{float(policy.eps):.2f}")
+
+
+def checkpoint_batch(run: TrainingRun, progress: CollectionProgress) -> None:
+    """5d. Count the wall time, checkpoint when one is due (``checkpoint.every_actions``), and then write the
+    model file and score the checkpoint for selection (the last checkpoint is not the best one)."""
+    cfg, state, nets, ema = run.cfg, run.state, run.learner.nets, run.learner.ema
+    state.wall_time, progress.t_wall = state.wall_time + time.time() - progress.t_wall, time.time()
+    if run.runner.save(state.actions) is None:
+        return
+    _save_model(run.run_dir, served(nets, ema), cfg, state)
+    if run.selector is not None and state.actions >= cfg.checkpoint.select_after_actions:
+        mm = run.selector(served(nets, ema), step=state.actions)
+        if run.logger is not None and math.isfinite(mm):
+            run.logger.log_scalar("selection_translation_mm", mm, step=state.actions)
 
 
 def learn_after_batch(cfg: RecipeConfig, learner: Learner, sampler, state: RunState):
