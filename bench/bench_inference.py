@@ -26,7 +26,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from torchrl_pp.nets import NetConfig, PickPlaceNets
-from torchrl_pp.policy.inference import PickPlacePolicy
+from torchrl_pp.policy.inference import GeometryOptions, PickPlacePolicy, PolicyOptions
 
 
 def observation(size: int, channels: int, seed: int):
@@ -106,17 +106,17 @@ def main(argv=None):
                                    window_match=args.rerank_top > 0))
     openings = (0.025, 0.05, 0.07, 0.086)[: args.primitives] if args.primitives <= 4 else \
         tuple(0.02 + 0.07 * i / (args.primitives - 1) for i in range(args.primitives))
-    kw = dict(rotations=args.rotations, num_proposals=args.proposals, openings=openings)
+    options, geometry = PolicyOptions(rotations=args.rotations, num_proposals=args.proposals), GeometryOptions(openings=openings)
     variants = {"dense fp32": dict(fast=False), "fast fp32": dict(fast=True)}
     if not args.no_bf16:
         variants["fast bf16"] = dict(fast=True, precision="bfloat16")
     if args.place_rotations:  # timed beside the others; it plans other places, so no same-action check
-        variants[f"fast fp32, {args.place_rotations} place angles"] = dict(fast=True, place_rotations=args.place_rotations)
+        variants[f"fast fp32, {args.place_rotations} place angles"] = dict(fast=True, options=options.replace(place_rotations=args.place_rotations))
     if args.rerank_top:  # the same proposals, another choice among them: no same-action check either
-        variants[f"fast fp32, re-rank {args.rerank_top}"] = dict(fast=True, rerank_top=args.rerank_top)
+        variants[f"fast fp32, re-rank {args.rerank_top}"] = dict(fast=True, options=options.replace(rerank_top=args.rerank_top))
     if args.align_place:  # the same choice, its place then moved: no same-action check
-        variants["fast fp32, aligned"] = dict(fast=True, align_place=True)
-    policies = {k: PickPlacePolicy(nets, **kw, **v) for k, v in variants.items()}
+        variants["fast fp32, aligned"] = dict(fast=True, options=options.replace(align_place=True))
+    policies = {k: PickPlacePolicy(nets, **{"options": options, "geometry": geometry, **v}) for k, v in variants.items()}
     imgs = observation(args.size, args.channels, args.seed)
     calibrate_batchnorm(nets, imgs)
 

@@ -7,7 +7,8 @@ from tensordict import TensorDict
 from torch import nn
 
 from torchrl_pp import geometry as geo
-from torchrl_pp.policy.inference import (PICK_PLACE_SCORE, PSI, XI, XI_P, PickPlacePolicy, gumbel_topk, jaws_inside_bin,
+from torchrl_pp.policy.inference import (PICK_PLACE_SCORE, PSI, XI, XI_P, GeometryOptions, PickPlacePolicy, PolicyOptions,
+                                         gumbel_topk, jaws_inside_bin,
                                   safe_grasp_mask, safe_place_mask)
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, GRASP_POSE, GRASP_PRIMITIVE, PLACE_IMAGE, PLACE_POSE
 from torchrl_pp.nets import MergeNet, NetConfig, PickPlaceNets
@@ -83,7 +84,8 @@ def angle_mod_pi(a):
 def test_rotation_gives_theta_of_elongated_object(phi):
     centre = (0.015, -0.02)
     nets = HandNets(bar_grasp_net(), bump_place_net())
-    policy = PickPlacePolicy(nets, rotations=37, num_proposals=1, openings=(0.05,), keep_maps=True)
+    policy = PickPlacePolicy(nets, options=PolicyOptions(rotations=37, num_proposals=1),
+                             geometry=GeometryOptions(openings=(0.05,)), keep_maps=True)
     img = bar_image(phi, centre)
     td = policy(TensorDict({GRASP_IMAGE: img, PLACE_IMAGE: img, GOAL_IMAGE: img}, []))
     x, y, z, theta = td[GRASP_POSE].tolist()
@@ -99,7 +101,8 @@ def test_rotation_gives_theta_of_elongated_object(phi):
 def test_place_pose_lands_on_a_known_spot():
     """Pixel -> metre through the whole policy: a bump at (x, y) is where the place goes."""
     nets = HandNets(bar_grasp_net(), bump_place_net())
-    policy = PickPlacePolicy(nets, rotations=9, num_proposals=1, openings=(0.05,))
+    policy = PickPlacePolicy(nets, options=PolicyOptions(rotations=9, num_proposals=1),
+                             geometry=GeometryOptions(openings=(0.05,)))
     target = (-0.03, 0.025)
     bump = bar_image(0.0, target, length=0.0125, width=0.0125, height=0.02)
     td = policy(TensorDict({GRASP_IMAGE: bar_image(0.3, (0, 0)), PLACE_IMAGE: bump, GOAL_IMAGE: bump}, []))
@@ -130,8 +133,9 @@ def test_full_turn_place_angles_follow_an_object_without_symmetry_around_the_cir
     grasp = bar_image(0.3, (0, 0))
     offsets = {}
     for place_rotations in (None, 72):
-        policy = PickPlacePolicy(nets, rotations=37, place_rotations=place_rotations, num_proposals=1,
-                                 openings=(0.05,), keep_maps=True)
+        policy = PickPlacePolicy(nets,
+                                 options=PolicyOptions(rotations=37, place_rotations=place_rotations, num_proposals=1),
+                                 geometry=GeometryOptions(openings=(0.05,)), keep_maps=True)
         assert policy.place_angles.numel() == (37 if place_rotations is None else 72)
         off = []
         for phi in (0.3, 1.2, 2.2, -2.6, -1.4):
@@ -191,9 +195,8 @@ def test_gumbel_topk_distribution():
 
 
 def small_policy(nets, **kw):
-    base = dict(rotations=5, num_proposals=8, bin_half_size=0.08, keep_maps=True)
-    base.update(kw)
-    return PickPlacePolicy(nets, **base)
+    options = PolicyOptions(**{"rotations": 5, "num_proposals": 8, **{k: kw.pop(k) for k in PolicyOptions.field_names() if k in kw}})
+    return PickPlacePolicy(nets, options=options, geometry=GeometryOptions(bin_half_size=0.08), **{"keep_maps": True, **kw})
 
 
 @pytest.mark.parametrize("selection", ["greedy", "sample", "random"])
@@ -225,7 +228,7 @@ def test_fast_equals_dense(selection):
 def test_policy_io_batched_and_unbatched():
     nets = PickPlaceNets(NetConfig(width=0.25))
     nets.train()
-    policy = PickPlacePolicy(nets, rotations=3, num_proposals=4)
+    policy = PickPlacePolicy(nets, options=PolicyOptions(rotations=3, num_proposals=4))
     for batch in [(), (2,)]:
         td = policy(obs(110, batch))
         assert td[GRASP_POSE].shape == (*batch, 4) and td[GRASP_POSE].dtype == torch.float32
@@ -251,7 +254,7 @@ def test_policy_io_batched_and_unbatched():
 @pytest.mark.parametrize("exploration", ["random", "random_grasp", "random_place"])
 def test_exploration_modes(exploration):
     nets = PickPlaceNets(NetConfig(width=0.25))
-    policy = PickPlacePolicy(nets, rotations=3, num_proposals=4, exploration=exploration)
+    policy = PickPlacePolicy(nets, options=PolicyOptions(rotations=3, num_proposals=4), exploration=exploration)
     seen = set()
     for s in range(4):
         policy.generator = torch.Generator().manual_seed(s)
@@ -305,7 +308,8 @@ def test_pictures(tmp_path):
     assert math.hypot(float(x) - 0.02, float(y) + 0.03) < 2 * geo.PIXEL_SIZE
 
     nets = HandNets(bar_grasp_net(), bump_place_net())
-    policy = PickPlacePolicy(nets, rotations=9, num_proposals=10, openings=(0.05,), keep_maps=True)
+    policy = PickPlacePolicy(nets, options=PolicyOptions(rotations=9, num_proposals=10),
+                             geometry=GeometryOptions(openings=(0.05,)), keep_maps=True)
     g, p = bar_image(0.5, (0.01, 0.0)), bar_image(0.0, (-0.03, 0.02), length=0.0125, width=0.0125)
     td = policy(TensorDict({GRASP_IMAGE: g, PLACE_IMAGE: p, GOAL_IMAGE: p}, []))
     pic = inference_picture(policy.last[0], g, p, p, policy=policy, scale=2)
@@ -348,7 +352,8 @@ def test_collector_runs_the_policy():
         def _set_seed(self, seed):
             return seed
 
-    policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=3, num_proposals=4)
+    policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)),
+                             options=PolicyOptions(rotations=3, num_proposals=4))
     collector = Collector(ToyEnv(), policy, frames_per_batch=2, total_frames=2, auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
@@ -445,11 +450,12 @@ def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
 
     from torchrl_pp import keys as K
     from torchrl_pp.nets import NetConfig, PickPlaceNets
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
     torch.manual_seed(0)
     nets = PickPlaceNets(NetConfig(width=0.25)).eval()
-    policy = PickPlacePolicy(nets, rotations=3, num_proposals=1, avoid_failed_grasp=0.02)  # separated: the best cell
+    policy = PickPlacePolicy(nets, options=PolicyOptions(rotations=3, num_proposals=1,  # separated: the best cell
+                                                         avoid_failed_grasp=0.02))
     images = {k: torch.rand(1, 110, 110) * 0.02 for k in (K.GRASP_IMAGE, K.PLACE_IMAGE, K.GOAL_IMAGE)}
 
     def grasp(success, rejected=None):
@@ -468,14 +474,15 @@ def test_after_a_failed_grasp_the_next_grasp_keeps_away_from_it():
     assert torch.equal(grasp(True, rejected=False), first)
     assert torch.linalg.norm(grasp(True, rejected=True) - first) >= 0.02  # grasped, but another object: set back
     # avoid_memory: the failed grasps since the last success, not only the last one, are kept away from
-    policy = PickPlacePolicy(nets, rotations=3, num_proposals=1, avoid_failed_grasp=0.02, avoid_memory=3)
+    policy = PickPlacePolicy(nets,
+                             options=PolicyOptions(rotations=3, num_proposals=1, avoid_failed_grasp=0.02, avoid_memory=3))
     spots = [grasp(None)] + [grasp(False) for _ in range(3)]
     assert all(torch.linalg.norm(spots[i] - spots[j]) >= 0.02 for i in range(4) for j in range(i))
     assert torch.equal(grasp(True), spots[0])  # after a success: nothing avoided, the best cell again
     with pytest.raises(ValueError, match="avoid_memory"):
-        PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=0.02, avoid_memory=0)
+        PickPlacePolicy(nets, options=PolicyOptions(rotations=3, avoid_failed_grasp=0.02, avoid_memory=0))
     with pytest.raises(ValueError, match="avoid_failed_grasp"):
-        PickPlacePolicy(nets, rotations=3, avoid_failed_grasp=-1.0)
+        PickPlacePolicy(nets, options=PolicyOptions(rotations=3, avoid_failed_grasp=-1.0))
 
 
 def test_goal_prior_keeps_the_grasps_near_the_goals_object_and_gives_way_after_a_failure():
@@ -493,7 +500,8 @@ def test_goal_prior_keeps_the_grasps_near_the_goals_object_and_gives_way_after_a
     g[0, 70:95, 60:90] = 0.05                         # and a taller object elsewhere
     spots = [geo.pixel_to_metric(24.5, 75.5), geo.pixel_to_metric(83.5, 19.5)]
     images = {K.GRASP_IMAGE: g, K.PLACE_IMAGE: p, K.GOAL_IMAGE: goal}
-    policy = PickPlacePolicy(nets, rotations=3, num_proposals=8, goal_prior=0.02, avoid_failed_grasp=0.015,
+    policy = PickPlacePolicy(nets,
+                             options=PolicyOptions(rotations=3, num_proposals=8, goal_prior=0.02, avoid_failed_grasp=0.015),
                              keep_maps=True)
 
     def grasp(success=None):
@@ -511,4 +519,4 @@ def test_goal_prior_keeps_the_grasps_near_the_goals_object_and_gives_way_after_a
     policy.exploration = "random_grasp"  # exploration draws its grasps without the prior
     assert "goal_match" not in policy(TensorDict(images, [])) and policy.last[0].get("goal_match") is None
     with pytest.raises(ValueError, match="goal_prior"):
-        PickPlacePolicy(nets, rotations=3, goal_prior=-0.01)
+        PickPlacePolicy(nets, options=PolicyOptions(rotations=3, goal_prior=-0.01))

@@ -19,7 +19,7 @@ from torch import nn
 from torchrl_pp import geometry as geo
 from torchrl_pp.keys import GOAL_IMAGE, GRASP_IMAGE, PLACE_IMAGE
 from torchrl_pp.nets import MergeNet, NetConfig, PickPlaceNets
-from torchrl_pp.policy.inference import PickPlacePolicy
+from torchrl_pp.policy.inference import GeometryOptions, PickPlacePolicy, PolicyOptions
 
 
 def conv_layers(branch: nn.Module) -> list:
@@ -119,7 +119,7 @@ def test_windows_of_32_give_one_action_and_the_110_canvas_the_dense_maps(nets):
 
 def test_the_policy_defaults_are_the_papers():
     """37 rotations, N = 200 proposals each, alpha = 6, greedy selection by psi * xi; 236,800 grasps."""
-    defaults = {k: p.default for k, p in inspect.signature(PickPlacePolicy.__init__).parameters.items()}
+    defaults = {k: p.default for k, p in inspect.signature(PolicyOptions).parameters.items()}
     assert defaults["rotations"] == 37 and defaults["num_proposals"] == 200
     assert defaults["alpha"] == 6.0 and defaults["selection"] == "greedy"
     policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)))
@@ -206,8 +206,8 @@ def test_the_policy_samples_its_proposals_from_alpha_log_psi_and_alpha_log_xi_p(
     monkeypatch.setattr(inference, "gumbel_topk", recorded)
     gen = torch.Generator().manual_seed(0)
     kw = {} if alpha is None else {"alpha": alpha}
-    policy = PickPlacePolicy(RampNets(), rotations=3, num_proposals=50, openings=(0.05,), keep_maps=True,
-                             generator=gen, **kw)
+    policy = PickPlacePolicy(RampNets(), options=PolicyOptions(rotations=3, num_proposals=50, **kw),
+                             geometry=GeometryOptions(openings=(0.05,)), keep_maps=True, generator=gen)
     policy(ramp_images())
     maps = policy.last[0]
     (g_lp, g_k, g_gen, g_noise), (p_lp, p_k, p_gen, p_noise) = calls
@@ -230,7 +230,8 @@ def test_proposals_are_drawn_proportional_to_psi_to_the_sixth():
     """
     from torchrl_pp.policy.inference import gumbel_topk
 
-    policy = PickPlacePolicy(RampNets(), rotations=3, num_proposals=1, openings=(0.05,), keep_maps=True)
+    policy = PickPlacePolicy(RampNets(), options=PolicyOptions(rotations=3, num_proposals=1),
+                             geometry=GeometryOptions(openings=(0.05,)), keep_maps=True)
     policy(ramp_images())
     logits = policy.last[0]["grasp_logits"].flatten().double()
     ok = torch.isfinite(logits)

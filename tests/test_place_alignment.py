@@ -112,7 +112,7 @@ def test_alignment_says_how_much_higher_the_goal_shows_the_object():
     moved floor to floor or into a hole through a plate (its top stands as high as it did), the
     plate's 10 mm for the bar set on top of it; NaN where the fit fails. The policy hands it on."""
     from torchrl_pp.nets import NetConfig, PickPlaceNets
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
     bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
     hole = [(x, y) for x in np.arange(-0.012, 0.012, 0.0005) for y in np.arange(-0.032, 0.032, 0.0005)]
@@ -138,7 +138,7 @@ def test_alignment_says_how_much_higher_the_goal_shows_the_object():
 
     goal = _draw(plate.clone(), bar, 0.02, 0.01, 0.3, height=0.03)
     td = TensorDict({K.GRASP_IMAGE: grasp, K.PLACE_IMAGE: plate, K.GOAL_IMAGE: goal}, [])
-    out = FixedPlan(PickPlaceNets(NetConfig(width=0.25)), align_place=True)(td)
+    out = FixedPlan(PickPlaceNets(NetConfig(width=0.25)), options=PolicyOptions(align_place=True))(td)
     assert out[K.PLACE_RISE].shape == (1,) and float(out[K.PLACE_RISE]) == pytest.approx(0.01, abs=1e-4)
     assert K.PLACE_RISE not in FixedPlan(PickPlaceNets(NetConfig(width=0.25)))(td.exclude("action")).keys(True)
 
@@ -148,7 +148,7 @@ def test_policy_aligns_only_its_greedy_places():
     sampled plans (exploration) are left alone. The nets' plan is fixed here (untrained nets place
     anywhere), so the test sees the policy's use of the alignment only."""
     from torchrl_pp.nets import NetConfig, PickPlaceNets
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
     class FixedPlan(PickPlacePolicy):
         def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
@@ -158,18 +158,19 @@ def test_policy_aligns_only_its_greedy_places():
     place = torch.zeros(1, 110, 110)
     goal = _draw(place.clone(), _l_block(), 0.02, 0.01, 0.5)  # the plan's place, turned 0.3 rad further
     nets = PickPlaceNets(NetConfig(width=0.25))
-    aligned = FixedPlan(nets, align_place=True).plan(grasp, place, goal)
+    aligned = FixedPlan(nets, options=PolicyOptions(align_place=True)).plan(grasp, place, goal)
     assert torch.equal(aligned["planned_place_pose"], torch.tensor([0.02, 0.01, 0.01, 0.2]))
     assert float(aligned["align_turn_deg"][0]) == pytest.approx(math.degrees(0.3), abs=4.0)
     assert float(aligned["place_pose"][3]) == pytest.approx(0.5, abs=math.radians(4.0))
     plain = FixedPlan(nets).plan(grasp, place, goal)
     assert "planned_place_pose" not in plain and torch.equal(plain["place_pose"], torch.tensor([0.02, 0.01, 0.01, 0.2]))
-    sampled = FixedPlan(nets, align_place=True, selection="sample").plan(grasp, place, goal)
+    sampled = FixedPlan(nets, options=PolicyOptions(align_place=True, selection="sample")).plan(grasp, place, goal)
     assert "planned_place_pose" not in sampled
     with pytest.raises(ValueError, match="align_turn_deg"):
-        PickPlacePolicy(nets, align_place=True, align_turn_deg=200)
+        PickPlacePolicy(nets, options=PolicyOptions(align_place=True, align_turn_deg=200))
     # the real nets' plan goes through the same step
-    real = PickPlacePolicy(nets, rotations=3, num_proposals=4, align_place=True).plan(grasp, place, goal)
+    real = PickPlacePolicy(nets, options=PolicyOptions(rotations=3, num_proposals=4, align_place=True)).plan(
+        grasp, place, goal)
     assert "planned_place_pose" in real and real["place_pose"].shape == (4,)
 
 
@@ -179,7 +180,7 @@ def test_policy_tries_the_next_grasps_where_the_chosen_one_does_not_fit():
     counted), the third takes the flat bar. With 1 candidate the first plan stands, unaligned; with
     2 or 3 the bar's grasp is the second tried, and is taken and aligned."""
     from torchrl_pp.nets import NetConfig, PickPlaceNets
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
     bar = [(x, y) for x in np.arange(-0.01, 0.01, 0.0005) for y in np.arange(-0.03, 0.03, 0.0005)]
     grasp = _draw(torch.zeros(1, 110, 110), bar, -0.04, 0.0, 0.0, height=0.045)   # the tall block
@@ -198,18 +199,20 @@ def test_policy_tries_the_next_grasps_where_the_chosen_one_does_not_fit():
             return plan_of(0), (plan_of, torch.tensor([0, 1, 2]))
 
     nets = PickPlaceNets(NetConfig(width=0.25))
-    first = RankedPlan(nets, align_place=True).plan(grasp, torch.zeros(1, 110, 110), goal)
+    first = RankedPlan(nets, options=PolicyOptions(align_place=True)).plan(grasp, torch.zeros(1, 110, 110), goal)
     assert float(first["grasp_pose"][0]) == pytest.approx(-0.04) and int(first["align_tries"]) == 1
     assert torch.equal(first["place_pose"], first["planned_place_pose"])  # its fit failed: the plan stands
     for k in (2, 3):
-        tried = RankedPlan(nets, align_place=True, align_candidates=k).plan(grasp, torch.zeros(1, 110, 110), goal)
+        tried = RankedPlan(nets, options=PolicyOptions(align_place=True, align_candidates=k)).plan(
+            grasp, torch.zeros(1, 110, 110), goal)
         assert float(tried["grasp_pose"][0]) == pytest.approx(0.04) and int(tried["align_tries"]) == 2
         assert float(tried["xi"]) == 0.25  # the chosen pair's own scores come with it
         assert float(tried["place_pose"][3]) == pytest.approx(0.3, abs=math.radians(2.0))
     with pytest.raises(ValueError, match="align_candidates"):
-        PickPlacePolicy(nets, align_place=True, align_candidates=0)
+        PickPlacePolicy(nets, options=PolicyOptions(align_place=True, align_candidates=0))
     # the real nets' ranking goes through the same step
-    real = PickPlacePolicy(nets, rotations=3, num_proposals=4, align_place=True, align_candidates=4).plan(
+    real = PickPlacePolicy(nets,
+                           options=PolicyOptions(rotations=3, num_proposals=4, align_place=True, align_candidates=4)).plan(
         grasp, torch.zeros(1, 110, 110), goal)
     assert 1 <= int(real["align_tries"]) <= 4 and real["place_pose"].shape == (4,)
 
@@ -221,7 +224,7 @@ def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
     from tensordict import TensorDict
 
     from torchrl_pp.nets import NetConfig, PickPlaceNets
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
     class FixedPlan(PickPlacePolicy):
         def _plan(self, grasp_image, place_image, goal_image, avoid=None, matches=None):
@@ -235,7 +238,7 @@ def test_policy_aligns_on_the_fine_images_where_the_tensordict_has_them():
 
     coarse, fine = images(110, 0.02), images(330, 0.029)
     td = TensorDict({K.GRASP_IMAGE: coarse[0], K.PLACE_IMAGE: coarse[1], K.GOAL_IMAGE: coarse[2]}, [])
-    policy = FixedPlan(PickPlaceNets(NetConfig(width=0.25)), align_place=True)
+    policy = FixedPlan(PickPlaceNets(NetConfig(width=0.25)), options=PolicyOptions(align_place=True))
     on_coarse = float(policy(td.clone())[K.PLACE_POSE][0])
     td.update({K.FINE_GRASP_IMAGE: fine[0], K.FINE_PLACE_IMAGE: fine[1], K.FINE_GOAL_IMAGE: fine[2]})
     on_fine = float(policy(td)[K.PLACE_POSE][0])

@@ -44,7 +44,7 @@ def test_a_profile_speaks_mm_and_percent_and_configures_policy_and_env_in_metres
 
 def test_the_policy_built_from_a_profile_acts_as_it_says():
     from torchrl_pp.nets import NetConfig, PickPlaceNets
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
     nets = PickPlaceNets(NetConfig(width=0.25))
     policy = PickPlacePolicy.from_profile(nets, load_profile("full", ["profile.proposals=6"]), rotations=3)
@@ -53,7 +53,7 @@ def test_the_policy_built_from_a_profile_acts_as_it_says():
     assert policy.angles.numel() == 3  # the keywords beside the profile
     # the keywords win over the profile; the old keywords still work alone
     assert PickPlacePolicy.from_profile(nets, "full", rotations=3, align_candidates=2).align_candidates == 2
-    assert PickPlacePolicy(nets, rotations=3, align_place=True, goal_prior=0.02).goal_prior == 0.02
+    assert PickPlacePolicy(nets, options=PolicyOptions(rotations=3, align_place=True, goal_prior=0.02)).goal_prior == 0.02
 
 
 @pytest.mark.parametrize("override,needle", [

@@ -22,7 +22,7 @@ overrides such as ``profile.goal_prior_mm=25``.
 
 Examples:
     >>> p = load_profile("full", ["profile.goal_prior_mm=25"])
-    >>> p.name, p.goal_prior_mm, p.policy_kwargs()["goal_prior"]
+    >>> p.name, p.goal_prior_mm, p.policy_options().goal_prior
     ('full', 25.0, 0.025)
     >>> p.env_kwargs()["place_search"], p.env_kwargs()["fine_images"]
     (0.0028, 3)
@@ -43,6 +43,7 @@ from typing import Any, Sequence
 
 import yaml
 
+from torchrl_pp.config.policy_options import SELECTIONS, PolicyOptions
 from torchrl_pp.errors import UserError
 
 __all__ = ["Profile", "load_profile", "profile_names", "profile_summaries", "profile_fields_help", "model_profile",
@@ -50,7 +51,6 @@ __all__ = ["Profile", "load_profile", "profile_names", "profile_summaries", "pro
            "PROFILE_DIR", "LEGACY_FLAGS", "legacy_flag_error", "SELECTIONS"]
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
-SELECTIONS = ("greedy", "sample", "random")  # torchrl_pp.policy.inference.SELECTIONS (no torch here)
 SHIPPED = ("paper", "aligned", "full")
 # fields that are the model's own (its recipe's) until a profile sets them
 MODEL_FIELDS = ("proposals", "place_rotations", "rerank_top", "rerank_merge_weight")  # the shipped profiles, each the one before plus additions of ours
@@ -71,7 +71,7 @@ class Profile:
 
     Examples:
         >>> p = Profile(align_place=True, align_candidates=8)
-        >>> p.policy_kwargs()["align_candidates"], p.env_kwargs()["fine_images"]
+        >>> p.policy_options().align_candidates, p.env_kwargs()["fine_images"]
         (8, 3)
         >>> Profile(goal_prior_mm=-1)
         Traceback (most recent call last):
@@ -165,8 +165,25 @@ class Profile:
         the fine pictures, else 1 (none)."""
         return self.align_fine if (self.align_place or self.goal_prior_mm > 0 or self.in_hand_look) else 1
 
+    def policy_options(self, **changes: object) -> PolicyOptions:
+        """The inference's options (:class:`~torchrl_pp.config.policy_options.PolicyOptions`, metres) this profile sets,
+        ``changes`` over them (``PolicyOptions`` fields, e.g. ``rotations=5``); ``None`` fields keep the options'
+        defaults. :class:`~torchrl_pp.policy.inference.PickPlacePolicy` takes them (``options=``).
+
+        Examples:
+            >>> o = Profile(goal_prior_mm=20, avoid_failed_grasp_mm=15).policy_options(rotations=5)
+            >>> o.goal_prior, o.avoid_failed_grasp, o.rotations, o.num_proposals
+            (0.02, 0.015, 5, 200)
+            >>> Profile().policy_options(proposals=3)
+            Traceback (most recent call last):
+            ...
+            torchrl_pp.errors.UserError: unknown policy option 'proposals'. Fix: known options: rotations, place_rotations, num_proposals, alpha, selection, rerank_top, rerank_merge_weight, align_place, align_turn_deg, align_candidates, avoid_failed_grasp, avoid_memory, goal_prior, goal_prior_matches
+        """
+        return PolicyOptions(**self.policy_kwargs()).replace(**changes)
+
     def policy_kwargs(self) -> dict:
-        """Keywords of :class:`~torchrl_pp.policy.inference.PickPlacePolicy` (metres; ``None`` fields left out).
+        """The :class:`~torchrl_pp.config.policy_options.PolicyOptions` fields this profile sets (metres; ``None``
+        fields left out): :meth:`policy_options` as a dict, for merging with other options.
 
         Examples:
             >>> Profile(avoid_failed_grasp_mm=15, avoid_memory=4).policy_kwargs()["avoid_failed_grasp"]

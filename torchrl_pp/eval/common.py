@@ -112,7 +112,7 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
             alignment, goal prior and avoided grasps. Its cell options are the env's
             (:meth:`PickPlaceEnv.from_profile <torchrl_pp.envs.PickPlaceEnv.from_profile>`).
         scene_seeded: the experiments reseed each policy's draws per scene (:class:`System`).
-        policy_kwargs: :class:`~torchrl_pp.policy.inference.PickPlacePolicy` keywords over the profile's (in metres),
+        policy_kwargs: :class:`~torchrl_pp.config.policy_options.PolicyOptions` fields over the profile's (in metres),
             e.g. ``place_rotations=81``.
 
     Examples:
@@ -126,12 +126,11 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
     from torchrl_pp.policy.exploration import RandomPickPlacePolicy
     from torchrl_pp.policy.inference import PickPlacePolicy
 
-    kwargs = {**load_profile(profile).policy_kwargs(), **policy_kwargs}
-    kwargs.pop("num_proposals", None)
+    options = load_profile(profile).policy_options(**policy_kwargs)
 
     def model(n):
-        selection = kwargs.get("selection", "greedy") if n > 1 else "greedy"  # N = 1 greedy: the separated system
-        return PickPlacePolicy(nets, rotations=rotations, **{**kwargs, "selection": selection}, num_proposals=n,
+        selection = options.selection if n > 1 else "greedy"  # N = 1 greedy: the separated system
+        return PickPlacePolicy(nets, options=options.replace(rotations=rotations, selection=selection, num_proposals=n),
                                keep_maps=True, generator=torch.Generator().manual_seed(seed))
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),

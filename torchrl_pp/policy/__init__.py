@@ -1,5 +1,6 @@
 """How a model acts: the fully-convolutional planner that turns the nets' dense maps into a grasp and a place
-(:class:`PickPlacePolicy`, the paper's Fig. 4), the exploration schedule around it during collection
+(:class:`PickPlacePolicy`, the paper's Fig. 4; built with a :class:`PolicyOptions`, a :class:`GeometryOptions` and
+:class:`PolicyKeys`, :mod:`.options`), the exploration schedule around it during collection
 (:mod:`.exploration`), and the image-based additions of ours it may use: the goal prior's template matching
 (:mod:`.goal_match`) and the place alignment from the heightmaps (:mod:`.place_alignment`).
 """
@@ -19,10 +20,11 @@ from torchrl_pp.policy.inference import (
     safe_grasp_mask,
     safe_place_mask,
 )
+from torchrl_pp.policy.options import GeometryOptions, PolicyKeys, PolicyOptions
 from torchrl_pp.policy.place_alignment import align_place_pose
 
 __all__ = [
-    "PickPlacePolicy", "DEFAULT_OPENINGS", "PSI", "XI_P", "XI", "PICK_PLACE_SCORE", "jaws_inside_bin",
+    "PickPlacePolicy", "PolicyOptions", "GeometryOptions", "PolicyKeys", "DEFAULT_OPENINGS", "PSI", "XI_P", "XI", "PICK_PLACE_SCORE", "jaws_inside_bin",
     "safe_grasp_mask", "safe_place_mask", "gumbel_topk", "SELECTIONS", "EXPLORATIONS",
     "RandomPickPlacePolicy", "PickPlaceExploration",
     "goal_template", "match_map", "match_template", "goal_matches",

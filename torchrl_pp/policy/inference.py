@@ -32,8 +32,9 @@ Examples:
     >>> import torch
     >>> from tensordict import TensorDict
     >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
-    >>> from torchrl_pp.policy.inference import PickPlacePolicy
-    >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=5, num_proposals=10)
+    >>> from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
+    >>> options = PolicyOptions(rotations=5, num_proposals=10)
+    >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), options=options)
     >>> obs = TensorDict({k: torch.rand(1, 110, 110) * 0.02 for k in
     ...                   ("grasp_image", "place_image", "goal_image")}, [])
     >>> out = policy(obs)
@@ -44,7 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -53,12 +54,20 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_pp import geometry as geo
 from torchrl_pp.geometry import jaws_inside_bin  # noqa: F401  (re-exported: the one safety rule)
-from torchrl_pp.keys import (FINE_GOAL_IMAGE, FINE_GRASP_IMAGE, FINE_PLACE_IMAGE, GOAL_IMAGE, GRASP_IMAGE,
-                             GRASP_POSE, GRASP_PRIMITIVE, GRASP_REJECTED, GRASP_SUCCESS, PLACE_IMAGE, PLACE_POSE, PLACE_RISE)
+from torchrl_pp.config.policy_options import SELECTIONS, PolicyOptions, option_error
+from torchrl_pp.errors import UserError
 from torchrl_pp.nets.folding import fold_batchnorm
+from torchrl_pp.policy.options import (JAW_LENGTH, JAW_THICKNESS, PICK_PLACE_SCORE, PSI, XI, XI_P,  # noqa: F401
+                                       GeometryOptions, PolicyKeys)
+
+if TYPE_CHECKING:
+    from torchrl_pp.config.profile import Profile
 
 __all__ = [
     "PickPlacePolicy",
+    "PolicyOptions",
+    "GeometryOptions",
+    "PolicyKeys",
     "DEFAULT_OPENINGS",
     "PSI",
     "XI_P",
@@ -73,20 +82,13 @@ __all__ = [
 ]
 
 DEFAULT_OPENINGS = geo.OPENINGS  # m: the screw model's pre-shaped openings
-JAW_THICKNESS = geo.FINGER_THICKNESS + 0.002  # m: the env's fingers plus a 2 mm margin
-JAW_LENGTH = geo.FINGER_WIDTH          # m: finger extent across the closing direction
-
-# Diagnostics the policy writes next to the action (root keys, shape (1,), float32).
-PSI = "psi"                            # grasp reward sigmoid of the chosen grasp
-XI_P = "xi_p"                          # Place-NN pre-estimate of the chosen place
-XI = "xi"                              # Merge-NN place reward of the chosen pair
-PICK_PLACE_SCORE = "pick_place_score"  # psi * xi of the chosen pair
+# JAW_THICKNESS, JAW_LENGTH (m) and the diagnostics' keys PSI, XI_P, XI, PICK_PLACE_SCORE: torchrl_pp.policy.options
 
 # m: grasps tried by ``align_candidates`` lie at least this far apart, so that each try is another
 # object or another part of a long one (the objects are 25-62 mm across).
 ALIGN_CANDIDATE_SPACING = 0.015
 
-SELECTIONS = ("greedy", "sample", "random")
+# SELECTIONS ("greedy", "sample", "random"): torchrl_pp.config.policy_options
 # oneDNN runs small-batch fp32 convs ~2x faster on channels_last inputs (measured here).
 _MEMORY_FORMAT = [torch.channels_last]
 EXPLORATIONS = (None, "random", "random_grasp", "random_place")
@@ -109,7 +111,7 @@ def _map_size(size: int, stride: int, window: int = geo.WINDOW) -> int:
 
 def safe_grasp_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size: float = geo.PIXEL_SIZE,
                     openings: Sequence[float] = DEFAULT_OPENINGS, stride: int = geo.GRASP_STRIDE,
-                    **jaw_kwargs) -> torch.Tensor:
+                    **jaw_kwargs: float) -> torch.Tensor:
     """``(A, P, h, w)`` bool: grasp cells whose jaws (per primitive opening) stay in the bin.
 
     Examples:
@@ -123,7 +125,7 @@ def safe_grasp_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size:
 
 
 def safe_place_mask(angles: torch.Tensor, *, size: int = geo.CANVAS, pixel_size: float = geo.PIXEL_SIZE,
-                    opening: float = max(DEFAULT_OPENINGS), **jaw_kwargs) -> torch.Tensor:
+                    opening: float = max(DEFAULT_OPENINGS), **jaw_kwargs: float) -> torch.Tensor:
     """``(A, h, w)`` bool: place cells whose jaws, opened to ``opening`` to release, stay in the bin."""
     h = _map_size(size, 1)
     poses = _cell_poses(angles, h, h, stride=1, size=size, pixel_size=pixel_size)
@@ -157,6 +159,56 @@ def gumbel_topk(logp: torch.Tensor, k: int, *, generator: torch.Generator | None
 # --- the policy ---------------------------------------------------------------------------------
 
 
+def _rotation_angles(options: PolicyOptions):
+    """``(grasp angles, place angles)`` (rad, 1-D float32) of the options' ``rotations`` and ``place_rotations``
+    (the same tensor where the place takes the grasp's)."""
+    r, pr = options.rotations, options.place_rotations
+    angles = geo.default_rotations(r) if isinstance(r, int) else torch.as_tensor(r).float()
+    if pr is None or (isinstance(pr, int) and pr == 0):
+        return angles, angles
+    return angles, geo.full_turn_rotations(pr) if isinstance(pr, int) else torch.as_tensor(pr).float()
+
+
+def _best_pair_per_grasp(ranked: torch.Tensor, n_grasps: int, n_places: int) -> torch.Tensor:
+    """Each grasp proposal's best pair (flat index ``i * n_places + j``) in the order of ``ranked`` (every pair, best
+    first): the first pair of each grasp that appears there."""
+    order = torch.arange(ranked.numel())
+    first = torch.full((n_grasps,), ranked.numel()).scatter_reduce(0, ranked // n_places, order, "amin")
+    return ranked[first[first < ranked.numel()].sort().values]
+
+
+class _Maps(NamedTuple):
+    """One observation's maps: the rotated canvases, the reward logits (``-inf`` at the cells left out), the nets
+    that made them (BatchNorm-folded on the fast path) and what the embeddings come from (fast: each rotation's
+    trunk features and box corner; dense: the embedding maps)."""
+
+    grasp_canvas: torch.Tensor  # (A, C, H', W')
+    place_canvas: torch.Tensor  # (A_p, 2C, H', W')
+    grasp_logits: torch.Tensor  # (A, P, h, w)
+    place_logits: torch.Tensor  # (A_p, h, w)
+    nets: tuple                 # (grasp, place, merge)
+    grasp_source: object
+    place_source: object
+
+
+class _Option:
+    """A read-only attribute of the policy: the field of the same name of one of its option objects
+    (``policy.goal_prior`` is ``policy.options.goal_prior``), so that the options stay the one source."""
+
+    def __init__(self, group: str):
+        self.group = group
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, policy, owner=None):
+        return self if policy is None else getattr(getattr(policy, self.group), self.name)
+
+    def __set__(self, policy, value):
+        raise AttributeError(f"PickPlacePolicy.{self.name} is read-only: build the policy with "
+                             f"{self.group}=policy.{self.group}.replace({self.name}=...)")
+
+
 class PickPlacePolicy(TensorDictModuleBase):
     """The paper's pick-and-place inference (Fig. 4) as a TorchRL policy.
 
@@ -170,92 +222,47 @@ class PickPlacePolicy(TensorDictModuleBase):
     the BatchNorm-folded copies are rebuilt whenever a weight or statistic has changed
     (tensor version counters), so the policy never acts on stale weights.
 
-    The inference options of ours and the paper's choices among them (proposals, selection, re-ranking,
-    alignment, goal prior, avoided grasps) are also one :class:`~torchrl_pp.config.profile.Profile`:
-    ``PickPlacePolicy.from_profile(nets, "full")`` (:meth:`from_profile`) takes them from it, in mm and degrees;
-    the keywords below stay for code that sets them one by one (the training loop does).
+    How it chooses is one frozen :class:`~torchrl_pp.config.policy_options.PolicyOptions` (metres; each field
+    documented there): the rotations, the ``N`` proposals ∝ ``psi^alpha`` and the selection among the ``N x N``
+    pairs (the paper), and ours: the Window Match NN's re-ranking (``rerank_top``), the place alignment
+    (``align_place``, :mod:`torchrl_pp.policy.place_alignment`; the nets' place stays in the plan as
+    ``planned_place_pose`` and ``place_rise`` is written, which a guarded place expects), the avoided grasps
+    (``avoid_failed_grasp``: after a failed or set-back grasp, the next keeps away from it, until :meth:`forget`)
+    and the goal prior (``goal_prior``: the grasps kept near the goal's object's best match in the grasp image,
+    :func:`torchrl_pp.policy.goal_match.goal_matches`). A :class:`~torchrl_pp.config.profile.Profile` (mm and
+    degrees, the user-facing object) builds them: ``PickPlacePolicy.from_profile(nets, "full")``
+    (:meth:`from_profile`). The options' fields read as read-only attributes (``policy.num_proposals``).
 
     Args:
         nets: a :class:`~torchrl_pp.nets.PickPlaceNets` (or any module with ``grasp``,
             ``place``, ``merge`` FCNN-like nets: ``trunk``/``reward``/``embedding``,
-            ``stride``, ``window``, ``trunk_window``).
-        rotations: number of angles (``geometry.default_rotations``) or a 1-D tensor of them.
-        place_rotations: the place's own angles: a count over the full turn
-            (``geometry.full_turn_rotations``) or a 1-D tensor; ``None`` or 0: the grasp's
-            (the paper). With the half turn, a grasp followed by a place turns the object by at most
-            160 deg either way, and by one 160 deg window of turns for a given grasp, which
-            leaves most goal orientations of an object without symmetry out of reach.
-        num_proposals: ``N`` grasps and ``N`` places (200). ``1`` is the paper's "separated"
-            baseline: with ``selection="greedy"`` it takes the best grasp and the best place
-            independently (top-1, no sampling).
-        alpha: proposal sharpness, ``p ∝ psi^alpha`` (6).
-        selection: ``"greedy"`` (argmax ``psi * xi``), ``"sample"`` (∝ ``psi * xi``) or
-            ``"random"`` (uniform over the ``N x N`` pairs). A plain attribute: an
-            exploration module may switch it between calls.
+            ``stride``, ``window``, ``trunk_window``; ``match`` for ``rerank_top``).
+        options: a :class:`~torchrl_pp.config.policy_options.PolicyOptions` (``None``: the paper's inference).
+        geometry: a :class:`~torchrl_pp.policy.options.GeometryOptions`: the gripper's openings (one per
+            primitive), the jaws and the bin that decide the safe cells, the images' pixel (``None``: the cell's).
+        keys: a :class:`~torchrl_pp.policy.options.PolicyKeys`: the tensordict keys read and written.
         exploration: ``None``; ``"random"`` (uniformly random safe grasp, primitive and place,
             the nets are not run); ``"random_grasp"`` / ``"random_place"`` (that half uniformly
-            random, the other from the nets and the Merge NN). A plain attribute too.
+            random, the other from the nets and the Merge NN). A plain attribute, as ``selection``
+            (which starts as ``options.selection``): an exploration module may switch them between calls.
         fast: the exact fast path (module docstring) or the dense reference.
         precision: ``"float32"`` or ``"bfloat16"`` (autocast on the fast path's convolutions).
-        openings: pre-shaped gripper openings in metres, one per primitive.
-        place_opening: opening used for the place safety check (the gripper opens to
-            release); default the largest opening (conservative).
-        jaw_thickness, jaw_length: jaw extent outside the opening and across it (m).
-        bin_half_size: half inner side of the bin (m).
-        mask_unsafe: exclude unsafe cells (the fast path's saving 1 needs it).
-        pixel_size: metres per pixel of the images.
-        generator: a ``torch.Generator`` for all randomness (``None``: global RNG).
+        generator: a ``torch.Generator`` for all randomness (``None``: global RNG). A plain attribute.
         keep_maps: keep the maps and proposals of the last call in :attr:`last` (for
-            :mod:`torchrl_pp.record.pictures`).
+            :mod:`torchrl_pp.record.pictures`). A plain attribute.
         buckets: fast path: rotations are batched in this many groups of similar
             safe-cell box shape (a speed knob only; the result does not depend on it).
-        rerank_top: greedy selection only: the ``K`` best pairs by ``psi * xi`` are scored
-            again by the nets' Window Match NN (``nets.match``, ours), on the three windows
-            cut from the rotated canvases, and the best by ``log psi + w log xi + log xi_w``
-            is taken (0: off, the paper).
-        rerank_merge_weight: ``w`` above (0: xi_w replaces xi for those pairs; 1: both count).
-        align_place: greedy selection only: refine the chosen place pose by laying the grasp
-            image's heights onto the object the goal adds (:mod:`torchrl_pp.policy.place_alignment`,
-            ours); the nets' own place stays in the plan as ``planned_place_pose``, and
-            ``place_rise_key`` gets how much higher the goal shows the object than the grasp image
-            (NaN where the fit failed), which a guarded place expects (``PickPlaceEnv(place_search=)``).
-        align_turn_deg: that search's half width in turn about the nets' (180: every turn).
-            Where the tensordict also holds the three ``fine_*_image_key`` images (a camera's picture
-            before it is scaled to the nets', e.g. ``PickPlaceEnv(fine_images=3)``), the alignment
-            reads those: their pixel is the nets' times ``H / H_fine``.
-        align_candidates: with ``align_place``, the grasps tried in all: where the chosen pair's fit
-            fails the alignment's check, the next grasps in the ranking (each with its best place,
-            ``ALIGN_CANDIDATE_SPACING`` apart) are aligned in turn and the first that fits is taken
-            (1: the chosen pair always, aligned or not; ours).
-        avoid_failed_grasp: after a failed grasp (the observation's ``grasp_success_key`` false, or its
-            ``grasp_rejected_key`` true where it has one: the cell set another object back,
-            ``PickPlaceEnv(reject_mismatch=...)`` or ``reject_height``), no
-            grasp is chosen within this distance (m) of the last one (0: off, the paper; ours). Why: a
-            failed grasp often leaves a pile as it was, so the next picture is nearly the same and the
-            nets choose a like grasp again. The policy remembers each batch entry's last grasp until
-            :meth:`forget` (call it at a new scene; the evaluation does; after a swap of the bins that
-            follows the env's ``max_failed_grasps`` failures in a row, one spot of the new grasp bin is
-            avoided once).
-        avoid_memory: with ``avoid_failed_grasp``, how many of the failed grasps since the last
-            successful one are kept away from (1: the last one only; more: a try that sets several
-            wrong objects back does not return to the first).
-        goal_prior: the grasps are kept within this distance (m) of where the goal's object lies in the grasp
-            image by its heights (0: off, the paper; ours): the goal minus the place image matched over
-            rotations, its object's pixels only (:func:`torchrl_pp.policy.goal_match.goal_matches`, on the fine
-            pictures where the tensordict holds them), and the nets choose among the grasps there. Of the
-            ``goal_prior_matches`` best matches the first is taken that no failed grasp remembered by
-            ``avoid_failed_grasp`` lies within this distance of and that leaves a safe grasp; none: no prior.
-            Not in exploration. Why: in a pile the nets often choose another object than the goal's, above
-            all for a goal set into a board that they never trained on, while the goal's object's heights
-            pick it out (the module's figures).
-        goal_prior_matches: the matches tried in turn (each at least ``goal_prior`` from the others).
-        *_key: tensordict keys read and written.
+
+    Raises:
+        UserError: a bad option (one line naming it and the fix), e.g. openings that do not match the nets'
+            primitives or ``rerank_top`` without a Window Match NN.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
-        >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=3, num_proposals=4)
+        >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)),
+        ...                          options=PolicyOptions(rotations=3, num_proposals=4))
         >>> obs = TensorDict({k: torch.rand(2, 1, 110, 110) * 0.02 for k in
         ...                   ("grasp_image", "place_image", "goal_image")}, [2])
         >>> out = policy(obs)
@@ -264,147 +271,146 @@ class PickPlacePolicy(TensorDictModuleBase):
         >>> policy.selection = "sample"; policy.exploration = "random"
         >>> policy(obs)["action", "grasp_primitive"].shape
         torch.Size([2])
+        >>> policy.num_proposals, policy.options.goal_prior
+        (4, 0.0)
     """
 
-    def __init__(
-        self,
-        nets,
-        *,
-        rotations: int | torch.Tensor = 37,
-        place_rotations: int | torch.Tensor | None = None,
-        num_proposals: int = 200,
-        alpha: float = 6.0,
-        selection: str = "greedy",
-        exploration: str | None = None,
-        fast: bool = True,
-        precision: str = "float32",
-        openings: Sequence[float] = DEFAULT_OPENINGS,
-        place_opening: float | None = None,
-        jaw_thickness: float = JAW_THICKNESS,
-        jaw_length: float = JAW_LENGTH,
-        bin_half_size: float = geo.BIN_HALF_SIZE,
-        mask_unsafe: bool = True,
-        pixel_size: float = geo.PIXEL_SIZE,
-        generator: torch.Generator | None = None,
-        keep_maps: bool = False,
-        buckets: int = 4,
-        rerank_top: int = 0,
-        rerank_merge_weight: float = 0.0,
-        align_place: bool = False,
-        align_turn_deg: float = 180.0,
-        align_candidates: int = 1,
-        avoid_failed_grasp: float = 0.0,
-        avoid_memory: int = 1,
-        goal_prior: float = 0.0,
-        goal_prior_matches: int = 3,
-        grasp_image_key=GRASP_IMAGE,
-        place_image_key=PLACE_IMAGE,
-        goal_image_key=GOAL_IMAGE,
-        fine_grasp_image_key=FINE_GRASP_IMAGE,
-        fine_place_image_key=FINE_PLACE_IMAGE,
-        fine_goal_image_key=FINE_GOAL_IMAGE,
-        grasp_pose_key=GRASP_POSE,
-        grasp_primitive_key=GRASP_PRIMITIVE,
-        place_pose_key=PLACE_POSE,
-        place_rise_key=PLACE_RISE,
-        psi_key=PSI,
-        xi_p_key=XI_P,
-        xi_key=XI,
-        score_key=PICK_PLACE_SCORE,
-        grasp_success_key=GRASP_SUCCESS,
-        grasp_rejected_key=GRASP_REJECTED,
-    ):
+    # the options' fields, read-only (policy.options holds them)
+    num_proposals = _Option("options")
+    alpha = _Option("options")
+    rerank_top = _Option("options")
+    rerank_merge_weight = _Option("options")
+    align_place = _Option("options")
+    align_turn_deg = _Option("options")
+    align_candidates = _Option("options")
+    avoid_failed_grasp = _Option("options")
+    avoid_memory = _Option("options")
+    goal_prior = _Option("options")
+    goal_prior_matches = _Option("options")
+    openings = _Option("geometry")
+    mask_unsafe = _Option("geometry")
+    pixel_size = _Option("geometry")
+
+    def __init__(self, nets: torch.nn.Module, *, options: PolicyOptions | None = None, geometry: GeometryOptions | None = None,
+                 keys: PolicyKeys | None = None, exploration: str | None = None, fast: bool = True,
+                 precision: str = "float32", generator: torch.Generator | None = None, keep_maps: bool = False,
+                 buckets: int = 4):
         super().__init__()
         self.nets = nets
-        self.angles = geo.default_rotations(rotations) if isinstance(rotations, int) else torch.as_tensor(rotations).float()
-        if place_rotations is None or (isinstance(place_rotations, int) and place_rotations == 0):
-            self.place_angles = self.angles
-        elif isinstance(place_rotations, int):
-            self.place_angles = geo.full_turn_rotations(place_rotations)
-        else:
-            self.place_angles = torch.as_tensor(place_rotations).float()
-        self.num_proposals = int(num_proposals)
-        self.alpha = float(alpha)
-        self.selection = selection
-        self.exploration = exploration
-        self.fast = fast
-        if precision not in ("float32", "bfloat16"):
-            raise ValueError(f"precision must be float32 or bfloat16, got {precision!r}")
-        self.precision = precision
-        self.openings = tuple(float(o) for o in openings)
-        primitives = getattr(getattr(nets, "config", None), "primitives", len(self.openings))
-        if len(self.openings) != primitives:
-            raise ValueError(f"{len(self.openings)} openings for {primitives} grasp primitives")
-        self.place_opening = float(max(self.openings) if place_opening is None else place_opening)
-        self.jaw_kwargs = dict(jaw_thickness=jaw_thickness, jaw_length=jaw_length, bin_half_size=bin_half_size)
-        self.mask_unsafe = mask_unsafe
-        self.pixel_size = pixel_size
-        self.generator = generator
-        self.keep_maps = keep_maps
+        self._options = PolicyOptions() if options is None else options
+        self._geometry = GeometryOptions() if geometry is None else geometry
+        self.keys = PolicyKeys() if keys is None else keys
+        self._check_setup(nets, precision, exploration)
+        self.angles, self.place_angles = _rotation_angles(self._options)
+        self.selection, self.exploration = self._options.selection, exploration  # plain attributes
+        self.fast, self.precision, self.generator, self.keep_maps = fast, precision, generator, keep_maps
         self.buckets = int(buckets)
-        self.rerank_top = int(rerank_top)
-        self.rerank_merge_weight = float(rerank_merge_weight)
-        if self.rerank_top < 0:
-            raise ValueError(f"rerank_top must be >= 0, got {rerank_top}")
-        self.align_place = bool(align_place)
-        self.align_turn_deg = float(align_turn_deg)
-        if not 0.0 <= self.align_turn_deg <= 180.0:
-            raise ValueError(f"align_turn_deg must be in [0, 180], got {align_turn_deg}")
-        self.align_candidates = int(align_candidates)
-        if self.align_candidates < 1:
-            raise ValueError(f"align_candidates must be >= 1, got {align_candidates}")
-        self.avoid_failed_grasp = float(avoid_failed_grasp)
-        if self.avoid_failed_grasp < 0:
-            raise ValueError(f"avoid_failed_grasp must be >= 0 (0: off), got {avoid_failed_grasp}")
-        if int(avoid_memory) < 1:
-            raise ValueError(f"avoid_memory must be >= 1 (the failed grasps kept away from), got {avoid_memory}")
-        self.avoid_memory = int(avoid_memory)
-        self.goal_prior = float(goal_prior)
-        if self.goal_prior < 0:
-            raise ValueError(f"goal_prior must be >= 0 (0: off), got {goal_prior}")
-        if int(goal_prior_matches) < 1:
-            raise ValueError(f"goal_prior_matches must be >= 1, got {goal_prior_matches}")
-        self.goal_prior_matches = int(goal_prior_matches)
-        self._last_grasps: list | None = None  # (x, y) of each batch entry's last grasp, for avoid_failed_grasp
-        self._failed_grasps: list | None = None  # each entry's failed grasps since its last success
-        self.grasp_success_key = grasp_success_key
-        self.grasp_rejected_key = grasp_rejected_key
-        if self.rerank_top and getattr(nets, "match", None) is None:
-            raise ValueError("rerank_top needs nets with a Window Match NN (NetConfig(window_match=True))")
         self.last: list[dict] | None = None
         self._mask_cache: dict = {}
-        self.image_keys = (grasp_image_key, place_image_key, goal_image_key)
-        self.fine_image_keys = (fine_grasp_image_key, fine_place_image_key, fine_goal_image_key)
-        self.action_keys = (grasp_pose_key, grasp_primitive_key, place_pose_key)
-        self.place_rise_key = place_rise_key
-        self.info_keys = (psi_key, xi_p_key, xi_key, score_key)
-        self.in_keys = list(self.image_keys)
-        self.out_keys = list(self.action_keys) + list(self.info_keys)
+        self._last_grasps: list | None = None  # (x, y) of each batch entry's last grasp, for avoid_failed_grasp
+        self._failed_grasps: list | None = None  # each entry's failed grasps since its last success
+        self.in_keys = list(self.keys.images)
+        self.out_keys = list(self.keys.actions) + list(self.keys.infos)
+
+    def _check_setup(self, nets, precision: str, exploration) -> None:
+        """The checks that need the nets or the run knobs beside the options (which check themselves)."""
+        for name, kind in (("options", PolicyOptions), ("geometry", GeometryOptions), ("keys", PolicyKeys)):
+            given = type(getattr(self, name)).__name__
+            if not isinstance(getattr(self, name), kind):
+                raise UserError(f"PickPlacePolicy({name}=...) takes a {kind.__name__}, got {given}.",
+                                f"write {name}={kind.__name__}(...)")
+        if precision not in ("float32", "bfloat16"):
+            raise option_error("PickPlacePolicy", "precision", precision, "is not float32 or bfloat16",
+                               "write precision='float32' (or 'bfloat16' for autocast)")
+        primitives = getattr(getattr(nets, "config", None), "primitives", len(self.openings))
+        if len(self.openings) != primitives:
+            raise option_error("GeometryOptions", "openings", self.openings,
+                               f"gives {len(self.openings)} openings for {primitives} grasp primitives",
+                               f"give one opening (m) per primitive, {primitives} in all")
+        if self.rerank_top and getattr(nets, "match", None) is None:
+            raise option_error("PolicyOptions", "rerank_top", self.rerank_top, "needs nets with a Window Match NN",
+                               "write rerank_top=0, or use nets built with NetConfig(window_match=True)")
+        self._check_modes(self._options.selection, exploration)
+
+    @staticmethod
+    def _check_modes(selection, exploration) -> None:
+        if selection not in SELECTIONS:
+            raise option_error("PickPlacePolicy", "selection", selection, "is not a selection",
+                               "write selection=" + ", ".join(SELECTIONS))
+        if exploration not in EXPLORATIONS:
+            raise option_error("PickPlacePolicy", "exploration", exploration, "is not an exploration",
+                               "write exploration=None, " + ", ".join(e for e in EXPLORATIONS if e))
+
+    @property
+    def options(self) -> PolicyOptions:
+        """How the policy chooses (:class:`~torchrl_pp.config.policy_options.PolicyOptions`, frozen)."""
+        return self._options
+
+    @property
+    def geometry(self) -> GeometryOptions:
+        """The cell it plans in (:class:`~torchrl_pp.policy.options.GeometryOptions`, frozen)."""
+        return self._geometry
+
+    @property
+    def place_opening(self) -> float:
+        """The place's safety-check opening, metres (:attr:`GeometryOptions.release_opening`)."""
+        return self._geometry.release_opening
+
+    @property
+    def jaw_kwargs(self) -> dict:
+        """The jaw and bin keywords of the safety masks (:attr:`GeometryOptions.jaw_kwargs`)."""
+        return self._geometry.jaw_kwargs
+
+    @property
+    def image_keys(self) -> tuple:
+        """``(grasp, place, goal)`` image keys read (:attr:`PolicyKeys.images`)."""
+        return self.keys.images
+
+    @property
+    def action_keys(self) -> tuple:
+        """``(grasp_pose, grasp_primitive, place_pose)`` keys written (:attr:`PolicyKeys.actions`)."""
+        return self.keys.actions
+
+    @property
+    def info_keys(self) -> tuple:
+        """``(psi, xi_p, xi, score)`` keys written (a bootstrap policy writes the same)."""
+        return self.keys.infos
 
     @classmethod
-    def from_profile(cls, nets, profile=None, **kwargs) -> "PickPlacePolicy":
+    def from_profile(cls, nets: torch.nn.Module, profile: Profile | str | dict | None = None,
+                     **overrides: Any) -> "PickPlacePolicy":
         """A policy acting as ``profile`` says (:class:`~torchrl_pp.config.profile.Profile`, a shipped name such as
-        ``"full"``, a YAML file or a dict of fields; ``None``: the paper's cell); ``kwargs`` are the other
-        keywords (``rotations``, ``generator``, ...) and override the profile's.
+        ``"full"``, a YAML file or a dict of fields; ``None``: the paper's cell).
+
+        Args:
+            nets: the nets, as for the class.
+            profile: the profile; its inference fields become the policy's options
+                (:meth:`Profile.policy_options <torchrl_pp.config.profile.Profile.policy_options>`, metres).
+            overrides: :class:`~torchrl_pp.config.policy_options.PolicyOptions` fields over the profile's (e.g.
+                ``rotations=3``, ``align_candidates=2``, in metres), and the class's other keywords (``geometry``,
+                ``generator``, ``keep_maps``, ...).
 
         The profile's ``None`` fields (``proposals``, ``place_rotations``, ``rerank_top``,
-        ``rerank_merge_weight``) keep this class's defaults; :meth:`Profile.resolve
+        ``rerank_merge_weight``) keep the options' defaults; :meth:`Profile.resolve
         <torchrl_pp.config.profile.Profile.resolve>` sets them from a model's recipe. The cell's options go to
         :meth:`PickPlaceEnv.from_profile <torchrl_pp.envs.PickPlaceEnv.from_profile>` with the same profile.
 
         Examples:
             >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
             >>> policy = PickPlacePolicy.from_profile(PickPlaceNets(NetConfig(width=0.25)), "aligned", rotations=3)
-            >>> policy.align_place, policy.align_candidates, policy.goal_prior
-            (True, 8, 0.0)
+            >>> policy.align_place, policy.align_candidates, policy.goal_prior, policy.angles.numel()
+            (True, 8, 0.0, 3)
         """
         from torchrl_pp.config.profile import load_profile
 
-        return cls(nets, **{**load_profile(profile).policy_kwargs(), **kwargs})
+        names = PolicyOptions.field_names()
+        options = load_profile(profile).policy_options(**{k: v for k, v in overrides.items() if k in names})
+        return cls(nets, options=options, **{k: v for k, v in overrides.items() if k not in names})
+
 
     # -- masks ---------------------------------------------------------------------------------
 
-    def masks(self, size: int):
+    def masks(self, size: int) -> tuple[torch.Tensor, torch.Tensor]:
         """``(grasp (A, P, h, w), place (A_p, h, w))`` bool safe-cell masks for ``size x size`` images."""
         key = (size, self.angles.numel(), self.place_angles.numel())
         if key not in self._mask_cache:
@@ -563,18 +569,54 @@ class PickPlacePolicy(TensorDictModuleBase):
               matches=None):
         """The chosen pair's plan and, for greedy selection with ``align_candidates`` > 1 (else ``None``),
         ``(plan_of, ranked)``: a function from a flat pair index to its plan, and each grasp proposal's
-        best pair's flat index, best first. ``matches``: ``goal_prior``'s spots, tried in turn."""
-        if self.selection not in SELECTIONS:
-            raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
-        if self.exploration not in EXPLORATIONS:
-            raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {self.exploration!r}")
-        gen = self.generator
-        size = grasp_image.shape[-1]
+        best pair's flat index, best first. ``matches``: ``goal_prior``'s spots, tried in turn.
+
+        The steps: the safe cells (:meth:`_cells`), the reward maps (:meth:`_maps`), the proposals
+        (:meth:`_proposals`), the Merge NN over their pairs (:meth:`_merge`), the choice (:meth:`_choose`).
+        """
+        self._check_modes(self.selection, self.exploration)
+        out = {}
+        gmask, pmask = self._cells(grasp_image.shape[-1], avoid, matches, out)
+        shapes = (gmask.shape, pmask.shape)
+        if self.exploration == "random":  # the paper's initial random data collection: no nets
+            gi = gumbel_topk(torch.where(gmask.flatten(), 0.0, -math.inf), 1, generator=self.generator)
+            pi = gumbel_topk(torch.where(pmask.flatten(), 0.0, -math.inf), 1, generator=self.generator)
+            nan = torch.full((1,), math.nan)
+            return self._finish(grasp_image, place_image, gi[0], pi[0], *shapes, nan, nan, nan, nan, out), None
+
+        maps = self._maps(grasp_image, place_image, goal_image, gmask, pmask)
+        gi, pi = self._proposals(maps, gmask, pmask)
+        gcells = torch.stack(torch.unravel_index(gi, shapes[0]), -1)  # (n, 4) a, p, r, c
+        pcells = torch.stack(torch.unravel_index(pi, shapes[1]), -1)  # (n, 3) a, r, c
+        merge = self._merge(maps, gcells, pcells)  # (n_g, n_p)
+        glogit = maps.grasp_logits.flatten()[gi]
+        psi = torch.sigmoid(glogit)  # (n_g,)
+        score = psi[:, None] * torch.sigmoid(merge)
+        k, ranked = self._choose(glogit, merge, score, maps, gcells, pcells, out)
+        if self.keep_maps:
+            out.update(grasp_logits=maps.grasp_logits, place_logits=maps.place_logits, grasp_proposals=gcells,
+                       place_proposals=pcells, merge_logits=merge, angles=self.angles.clone(),
+                       place_angles=self.place_angles.clone())
+
+        def pair(k: int, into: dict) -> dict:  # the plan of the flat pair index k
+            i, j = divmod(k, score.shape[1])
+            return self._finish(grasp_image, place_image, gi[i], pi[j], *shapes, psi[i:i + 1],
+                                torch.sigmoid(maps.place_logits.flatten()[pi[j]]).view(1),
+                                torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), into)
+
+        ranking = None
+        if self.selection == "greedy" and self.align_place and self.align_candidates > 1:
+            ranking = (lambda k: pair(k, {}), _best_pair_per_grasp(ranked, *score.shape))
+        return pair(k, out), ranking
+
+    def _cells(self, size: int, avoid, matches, out: dict):
+        """The cells the plan may choose: the safe ones (:meth:`masks`), without those near an avoided grasp
+        (``avoid_failed_grasp``) and, for the goal prior, only those near the first of ``matches`` that leaves a
+        safe grasp (``out["goal_match"]``: that match, NaN where none does)."""
         gmask, pmask = self.masks(size)
         if self.avoid_failed_grasp > 0:
             for xy in avoid or ():
                 gmask = gmask & ~self._grasp_cells_near(size, gmask.shape, xy, self.avoid_failed_grasp)[:, None]
-        N, out = self.num_proposals, {}
         if matches is not None:
             out["goal_match"] = torch.full((2,), math.nan)
             for xy in matches:  # the first match with a safe grasp near it
@@ -582,93 +624,72 @@ class PickPlacePolicy(TensorDictModuleBase):
                 if near.any():
                     gmask, out["goal_match"] = near, torch.tensor(xy, dtype=torch.float32)
                     break
-        A, P, hg, wg = gmask.shape
-        Ap, hp, wp = pmask.shape
-        gnet, pnet, mnet = self.nets.grasp, self.nets.place, self.nets.merge
+        return gmask, pmask
 
-        if self.exploration == "random":  # the paper's initial random data collection: no nets
-            gi = gumbel_topk(torch.where(gmask.flatten(), 0.0, -math.inf), 1, generator=gen)
-            pi = gumbel_topk(torch.where(pmask.flatten(), 0.0, -math.inf), 1, generator=gen)
-            nan = torch.full((1,), math.nan)
-            return self._finish(grasp_image, place_image, gi[0], pi[0], (A, P, hg, wg), (Ap, hp, wp),
-                                nan, nan, nan, nan, out), None
-
+    def _maps(self, grasp_image, place_image, goal_image, gmask, pmask) -> _Maps:
+        """The rotated canvases and the reward logits over them (``-inf`` at the cells not in the masks), on the
+        fast path or the dense one."""
         gcanvas = geo.rotate_images(grasp_image[None].float(), self.angles, pixel_size=self.pixel_size)[0]
         pg = torch.cat([place_image, goal_image], 0)[None].float()
         pcanvas = geo.rotate_images(pg, self.place_angles, pixel_size=self.pixel_size)[0]
-
         with self._autocast():
             if self.fast:
-                gnet_f, pnet_f, mnet_f = self._folded()
-                glog, gfeats = self._fast_maps(gnet_f, gcanvas, gmask.any(1), P, self.buckets)
-                plog, pfeats = self._fast_maps(pnet_f, pcanvas, pmask, 1, self.buckets)
-                plog = plog[:, 0]
+                nets = self._folded()
+                glog, gsource = self._fast_maps(nets[0], gcanvas, gmask.any(1), gmask.shape[1], self.buckets)
+                plog, psource = self._fast_maps(nets[1], pcanvas, pmask, 1, self.buckets)
             else:
-                gnet_f, pnet_f, mnet_f = gnet, pnet, mnet
-                glog, gemb = self._dense_maps(gnet, gcanvas)
-                plog, pemb = self._dense_maps(pnet, pcanvas)
-                plog = plog[:, 0]
-        glog = torch.where(gmask, glog, -math.inf)
-        plog = torch.where(pmask, plog, -math.inf)
+                nets = (self.nets.grasp, self.nets.place, self.nets.merge)
+                glog, gsource = self._dense_maps(nets[0], gcanvas)
+                plog, psource = self._dense_maps(nets[1], pcanvas)
+        return _Maps(gcanvas, pcanvas, torch.where(gmask, glog, -math.inf), torch.where(pmask, plog[:, 0], -math.inf),
+                     nets, gsource, psource)
 
-        # Proposals ∝ psi^alpha, xi_p^alpha (log-space); uniform for a random half.
+    def _proposals(self, maps: _Maps, gmask, pmask):
+        """Flat indices of the grasp and the place proposals: ``N`` each ∝ ``psi^alpha``, ``xi_p^alpha`` (log-space),
+        one uniform draw for a random half, the best cell each for the separated system (N = 1, greedy)."""
+        glog, plog, N = maps.grasp_logits, maps.place_logits, self.num_proposals
         separated = N == 1 and self.selection == "greedy"
-        g_lp = torch.where(gmask, 0.0, -math.inf) if self.exploration == "random_grasp" else self.alpha * F.logsigmoid(glog)
-        p_lp = torch.where(pmask, 0.0, -math.inf) if self.exploration == "random_place" else self.alpha * F.logsigmoid(plog)
-        ng = 1 if self.exploration == "random_grasp" else N
-        np_ = 1 if self.exploration == "random_place" else N
-        # Separated (N=1, greedy): the best cell, ranked by the logit itself (sigmoid saturates).
-        g_top = separated and self.exploration != "random_grasp"
-        p_top = separated and self.exploration != "random_place"
-        gi = gumbel_topk(glog.flatten() if g_top else g_lp.flatten(), ng, generator=gen, noise=not g_top)
-        pi = gumbel_topk(plog.flatten() if p_top else p_lp.flatten(), np_, generator=gen, noise=not p_top)
-        gcells = torch.stack(torch.unravel_index(gi, (A, P, hg, wg)), -1)  # (n, 4) a, p, r, c
-        pcells = torch.stack(torch.unravel_index(pi, (Ap, hp, wp)), -1)     # (n, 3) a, r, c
+        random_g, random_p = self.exploration == "random_grasp", self.exploration == "random_place"
+        g_lp = torch.where(gmask, 0.0, -math.inf) if random_g else self.alpha * F.logsigmoid(glog)
+        p_lp = torch.where(pmask, 0.0, -math.inf) if random_p else self.alpha * F.logsigmoid(plog)
+        # Separated: the best cell, ranked by the logit itself (sigmoid saturates).
+        g_top, p_top = separated and not random_g, separated and not random_p
+        gi = gumbel_topk(glog.flatten() if g_top else g_lp.flatten(), 1 if random_g else N, generator=self.generator,
+                         noise=not g_top)
+        pi = gumbel_topk(plog.flatten() if p_top else p_lp.flatten(), 1 if random_p else N, generator=self.generator,
+                         noise=not p_top)
+        return gi, pi
 
+    def _merge(self, maps: _Maps, gcells, pcells) -> torch.Tensor:
+        """``(n_g, n_p)`` Merge NN logits of every proposal pair, from the embeddings at the proposals' cells."""
+        gnet, pnet, mnet = maps.nets
         with self._autocast():
             if self.fast:
                 # Primitives share a cell's embedding: compute each (a, r, c) once.
                 ucells, inv = torch.unique(gcells[:, [0, 2, 3]], dim=0, return_inverse=True)
-                zg = self._fast_embeddings(gnet_f, gfeats, ucells)[inv]
-                zp = self._fast_embeddings(pnet_f, pfeats, pcells)
+                zg = self._fast_embeddings(gnet, maps.grasp_source, ucells)[inv]
+                zp = self._fast_embeddings(pnet, maps.place_source, pcells)
             else:
-                zg = gemb[gcells[:, 0], :, gcells[:, 2], gcells[:, 3]]
-                zp = pemb[pcells[:, 0], :, pcells[:, 1], pcells[:, 2]]
-            merge = mnet_f(zg[:, None, :], zp[None, :, :])[..., 0].float()  # (n_g, n_p)
+                zg = maps.grasp_source[gcells[:, 0], :, gcells[:, 2], gcells[:, 3]]
+                zp = maps.place_source[pcells[:, 0], :, pcells[:, 1], pcells[:, 2]]
+            return mnet(zg[:, None, :], zp[None, :, :])[..., 0].float()
 
-        psi = torch.sigmoid(glog.flatten()[gi])  # (n_g,)
-        score = psi[:, None] * torch.sigmoid(merge)
-        flat = score.flatten()
-        if self.selection == "greedy":
-            # log(psi * xi) in float64: float32 psi * xi rounds to exactly 1.0 for confident
-            # pairs, and ties would then be broken by float noise.
-            log_score = F.logsigmoid(glog.flatten()[gi].double())[:, None] + F.logsigmoid(merge.double())
-            ranked = torch.argsort(log_score.flatten(), descending=True, stable=True)
-            if self.rerank_top:  # its pairs first, in its order; the rest by psi * xi
-                top = self._rerank(log_score, merge, glog.flatten()[gi], gcanvas, pcanvas, gcells, pcells, out)
-                ranked = torch.cat([top, ranked[~torch.isin(ranked, top)]])
-            k = int(ranked[0])
-        elif self.selection == "sample":
-            k = int(torch.multinomial(flat.double().clamp_min(0) + 1e-300, 1, generator=gen))
-        else:
-            k = int(torch.randint(flat.numel(), (1,), generator=gen))
-        if self.keep_maps:
-            out.update(grasp_logits=glog, place_logits=plog, grasp_proposals=gcells, place_proposals=pcells,
-                       merge_logits=merge, angles=self.angles.clone(), place_angles=self.place_angles.clone())
-
-        def pair(k: int, into: dict) -> dict:  # the plan of the flat pair index k
-            i, j = divmod(k, score.shape[1])
-            return self._finish(grasp_image, place_image, gi[i], pi[j], (A, P, hg, wg), (Ap, hp, wp),
-                                psi[i:i + 1], torch.sigmoid(plog.flatten()[pi[j]]).view(1),
-                                torch.sigmoid(merge[i, j]).view(1), score[i, j].view(1), into)
-
-        ranking = None
-        if self.selection == "greedy" and self.align_place and self.align_candidates > 1:
-            # each grasp proposal's best pair, in the pairs' order
-            order = torch.arange(ranked.numel())
-            first = torch.full((score.shape[0],), ranked.numel()).scatter_reduce(0, ranked // score.shape[1], order, "amin")
-            ranking = (lambda k: pair(k, {}), ranked[first[first < ranked.numel()].sort().values])
-        return pair(k, out), ranking
+    def _choose(self, glogit, merge, score, maps: _Maps, gcells, pcells, out: dict):
+        """The chosen pair's flat index by ``selection`` and, for greedy, every pair's flat index best first
+        (``None`` otherwise): by ``psi * xi``, the Window Match NN's re-ranked pairs first (``rerank_top``)."""
+        if self.selection == "sample":
+            weights = score.flatten().double().clamp_min(0) + 1e-300
+            return int(torch.multinomial(weights, 1, generator=self.generator)), None
+        if self.selection == "random":
+            return int(torch.randint(score.numel(), (1,), generator=self.generator)), None
+        # log(psi * xi) in float64: float32 psi * xi rounds to exactly 1.0 for confident
+        # pairs, and ties would then be broken by float noise.
+        log_score = F.logsigmoid(glogit.double())[:, None] + F.logsigmoid(merge.double())
+        ranked = torch.argsort(log_score.flatten(), descending=True, stable=True)
+        if self.rerank_top:  # its pairs first, in its order; the rest by psi * xi
+            top = self._rerank(log_score, merge, glogit, maps.grasp_canvas, maps.place_canvas, gcells, pcells, out)
+            ranked = torch.cat([top, ranked[~torch.isin(ranked, top)]])
+        return int(ranked[0]), ranked
 
     def _align(self, plan: dict, ranking, grasp_image, place_image, goal_image, fine_images=None) -> dict:
         """``align_place``: the plan's place aligned from the images (:mod:`torchrl_pp.policy.place_alignment`),
@@ -791,26 +812,26 @@ class PickPlacePolicy(TensorDictModuleBase):
         one (``avoid_failed_grasp``): ``[]`` after a success."""
         last = self._last_grasps
         if (self.avoid_failed_grasp <= 0 or last is None or len(last) != n
-                or self.grasp_success_key not in tensordict.keys(include_nested=True)):
+                or self.keys.grasp_success not in tensordict.keys(include_nested=True)):
             self._failed_grasps = None
             return [[] for _ in range(n)]
-        ok = tensordict.get(self.grasp_success_key).reshape(n).clone()
-        if self.grasp_rejected_key in tensordict.keys(include_nested=True):  # set back: as good as failed
-            ok &= ~tensordict.get(self.grasp_rejected_key).reshape(n)
+        ok = tensordict.get(self.keys.grasp_success).reshape(n).clone()
+        if self.keys.grasp_rejected in tensordict.keys(include_nested=True):  # set back: as good as failed
+            ok &= ~tensordict.get(self.keys.grasp_rejected).reshape(n)
         failed = self._failed_grasps if self._failed_grasps is not None and len(self._failed_grasps) == n else [[] for _ in range(n)]
         failed = [[] if bool(ok[b]) else (failed[b] + [last[b]])[-self.avoid_memory:] for b in range(n)]
         self._failed_grasps = failed
         return failed
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        gk, pk, ok = self.image_keys
+        gk, pk, ok = self.keys.images
         g, p, o = tensordict.get(gk), tensordict.get(pk), tensordict.get(ok)
         lead = tensordict.batch_size
         flat = [t.reshape(-1, *t.shape[-3:]) for t in (g, p, o)]
         fine = None
         if ((self.align_place or self.goal_prior > 0)
-                and all(k in tensordict.keys(include_nested=True) for k in self.fine_image_keys)):
-            fine = [t.reshape(-1, *t.shape[-3:]) for t in (tensordict.get(k) for k in self.fine_image_keys)]
+                and all(k in tensordict.keys(include_nested=True) for k in self.keys.fine_images)):
+            fine = [t.reshape(-1, *t.shape[-3:]) for t in (tensordict.get(k) for k in self.keys.fine_images)]
         avoid = self._avoided_grasps(tensordict, flat[0].shape[0])
         plans = [self.plan(flat[0][b], flat[1][b], flat[2][b], fine_images=None if fine is None else tuple(f[b] for f in fine),
                            avoid=avoid[b]) for b in range(flat[0].shape[0])]
@@ -821,12 +842,12 @@ class PickPlacePolicy(TensorDictModuleBase):
         def stack(name, tail):
             return torch.stack([pl[name] for pl in plans]).reshape(tuple(lead) + tuple(tail)).clone()
 
-        gpk, gprk, ppk = self.action_keys
+        gpk, gprk, ppk = self.keys.actions
         tensordict.set(gpk, stack("grasp_pose", (4,)))
         tensordict.set(gprk, stack("grasp_primitive", ()))
         tensordict.set(ppk, stack("place_pose", (4,)))
-        for key, name in zip(self.info_keys, ("psi", "xi_p", "xi", "score")):
+        for key, name in zip(self.keys.infos, ("psi", "xi_p", "xi", "score")):
             tensordict.set(key, stack(name, (1,)))
         if all("place_rise" in pl for pl in plans):
-            tensordict.set(self.place_rise_key, stack("place_rise", (1,)))
+            tensordict.set(self.keys.place_rise, stack("place_rise", (1,)))
         return tensordict

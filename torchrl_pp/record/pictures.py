@@ -15,9 +15,9 @@ TensorBoard ``add_image(..., dataformats="HWC")`` take); :func:`save_png` writes
 Examples:
     >>> import torch
     >>> from torchrl_pp.nets import PickPlaceNets, NetConfig
-    >>> from torchrl_pp.policy.inference import PickPlacePolicy
-    >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), rotations=3,
-    ...                          num_proposals=5, keep_maps=True)
+    >>> from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
+    >>> policy = PickPlacePolicy(PickPlaceNets(NetConfig(width=0.25)), options=PolicyOptions(rotations=3, num_proposals=5),
+    ...                          keep_maps=True)
     >>> imgs = [torch.rand(1, 110, 110) * 0.02 for _ in range(3)]
     >>> plan = policy.plan(*imgs)
     >>> pic = inference_picture(plan, *imgs, policy=policy)

@@ -86,18 +86,14 @@ class BestModelSelector:
         """Placement stats of ``nets`` (the default system, greedy) on the selection scenes."""
         from torchrl_pp.envs import PickPlaceEnv
         from torchrl_pp.eval.placement import placement_experiment
-        from torchrl_pp.policy.inference import PickPlacePolicy
+        from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
         cfg = self.cfg
         if self.env is None:  # one env for the run: a new one costs seconds (renderer start)
             self.env = PickPlaceEnv(object_set=cfg.env.object_set, num_objects=1, goal_mode="random",
                                     noise=cfg.env.noise, rgb=cfg.env.rgb, seed=self.seed,
                                     fine_images=cfg.policy.align_fine if cfg.policy.align_place else 1)
-        policy = PickPlacePolicy(copy.deepcopy(nets).eval(), rotations=cfg.policy.rotations,
-                                 place_rotations=cfg.policy.place_rotations,
-                                 num_proposals=cfg.policy.proposals, alpha=cfg.policy.alpha, selection="greedy",
-                                 rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
-                                 align_place=cfg.policy.align_place, align_candidates=cfg.policy.align_candidates,
+        policy = PickPlacePolicy(copy.deepcopy(nets).eval(), options=PolicyOptions.from_recipe(cfg.policy, selection="greedy"),
                                  generator=torch.Generator().manual_seed(self.seed))
         types = list(range(len(self.env.catalogue)))
         return placement_experiment(self.env, policy, episodes=self.placements, max_steps=3 * self.placements,

@@ -606,13 +606,9 @@ def batch_metrics(batch, loss_td) -> dict:
 def make_exploration(cfg: RecipeConfig, policy_nets: PickPlaceNets):
     """The collectors' policy: the model's (sampling, the recipe's inference sizes) behind the recipe's
     bootstrap, epsilon-sample and epsilon-greedy schedule. Returns ``(model_policy, exploration)``."""
-    from torchrl_pp.policy.inference import PickPlacePolicy
+    from torchrl_pp.policy.inference import PickPlacePolicy, PolicyOptions
 
-    model_policy = PickPlacePolicy(policy_nets, rotations=cfg.policy.rotations,
-                                   place_rotations=cfg.policy.place_rotations, num_proposals=cfg.policy.proposals,
-                                   alpha=cfg.policy.alpha, selection="sample",
-                                   rerank_top=cfg.policy.rerank_top, rerank_merge_weight=cfg.policy.rerank_merge_weight,
-                                   align_place=cfg.policy.align_place, align_candidates=cfg.policy.align_candidates,
+    model_policy = PickPlacePolicy(policy_nets, options=PolicyOptions.from_recipe(cfg.policy, selection="sample"),
                                    generator=torch.Generator().manual_seed(cfg.run.seed))
     if cfg.exploration.bootstrap_grasp not in ("oracle", "random"):
         raise UserError(f"unknown exploration.bootstrap_grasp '{cfg.exploration.bootstrap_grasp}'.", "use oracle or random")
