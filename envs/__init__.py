@@ -8,6 +8,10 @@ Examples:
     >>> env.rollout(1, OraclePolicy())["next", "grasp_success"].shape
     torch.Size([1, 1])
 """
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from .camera import DepthNoise, TopDownCamera
 from .cell import BIN_CENTERS, Cell
 from .cell_options import CellOptions
@@ -18,6 +22,10 @@ from .objects import OBJECT_SETS, ObjectSpec, load_mesh_folder, make_object_set
 from .oracle import OraclePolicy, PerturbedOraclePolicy, oracle_action
 from .pick_place_env import GOAL_MODES, PickPlaceEnv
 
+if TYPE_CHECKING:
+    from pathlib import Path
+    from typing import Any
+
 __all__ = [
     "PickPlaceEnv", "CellOptions", "OraclePolicy", "PerturbedOraclePolicy", "oracle_action", "Cell", "BIN_CENTERS", "ParallelGripper", "OPENINGS",
     "TopDownCamera", "DepthNoise", "Goal", "GoalObject", "GoalDatabase", "parse_layout", "load_layout",
@@ -26,7 +34,7 @@ __all__ = [
 ]
 
 
-def render_demo(*args, **kwargs):
+def render_demo(*args: Any, **kwargs: Any) -> Path:
     """See :func:`torchrl_pp.envs.demo.render_demo`."""
     from .demo import render_demo as _r
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,6 +24,20 @@ from .metrics import TOPPLE_TILT, is_toppled, placement_error
 from .objects import make_object_set
 from .oracle import (ORACLE_FORCED, ORACLE_GRASP_POSE, ORACLE_GRASP_PRIMITIVE, ORACLE_PLACE_POSE, jaws_inside,
                      oracle_action)
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+    from typing import Any, Protocol
+
+    from .objects import ObjectSpec
+
+    class _CellProfile(Protocol):
+        """What :meth:`PickPlaceEnv.from_profile` reads of a :class:`~torchrl_pp.config.profile.Profile`."""
+
+        def env_kwargs(self) -> dict: ...
+
+    # one goal layout: objects (or ``(name, x, y, theta)``) in the place bin's frame, or a layout file
+    Layout = Sequence[GoalObject | tuple[str, float, float, float]] | str | os.PathLike
 
 __all__ = ["PickPlaceEnv", "GOAL_MODES", "OBJECTS_PUT_BACK", "GRASP_BIN"]
 
@@ -152,10 +167,12 @@ class PickPlaceEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, *, object_set="primitives", mesh_size: float | None = None, num_objects=5, goal_mode: str = "database", layouts=None,
-                 noise=True, rgb: bool = False, max_failed_grasps: int = 12, max_steps: int | None = None,
-                 seed: int | None = 0, device="cpu", goal_capacity: int = 256, respawn_every: int = 0,
-                 clear_place_bin: bool = False, cell_options: CellOptions | None = None, **options):
+    def __init__(self, *, object_set: str | os.PathLike | Sequence[ObjectSpec] = "primitives",
+                 mesh_size: float | None = None, num_objects: int | tuple[int, int] = 5, goal_mode: str = "database",
+                 layouts: Sequence[Layout] | None = None, noise: bool | DepthNoise = True, rgb: bool = False,
+                 max_failed_grasps: int = 12, max_steps: int | None = None, seed: int | None = 0,
+                 device: str | torch.device = "cpu", goal_capacity: int = 256, respawn_every: int = 0,
+                 clear_place_bin: bool = False, cell_options: CellOptions | None = None, **options: Any):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.cell_options = opts = self.options_from(cell_options, **options)
         self.fine_images, self.in_hand_look, self.place_search = opts.fine_images, opts.in_hand_look, opts.place_search
@@ -185,7 +202,7 @@ class PickPlaceEnv(EnvBase):
         self.last_in_hand: tuple | None = None
 
     @classmethod
-    def from_profile(cls, profile, **kwargs) -> "PickPlaceEnv":
+    def from_profile(cls, profile: _CellProfile, **kwargs: Any) -> PickPlaceEnv:
         """A cell with the options of ``profile``, a :class:`~torchrl_pp.config.profile.Profile` (``load_profile("full")``
         makes one from a shipped name or a YAML file): the look under the hand, the guarded place, the set-backs
         and the fine pictures its readers need (:meth:`Profile.env_kwargs <torchrl_pp.config.profile.Profile.env_kwargs>`);
@@ -200,7 +217,7 @@ class PickPlaceEnv(EnvBase):
         return cls(cell_options=CellOptions(**profile.env_kwargs()), **kwargs)
 
     @staticmethod
-    def options_from(cell_options: CellOptions | None = None, **options) -> CellOptions:
+    def options_from(cell_options: CellOptions | None = None, **options: Any) -> CellOptions:
         """``cell_options`` (default: none of ours) with the fields named in ``options`` replaced: the keywords
         ``fine_images``, ``in_hand_look``, ``place_search``, ``reject_mismatch`` and ``reject_height`` of
         :class:`PickPlaceEnv` (a ``ValueError`` where a value is out of range, a ``TypeError`` for another name).
@@ -216,8 +233,10 @@ class PickPlaceEnv(EnvBase):
         return dataclasses.replace(base, **options) if options else base
 
     # ------------------------------------------------------------------ configuration
-    def configure(self, *, object_set=None, num_objects=None, goal_mode=None, layouts=None, noise=None,
-                  spawn_ids=None, clear_place_bin=None) -> None:
+    def configure(self, *, object_set: str | os.PathLike | Sequence[ObjectSpec] | None = None,
+                  num_objects: int | tuple[int, int] | None = None, goal_mode: str | None = None,
+                  layouts: Sequence[Layout] | None = None, noise: bool | DepthNoise | None = None,
+                  spawn_ids: Iterable[int | str] | None = None, clear_place_bin: bool | None = None) -> None:
         """Set options for the next reset (callable through ``SerialEnv``/``ParallelEnv`` workers).
 
         Args:
@@ -458,7 +477,7 @@ class PickPlaceEnv(EnvBase):
             img, fine = self._render_layout(lay, keep_existing=True)
             self.goal = Goal(img, tuple(lay), "random", fine=fine)
 
-    def set_goal(self, layout) -> TensorDictBase:
+    def set_goal(self, layout: Layout) -> TensorDictBase:
         """Demonstrate a new goal for the current place bin now (an instruction list's next step).
 
         The goal holds until the next step, which chooses again by ``goal_mode``; call this
@@ -501,7 +520,7 @@ class PickPlaceEnv(EnvBase):
         return oracle_action(self.cell, self.grasp_bin, self.place_bin, self.goal.objects, self.rng,
                              height=self._images[self.grasp_bin][0])
 
-    def oracle(self):
+    def oracle(self) -> tuple[np.ndarray, int, np.ndarray, int, bool]:
         """The ground-truth oracle action for the current state: ``(grasp_pose, primitive, place_pose, object_id, forced)``."""
         return self._oracle
 

@@ -463,7 +463,7 @@ def recipe_profile(recipe: dict | None) -> Profile:
                    align_candidates=int(policy.get("align_candidates", 1)), align_fine=int(policy.get("align_fine", 3)))
 
 
-def model_profile(loaded) -> Profile:
+def model_profile(loaded: object) -> Profile:
     """A loaded model's default profile (:class:`~torchrl_pp.nets.model_io.LoadedModel`): the one its file carries,
     else the one its recipe names (the recipe field ``profile``, a training run's model), else
     :func:`recipe_profile` of its recipe (model files written before profiles)."""

@@ -13,17 +13,33 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from torchrl_pp import keys as K
 
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Callable, Iterable, Iterator, Sequence
+    from typing import Any
+
+    from tensordict import TensorDictBase
+    from torchrl.record.loggers import Logger
+    from tqdm import tqdm
+
+    from torchrl_pp.config.profile import Profile
+    from torchrl_pp.envs.camera import DepthNoise
+    from torchrl_pp.envs.peg_board import PegBoard
+    from torchrl_pp.envs.pick_place_env import PickPlaceEnv
+    from torchrl_pp.nets import PickPlaceNets
+
 __all__ = ["stats", "fmt", "fmt_rate", "System", "reseed_policy", "seed_scene", "make_systems", "act", "PictureRecorder",
            "log_results", "scene_env", "progress_bar", "advance", "progress_note", "bar_safe_log"]
 
 
-def stats(values) -> dict:
+def stats(values: Iterable[float | None]) -> dict:
     """``n``, ``mean``, ``sem`` (standard error, ddof 1) and ``median`` of the finite values."""
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
     if v.size == 0:
@@ -62,7 +78,7 @@ class System:
     scene_seeded: bool = True
 
 
-def reseed_policy(policy, seed: int) -> bool:
+def reseed_policy(policy: object, seed: int) -> bool:
     """Reseed ``policy.generator`` (a ``torch.Generator``: the model's and the random policy's draws) and
     clear what it remembers of the last scene (``PickPlacePolicy.forget``).
 
@@ -83,7 +99,7 @@ def reseed_policy(policy, seed: int) -> bool:
     return True
 
 
-def seed_scene(env, system: System, seed: int) -> None:
+def seed_scene(env: PickPlaceEnv, system: System, seed: int) -> None:
     """Seed one scene: the env, and the system's policy from the same seed when ``system.scene_seeded``.
 
     With the policy reseeded, a scene's actions depend on its seed alone, not on what the
@@ -95,9 +111,10 @@ def seed_scene(env, system: System, seed: int) -> None:
         reseed_policy(system.policy, seed)
 
 
-def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
-                 names=("default", "separated", "random", "oracle"), profile=None, scene_seeded: bool = True,
-                 **policy_kwargs) -> list:
+def make_systems(nets: PickPlaceNets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
+                 names: Sequence[str] = ("default", "separated", "random", "oracle"),
+                 profile: str | Profile | dict | None = None, scene_seeded: bool = True,
+                 **policy_kwargs: Any) -> list[System]:
     """The compared systems: ``default`` (N proposals), ``separated`` (N = 1, greedy), ``random``, ``oracle``.
 
     Args:
@@ -139,7 +156,8 @@ def make_systems(nets, *, rotations: int, proposals: int, seed: int, baselines: 
     return [System(n, make[n](), scene_seeded) for n in names]
 
 
-def act(env, policy, td):
+def act(env: PickPlaceEnv, policy: Callable[[TensorDictBase], TensorDictBase],
+        td: TensorDictBase) -> TensorDictBase:
     """One pick-and-place action: the policy on ``td``, then ``env.step``; returns the stepped td."""
     with torch.no_grad():
         td = policy(td)
@@ -155,13 +173,13 @@ class PictureRecorder:
         per_tag: pictures per experiment tag.
     """
 
-    def __init__(self, out_dir, *, per_tag: int = 1):
+    def __init__(self, out_dir: str | os.PathLike, *, per_tag: int = 1):
         self.dir = Path(out_dir) / "pictures"
         self.per_tag = int(per_tag)
         self.count: dict = {}
         self.files: list = []
 
-    def __call__(self, tag: str, policy, td) -> None:
+    def __call__(self, tag: str, policy: Any, td: TensorDictBase) -> None:
         """Record the stepped ``td`` of ``policy`` (only model policies give heatmaps)."""
         k = self.count.get(tag, 0)
         if not tag or k >= self.per_tag:
@@ -204,7 +222,7 @@ def flatten_numbers(results: dict, prefix: str = "eval") -> dict:
     return out
 
 
-def log_results(logger, results: dict, *, step: int = 0) -> int:
+def log_results(logger: Logger | None, results: dict, *, step: int = 0) -> int:
     """Send every finite number of ``results`` to a TorchRL logger (``log_scalar``); returns the count."""
     if logger is None:
         return 0
@@ -217,7 +235,9 @@ def log_results(logger, results: dict, *, step: int = 0) -> int:
 
 
 @contextlib.contextmanager
-def scene_env(env=None, *, noise=True, rgb: bool = False, seed: int = 0, fixtures=(), spawn_ids=(), **cfg):
+def scene_env(env: PickPlaceEnv | None = None, *, noise: bool | DepthNoise = True, rgb: bool = False, seed: int = 0,
+              fixtures: Iterable[PegBoard] = (), spawn_ids: Iterable[int | str] = (),
+              **cfg: Any) -> Iterator[PickPlaceEnv]:
     """A :class:`~torchrl_pp.envs.PickPlaceEnv` configured for one experiment.
 
     The suite shares one env (a new one costs seconds: the renderer compiles its pipelines
@@ -250,7 +270,7 @@ def scene_env(env=None, *, noise=True, rgb: bool = False, seed: int = 0, fixture
             env.close()
 
 
-def progress_bar(name: str, total: int, *, unit: str = "placement", enabled: bool | None = False):
+def progress_bar(name: str, total: int, *, unit: str = "placement", enabled: bool | None = False) -> tqdm:
     """One experiment's progress bar on stderr: ``name``, the count out of ``total`` ``unit`` s, the rate and an ETA.
 
     Args:
@@ -278,25 +298,25 @@ def _disable(enabled: bool | None):
     return None if enabled is None else not enabled
 
 
-def advance(progress, n: int = 1) -> None:
+def advance(progress: tqdm | None, n: int = 1) -> None:
     """Advance an experiment's ``progress`` bar (``None``: none) by ``n`` (nothing when ``n <= 0``)."""
     if progress is not None and n > 0:
         progress.update(int(n))
 
 
-def progress_note(progress, text: str) -> None:
+def progress_note(progress: tqdm | None, text: str) -> None:
     """Show which cell an experiment's bar is at (``None``: no bar)."""
     if progress is not None:
         progress.set_postfix_str(text, refresh=False)
 
 
-def bar_safe_log(log):
+def bar_safe_log(log: Callable[..., Any] | None) -> Callable[..., None] | None:
     """``log`` wrapped so its lines print above the progress bars on the terminal, not through them."""
     if log is None:
         return None
     from tqdm import tqdm
 
-    def write(*args, **kwargs):
+    def write(*args: Any, **kwargs: Any) -> None:
         with tqdm.external_write_mode():
             log(*args, **kwargs)
 
