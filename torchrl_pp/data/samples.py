@@ -320,6 +320,18 @@ def jiggle_poses(poses: torch.Tensor, jiggle: torch.Tensor) -> torch.Tensor:
 # access to the other transitions of the store
 # ------------------------------------------------------------------------------------------
 
+def _draw_in_range(lo: torch.Tensor, hi: torch.Tensor, values: torch.Tensor,
+                   generator: torch.Generator | None) -> torch.Tensor:
+    """For each row, ``values[p]`` for a position ``p`` drawn uniformly in ``[lo, hi)`` (-1 where it is empty)."""
+    count = hi - lo
+    u = torch.rand(count.shape, generator=generator)
+    pos = lo + (u * count).long().clamp_max((count - 1).clamp_min(0))
+    out = torch.full_like(count, -1)
+    ok = count > 0
+    out[ok] = values[pos[ok]]
+    return out
+
+
 class TransitionIndex:
     """Column view of the stored transitions, for sample types that pair a transition with others.
 
@@ -537,13 +549,7 @@ class TransitionIndex:
                   generator: torch.Generator | None = None) -> torch.Tensor:
         """For each storage row, a uniformly drawn later row that still shows its object (-1: none)."""
         lo, hi = self._pair_range(rows.long(), t_bin)
-        count = hi - lo
-        u = torch.rand(count.shape, generator=generator)
-        pos = lo + (u * count).long().clamp_max((count - 1).clamp_min(0))
-        out = torch.full_like(count, -1)
-        ok = count > 0
-        out[ok] = self._pair_dst[pos[ok]]
-        return out
+        return _draw_in_range(lo, hi, self._pair_dst, generator)
 
     def _later_range(self, episode: torch.Tensor, step: torch.Tensor, t_bin: int | None):
         """Sorted positions ``[lo, hi)`` of stored steps ``s'`` of ``episode`` with ``step < s' <= step + t_bin``."""
@@ -568,13 +574,7 @@ class TransitionIndex:
                    generator: torch.Generator | None = None) -> torch.Tensor:
         """For each (episode, step), a uniformly drawn storage index of a later step (-1: none)."""
         lo, hi = self._later_range(episode, step, t_bin)
-        count = hi - lo
-        u = torch.rand(count.shape, generator=generator)
-        pos = lo + (u * count).long().clamp_max((count - 1).clamp_min(0))
-        out = torch.full_like(count, -1)
-        ok = count > 0
-        out[ok] = self._order[pos[ok]]
-        return out
+        return _draw_in_range(lo, hi, self._order, generator)
 
     def draw_independent(self, episode: torch.Tensor, *, generator: torch.Generator | None = None,
                          tries: int = 16) -> torch.Tensor:
