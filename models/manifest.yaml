@@ -1,7 +1,7 @@
 # The shipped models. `torchrl-pp models` prints this and checks every file's size and sha256 against it
-# (tests/test_profiles.py does too); `torchrl-pp models --json` prints the same as JSON. Figures: simulation with
-# the depth-noise model on, mean placement error (translation / rotation) at the object's centre, each with the
-# profile it was measured with and its report; models/README.md and docs/results/ have the rest.
+# (tests/test_profiles.py does too); `torchrl-pp models --json` prints the same as JSON. Figures: made from
+# docs/results/ by `python scripts/make_results.py table`, never typed: simulation with the depth-noise model on,
+# mean ± standard error (n), each read from the results folder (MODEL-PROFILE) it names.
 models:
   - file: general.pt
     purpose: >-
@@ -16,27 +16,38 @@ models:
       39 min)
     profile: full
     figures:
-      - what: placement, trained objects, isolation (profile paper, 162 placements)
-        value: 2.34 mm / 10.3°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: placement, trained objects, isolation (profile aligned, 162 placements)
-        value: 1.50 mm / 2.8°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: placement, trained objects, isolation (aligned with the look under the hand, 135 placements)
-        value: 1.50 mm / 2.1°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: placement, trained objects, 25-object clutter (aligned with the look under the hand, 79 placements)
-        value: 2.38 mm / 4.0°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: placement, unknown objects, isolation (aligned with the look under the hand, 54 placements)
-        value: 3.63 mm / 3.8°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: selection 1 of 5, trained / unknown (profile aligned, 90 scenes each)
-        value: 92 / 91 %
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: insertion into a peg board at 1 mm clearance, isolation / clutter (profile full, 50 tries each)
-        value: 92 / 54 %
-        report: docs/experiments/2026-12-18-model-reports/paper_fullbin_match_goal_prior_insertion_report.md
+      - what: placement, trained, isolation
+        results: general-paper
+        value: 4.0 ± 0.9 mm / 35.7 ± 8.5° (30)
+        report: docs/results/general-paper/placement-primitives.md
+      - what: separated ÷ default, translation
+        results: general-paper
+        value: 1.9×
+        report: docs/results/general-paper/placement-primitives.md
+      - what: selection 1 of 5, trained / unknown
+        results: general-paper
+        value: 40 ± 7 % (50) / 24 ± 6 % (50)
+        report: docs/results/general-paper/selection-primitives.md
+      - what: placement, trained, isolation
+        results: general-full
+        value: 1.3 ± 0.1 mm / 1.0 ± 0.2° (30)
+        report: docs/results/general-full/placement-primitives.md
+      - what: placement, trained, clutter
+        results: general-full
+        value: 4.6 ± 2.0 mm / 10.5 ± 6.8° (13)
+        report: docs/results/general-full/placement-primitives.md
+      - what: placement, unknown, isolation
+        results: general-full
+        value: 7.0 ± 4.8 mm / 2.1 ± 0.7° (30)
+        report: docs/results/general-full/placement-unknown.md
+      - what: selection 1 of 5, trained / unknown
+        results: general-full
+        value: 100 ± 0 % (50) / 94 ± 3 % (50)
+        report: docs/results/general-full/selection-primitives.md
+      - what: insertion, isolation / clutter
+        results: general-full
+        value: not measured
+        report: docs/results/general-full/insertion.md
     size_bytes: 6201922
     sha256: ce1631cf0ebf4dfd8ae14e040fabca384e091da3d903a0ae551e0bc0b9017097
   - file: screws.pt
@@ -48,14 +59,21 @@ models:
     made_by: torchrl-pp train screws --no-eval (about 19 min)
     profile: aligned
     figures:
-      - what: placement, screws, isolation (profile paper, 54 placements)
-        value: 5.94 mm / 70°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: placement, screws, isolation (profile paper with align_place, 54 placements)
-        value: 1.36 mm / 4.5°
-        report: docs/experiments/2026-12-18-model-reports/results.md
-      - what: placement, screws, 80-screw pile (profile aligned, 24 placements; grasp rate 31 %)
-        value: 17.7 mm / 79°
-        report: docs/experiments/2026-12-18-model-reports/results.md
+      - what: placement, screws, isolation
+        results: screws-paper
+        value: 6.2 ± 0.8 mm / 83.7 ± 15.9° (30)
+        report: docs/results/screws-paper/placement-screws.md
+      - what: placement, screws, isolation
+        results: screws-aligned
+        value: 1.8 ± 0.3 mm / 4.9 ± 0.7° (30)
+        report: docs/results/screws-aligned/placement-screws.md
+      - what: placement, screws, pile
+        results: screws-aligned
+        value: 17.2 ± 2.6 mm / 69.1 ± 16.7° (21)
+        report: docs/results/screws-aligned/placement-screws.md
+      - what: grasp rate in the screw pile
+        results: screws-aligned
+        value: 23 ± 4 % (90)
+        report: docs/results/screws-aligned/placement-screws.md
     size_bytes: 1449419
     sha256: 2f19e7b36eefabd83f156f5fe4fc2ac2c7b1118544258d0004504507bc00b09c

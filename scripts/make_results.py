@@ -3,8 +3,9 @@
 ``docs/results/MODEL-PROFILE/`` holds the reports of one shipped model acting with one profile. The suite is run
 in parts (an experiment on one object set), each its own ``torchrl-pp eval`` process writing ``PART.json`` and
 ``PART.md``; parts run side by side with ``--jobs`` on a machine with more cores. ``table`` writes the README's
-table (between its markers) and ``docs/results/README.md`` from the JSON files; ``table --check`` fails when the
-README disagrees with them, as ``tests/test_results_table.py`` does.
+table (between its markers), ``docs/results/README.md`` and the figures of ``models/manifest.yaml`` from the JSON
+files; ``table --check`` fails when any of them disagrees with the reports, as ``tests/test_results_table.py``
+does.
 
 Usage::
 
@@ -26,6 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 README = ROOT / "README.md"
+MANIFEST = ROOT / "models" / "manifest.yaml"
 
 #: the suite's parts: name -> ``torchrl-pp eval`` arguments (default counts and seed)
 PARTS = {
@@ -65,6 +67,12 @@ def run_part(model: str, profile: str, part: str, *, threads: int, extra: list[s
     return f"{part}: {out_dir.relative_to(ROOT)}/{part}.json"
 
 
+def objects_of(part: str, report: dict) -> str:
+    """The object set a part evaluated: its ``--objects`` argument, else the model's trained set."""
+    args = PARTS.get(part, [])
+    return args[args.index("--objects") + 1] if "--objects" in args else report.get("trained_objects", "–")
+
+
 def index_markdown() -> str:
     """``docs/results/README.md``: what each folder holds, from its reports."""
     lines = ["# Results of the shipped models", "",
@@ -79,26 +87,25 @@ def index_markdown() -> str:
             counts = ", ".join(f"{e} {r.get('counts', {}).get(e, '?')}" for e in r.get("experiments", []))
             wall = r.get("wall_time_s")
             lines.append(f"| `{folder.name}` | [{report.stem}]({folder.name}/{report.stem}.md) | "
-                         f"{', '.join(r.get('experiments', []))} | {r.get('trained_objects', '–')} | {counts} | "
+                         f"{', '.join(r.get('experiments', []))} | {objects_of(report.stem, r)} | {counts} | "
                          f"{r.get('seed', '–')} | {f'{wall / 60:.0f} min' if wall else '–'} |")
     return "\n".join(lines) + "\n"
 
 
 def table(check: bool) -> int:
-    from torchrl_pp.eval.results import replace_block, results_table
+    from torchrl_pp.eval.results import fill_manifest, replace_block, results_table
 
-    text = README.read_text()
-    new = replace_block(text, results_table(RESULTS))
-    index = index_markdown()
-    index_path = RESULTS / "README.md"
+    wanted = {README: replace_block(README.read_text(), results_table(RESULTS)),
+              RESULTS / "README.md": index_markdown(),
+              MANIFEST: fill_manifest(MANIFEST.read_text(), RESULTS)}
     if check:
-        stale = [p for p, want in ((README, new), (index_path, index)) if not p.exists() or p.read_text() != want]
+        stale = [p for p, want in wanted.items() if not p.exists() or p.read_text() != want]
         for p in stale:
             print(f"{p.relative_to(ROOT)} disagrees with docs/results: run `python scripts/make_results.py table`")
         return 1 if stale else 0
-    README.write_text(new)
-    index_path.write_text(index)
-    print("wrote README.md's results table and docs/results/README.md")
+    for path, text in wanted.items():
+        path.write_text(text)
+    print("wrote README.md's results table, docs/results/README.md and models/manifest.yaml's figures")
     return 0
 
 

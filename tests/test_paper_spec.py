@@ -258,7 +258,8 @@ def test_proposals_are_drawn_proportional_to_psi_to_the_sixth():
 
 @pytest.mark.e2e
 def test_the_shipped_general_model_stays_above_its_floor(tmp_path):
-    """The shipped general model with the paper's cell (nets alone, one action per try), on fixed scenes:
+    """The shipped general model in the paper's cell (its nets and its Window Match NN's re-ranking, one action
+    per try, none of the cell-side additions), on fixed scenes:
     placement in isolation and 1-of-5 selection stay above a floor well beyond chance (measured on these
     scenes: 1.8 mm and 6 of 6; a random-weight model reads tens of millimetres and about 1 in 5)."""
     import json
@@ -269,7 +270,7 @@ def test_the_shipped_general_model_stays_above_its_floor(tmp_path):
     pytest.importorskip("sapien")
     model = Path(__file__).resolve().parents[1] / "models" / "general.pt"
     out = tmp_path / "eval"
-    proc = subprocess.run([sys.executable, "-m", "torchrl_pp", "eval", str(model), "--profile", "paper", "--only",
+    proc = subprocess.run([sys.executable, "-m", "torchrl_pp", "eval", str(model), "--profile", "paper", "profile.rerank_top=200", "--only",
                            "placement", "selection", "--no-baselines", "--no-clutter", "--objects", "primitives",
                            "--episodes", "6", "--counts", "selection=6", "--out", str(out), "--no-progress"],
                           capture_output=True, text=True, timeout=600)

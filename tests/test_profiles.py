@@ -157,6 +157,8 @@ def test_the_manifest_lists_every_shipped_model_with_its_size_sha256_recipe_prof
         recipe = ROOT / m["recipe"]
         assert recipe.parent.name == "recipes" and load_recipe(recipe.stem).profile == m["profile"]
         assert m["figures"] and all((ROOT / f["report"]).is_file() and f["value"] for f in m["figures"])
+        # each figure is read from the results folder whose report it names (scripts/make_results.py table)
+        assert all(f["report"].startswith(f"docs/results/{f['results']}/") for f in m["figures"])
 
 
 def test_a_changed_model_file_does_not_pass_the_manifests_check(tmp_path):

@@ -49,3 +49,21 @@ def test_replace_block_needs_the_markers():
     assert replace_block(text, "new") == f"head\n{BEGIN}\nnew\n{END}\ntail"
     with pytest.raises(ValueError, match="markers"):
         replace_block("no markers", "new")
+
+
+def test_manifest_figures_are_filled_from_the_results_folders(tmp_path):
+    from torchrl_pp.eval.results import fill_manifest
+
+    folder = tmp_path / "general-paper"
+    folder.mkdir()
+    (folder / "placement-primitives.json").write_text(json.dumps({"placement": {"primitives": {
+        "default/isolation": {"translation_mm": stat(2.0, 0.25, 30), "rotation_deg": stat(3.0, 0.5, 30)}}}}))
+    text = ("models:\n  - file: general.pt\n    figures:\n"
+            "      - what: placement, trained, isolation\n        results: general-paper\n        value: typed\n"
+            "        report: docs/results/general-paper/placement-primitives.md\n"
+            "      - what: placement, trained, clutter\n        results: general-paper\n        value: 1.0 mm\n")
+    filled = fill_manifest(text, tmp_path).splitlines()
+    assert filled[5] == "        value: 2.0 ± 0.2 mm / 3.0 ± 0.5° (30)"
+    assert filled[9] == f"        value: {MISSING}"  # a typed value the reports do not hold is not kept
+    with pytest.raises(ValueError, match="no results row"):
+        fill_manifest(text.replace("placement, trained, clutter", "a made-up figure"), tmp_path)

@@ -18,6 +18,7 @@ Examples:
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -27,7 +28,8 @@ from torchrl_pp.eval.report import PAPER_INSERTION, PAPER_PLACEMENT, PAPER_SELEC
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-__all__ = ["Column", "Row", "ROWS", "COLUMNS", "load_results", "results_table", "replace_block", "BEGIN", "END"]
+__all__ = ["Column", "Row", "ROWS", "SCREWS_ROWS", "COLUMNS", "load_results", "results_table", "replace_block",
+           "fill_manifest", "BEGIN", "END"]
 
 BEGIN = "<!-- results-table: made by scripts/make_results.py table from docs/results/*; do not edit -->"
 END = "<!-- results-table end -->"
@@ -92,8 +94,8 @@ def _insertion(report: dict) -> str | None:
     return _pair(*(_rate(_get(report, "insertion", f"default/{s}", "success")) for s in ("isolation", "clutter")))
 
 
-def _grasp_clutter(report: dict) -> str | None:
-    return _rate(_get(report, "placement", "primitives", "default/clutter", "grasp_rate"))
+def _grasp_clutter(report: dict, objects: str = "primitives") -> str | None:
+    return _rate(_get(report, "placement", objects, "default/clutter", "grasp_rate"))
 
 
 @dataclass(frozen=True)
@@ -127,6 +129,13 @@ ROWS = [
     Row("insertion, isolation / clutter",
         f"{PAPER_INSERTION[('default', 'isolation')]} / {PAPER_INSERTION[('default', 'clutter')]} %", _insertion),
     Row("grasp rate in clutter, trained", "≈ 95 %", _grasp_clutter),
+]
+
+#: the screws model's figures (the paper's screws experiment gives no real-robot figure to set beside them)
+SCREWS_ROWS = [
+    Row("placement, screws, isolation", "–", _placement("default", "isolation", "screws")),
+    Row("placement, screws, pile", "–", _placement("default", "clutter", "screws")),
+    Row("grasp rate in the screw pile", "–", lambda report: _grasp_clutter(report, "screws")),
 ]
 
 
@@ -178,3 +187,31 @@ def replace_block(text: str, block: str) -> str:
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     return f"{head}{BEGIN}\n{block}\n{END}{tail}"
+
+
+# a manifest figure that names a results folder: ``- what: ROW`` then ``results: FOLDER`` then ``value: ...``
+_FIGURE = re.compile(r"^(?P<head>(?P<indent>[ ]*)- what: (?P<what>[^\n]+)\n(?P=indent)  results: (?P<folder>\S+)\n"
+                     r"(?P=indent)  value: )[^\n]*$", re.MULTILINE)
+
+
+def fill_manifest(text: str, root: str | Path) -> str:
+    """``models/manifest.yaml``'s text with each figure that names a results folder given its value from there.
+
+    A figure ``- what: ROW`` (a row of :data:`ROWS` or :data:`SCREWS_ROWS`) with ``results: FOLDER`` gets the
+    ``value`` that row reads from ``root/FOLDER``'s reports, so the manifest's headline figures are made, not typed.
+
+    Examples:
+        >>> text = "  - what: placement, trained, isolation\\n    results: none-paper\\n    value: typed\\n"
+        >>> fill_manifest(text, "no-such-folder").splitlines()[-1]
+        '    value: not measured'
+    """
+    cells = {row.name: row.cell for row in (*ROWS, *SCREWS_ROWS)}
+
+    def value(m: re.Match) -> str:
+        what = m["what"].strip()
+        if what not in cells:
+            raise ValueError(f"manifest figure {what!r} is no results row; use one of: {', '.join(cells)}")
+        report = load_results(Path(root) / m["folder"])
+        return m["head"] + ((cells[what](report) if report else None) or MISSING)
+
+    return _FIGURE.sub(value, text)

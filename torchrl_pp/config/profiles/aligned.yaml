@@ -1,5 +1,5 @@
-# purpose: the paper's cell plus our place alignment from the heightmaps, up to 8 grasps tried until one
-#   fits; no camera the paper's cell lacks, one action per try.
+# purpose: the paper's cell plus the model's Window Match NN re-ranking the best pairs and our place alignment
+#   from the heightmaps, up to 8 grasps tried until one fits; no camera the paper's cell lacks, one action per try.
 # suite: about 3 h with models/general.pt (1.7 h at the counts of docs/experiments/2026-12-18-model-reports/results.md: 5,984 s measured).
 name: aligned
 base: paper
