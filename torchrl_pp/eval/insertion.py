@@ -189,7 +189,7 @@ def insertion_scene(names, hole, hole_index: int, k: int, *, seed: int, setting:
     """Try ``k`` at hole ``hole_index`` of a setting: its seed and the grasp bin's catalogue ids (the
     hole's object first; in clutter, random primitives to the paper's count or ``clutter_cap``).
     ``names``: the catalogue's object names. The insertion experiment and
-    ``scripts/goal_match_accuracy.py`` build their scenes with it."""
+    ``scripts/diagnostics/goal_match_accuracy.py`` build their scenes with it."""
     t_seed = seed + 100_000 * SETTINGS.index(setting) + 1000 * hole_index + k
     ids = [names.index(hole.object_name)]
     if setting == "clutter":

@@ -161,7 +161,7 @@ def goal_matches(grasp_image: np.ndarray | torch.Tensor, place_image: np.ndarray
         pixel_size: metres per pixel of the images.
         angles: rotations tried.
         masked: ``False``: the whole template, the floor around the object too, as the paper's
-            baseline matches it (for comparison; ``scripts/goal_match_accuracy.py``).
+            baseline matches it (for comparison; ``scripts/diagnostics/goal_match_accuracy.py``).
 
     Returns:
         ``[(x, y, score), ...]`` in the bin frame (m), best first; ``[]`` where the goal adds nothing.
