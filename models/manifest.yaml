@@ -46,7 +46,7 @@ models:
         report: docs/results/general-full/selection-primitives.md
       - what: insertion, isolation / clutter
         results: general-full
-        value: not measured
+        value: 94 ± 2 % (100) / 53 ± 5 % (100)
         report: docs/results/general-full/insertion.md
     size_bytes: 6201922
     sha256: ce1631cf0ebf4dfd8ae14e040fabca384e091da3d903a0ae551e0bc0b9017097

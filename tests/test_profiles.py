@@ -183,7 +183,7 @@ def test_models_command_prints_the_manifest_and_json(capsys):
     assert main(["models", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["file"] for r in rows] == ["general.pt", "screws.pt"] and all(r["ok"] and len(r["sha256"]) == 64 for r in rows)
-    assert rows[1]["profile"] == "aligned" and rows[0]["figures"][0]["value"].endswith("°")
+    assert rows[1]["profile"] == "aligned" and "°" in rows[0]["figures"][0]["value"]
 
 
 def test_recipes_command_gives_each_recipe_a_purpose_and_a_time(capsys):

@@ -1,8 +1,8 @@
 # purpose: every addition of ours that helps: the aligned profile plus the goal prior, grasps kept away from
 #   failed ones, the look under the hand with its set-backs, the guarded place and up to two retries per
 #   insertion try (a camera under the hand the paper's cell lacks).
-# suite: about 4.5 h with models/general.pt (estimated from the aligned suite and the full configuration's
-#   insertion, 1,448 s for 100 tries of the model alone; never run whole).
+# suite: about 2.4 h of one core with models/general.pt at the default counts (docs/results/general-full: 8,585 s
+#   over its six parts).
 name: full
 base: aligned
 goal_prior_mm: 20
