@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+from torchrl_pp.config.fields import doc_field as _f
 from torchrl_pp.errors import UserError
 
 __all__ = ["PolicyOptions", "SELECTIONS", "option_error"]
@@ -31,9 +32,6 @@ __all__ = ["PolicyOptions", "SELECTIONS", "option_error"]
 SELECTIONS = ("greedy", "sample", "random")  # torchrl_pp.policy.inference.SELECTIONS (no torch here)
 
 
-def _f(default, help: str):
-    """A dataclass field with a one-line doc (its ``help`` metadata), as :class:`~torchrl_pp.config.profile.Profile` has."""
-    return field(default=default, metadata={"help": help})
 
 
 def option_error(owner: str, name: str, value: object, what: str, fix: str) -> UserError:

@@ -37,13 +37,14 @@ import dataclasses
 import math
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
 
 from torchrl_pp.config.policy_options import SELECTIONS, PolicyOptions
+from torchrl_pp.config.fields import doc_field as _f
 from torchrl_pp.errors import UserError
 
 __all__ = ["Profile", "load_profile", "profile_names", "profile_summaries", "profile_fields_help", "model_profile",
@@ -56,9 +57,6 @@ SHIPPED = ("paper", "aligned", "full")
 MODEL_FIELDS = ("proposals", "place_rotations", "rerank_top", "rerank_merge_weight")  # the shipped profiles, each the one before plus additions of ours
 
 
-def _f(default, help: str):
-    """A dataclass field with a one-line doc (its ``help`` metadata), as :mod:`torchrl_pp.config.recipe` has."""
-    return field(default=default, metadata={"help": help})
 
 
 @dataclass

@@ -24,14 +24,10 @@ from typing import Any
 
 import yaml
 
+from torchrl_pp.config.fields import doc_field as _f
 from torchrl_pp.errors import UserError
 
 
-def _f(default, help: str, **kw):
-    """A dataclass field with a one-line doc."""
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: type(d)(d), metadata={"help": help}, **kw)
-    return field(default=default, metadata={"help": help}, **kw)
 
 
 @dataclass
