@@ -18,7 +18,7 @@ TOTAL = 38  # not a multiple of the collector batch (4): the run must still stor
 ARGS = [f"collect.total_actions={TOTAL}", "collect.actions_per_batch=4", "exploration.bootstrap_actions=28",
         "train.min_transitions=8", "train.updates_per_batch=1", "train.batch_size=8", "policy.rotations=3",
         "policy.proposals=4", "policy.width=0.25", "checkpoint.every_actions=8", "logger.backend=csv",
-        "logger.picture_every=1000000"]
+        "logger.picture_every=1000000", "checkpoint.keep_models_at=[8,24,36]"]
 
 
 def _run(*args, **kw):
@@ -56,6 +56,9 @@ def test_sigkill_then_resume(tmp_path):
     assert 16 <= n_killed < TOTAL
     kept = before[:n_killed][GRASP_IMAGE].clone()
     del before
+    first_milestone = run / "milestones" / "model_000008.pt"
+    assert first_milestone.is_file()  # kept before the kill...
+    first_bytes = first_milestone.read_bytes()
 
     proc = _run("resume", str(run), "--no-eval")
     out, _ = proc.communicate(timeout=300)
@@ -65,6 +68,11 @@ def test_sigkill_then_resume(tmp_path):
     assert torch.equal(after[:n_killed][GRASP_IMAGE], kept)
     info = load_model(run).info
     assert info["actions"] == TOTAL and info["updates"] > 0
+    # ...and not written again by the resumed run, which keeps the later milestones at their action counts
+    assert first_milestone.read_bytes() == first_bytes
+    assert sorted(p.name for p in (run / "milestones").glob("*.pt")) == [
+        "model_000008.pt", "model_000024.pt", "model_000036.pt"]
+    assert [load_model(run / "milestones" / f"model_{m:06d}.pt").info["actions"] for m in (8, 24, 36)] == [8, 24, 36]
     ckpt = load_model(sorted((run / "checkpoints").glob("checkpoint-*"))[-1])
     assert ckpt.info["weights"] == "learner" and ckpt.info["actions"] == TOTAL
     # the audit reads the run folder with the run's own sampler; the resumed env's transitions

@@ -107,3 +107,22 @@ def test_a_short_disk_is_said_in_one_line_before_it_stops_the_run(tmp_path, monk
     assert len(said) == 1 and "collect.total_actions=100" in said[0] and "Fix:" in said[0]
     monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10 * need, 8 * need, 2 * need))
     assert not warn_if_disk_short(store, total_actions=100, say=said.append) and len(said) == 1
+
+
+def test_milestone_models_are_kept_once_at_the_batch_that_reaches_them(tmp_path):
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+    from torchrl_pp.nets.model_io import load_model
+    from torchrl_pp.training.trainer import RunState, keep_milestone_models
+
+    cfg = load_recipe("quickstart", ["checkpoint.keep_models_at=[100,50]"])  # batches of 25 actions
+    nets, state = PickPlaceNets(NetConfig(width=0.25)), RunState("t")
+    state.actions = 40
+    assert keep_milestone_models(tmp_path, nets, cfg, state) == []
+    state.actions = 60
+    assert [p.name for p in keep_milestone_models(tmp_path, nets, cfg, state)] == ["model_000050.pt"]
+    assert load_model(tmp_path / "milestones" / "model_000050.pt").info["actions"] == 60
+    state.actions = 70
+    assert keep_milestone_models(tmp_path, nets, cfg, state) == []  # written once
+    state.actions = 130  # more than a batch past 100 (a milestone added on resume): these nets are not its model
+    assert keep_milestone_models(tmp_path, nets, cfg, state) == []
+    assert sorted(p.name for p in (tmp_path / "milestones").iterdir()) == ["model_000050.pt"]

@@ -163,6 +163,7 @@ class LoggerConfig:
 class CheckpointConfig:
     every_actions: int = _f(100, "Save nets, optimiser, buffer state and counters every this many actions.")
     keep_last: int = _f(2, "Checkpoints kept in the run folder's rotation.")
+    keep_models_at: list = _f([], "Also keep the model file at each of these action counts, as milestones/model_ACTIONS.pt (written after the first collector batch that reaches the count; the file's info holds the actions it saw), for a curve of the figures against actions ([]: none).")
     select_placements: int = _f(0, "At every checkpoint, score the model on this many held-out isolation placements and keep the best as best_model.pt, which the final evaluation then takes (0: off).")
     select_after_actions: int = _f(0, "Checkpoint selection starts at this many actions (earlier models are not candidates).")
     select_measure: str = _f("image", "What checkpoint selection scores: image (the placement error measured from the result and goal heightmaps, as a real cell can) or truth (the simulator's object poses).")
@@ -320,6 +321,10 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.align_fine < 1:
         raise UserError(f"policy.align_fine={cfg.policy.align_fine} is not a factor >= 1.",
                         "write policy.align_fine=3 (1.04 mm pixels) or 1 (the nets' images)")
+    off = [m for m in cfg.checkpoint.keep_models_at if not isinstance(m, int) or isinstance(m, bool) or m <= 0]
+    if off:
+        raise UserError(f"checkpoint.keep_models_at holds {off}, not positive action counts.",
+                        "write action counts such as [2500, 5000]")
     if cfg.profile:
         from torchrl_pp.config.profile import load_profile
 

@@ -44,6 +44,8 @@ from torchrl_pp.training.collection import RestartingCollector
 from torchrl_pp.training.curriculum import CurriculumTransform, Stage
 from torchrl_pp.training.model_selection import BEST_MODEL_FILE
 
+MILESTONE_DIR = "milestones"  # checkpoint.keep_models_at: the run folder's model files at those actions
+
 
 # --- run folder ---------------------------------------------------------------------------------
 
@@ -568,6 +570,7 @@ def checkpoint_batch(run: TrainingRun, progress: CollectionProgress) -> None:
     model file and score the checkpoint for selection (the last checkpoint is not the best one)."""
     cfg, state, nets, ema = run.cfg, run.state, run.learner.nets, run.learner.ema
     state.wall_time, progress.t_wall = state.wall_time + time.time() - progress.t_wall, time.time()
+    keep_milestone_models(run.run_dir, served(nets, ema), cfg, state)
     if run.runner.save(state.actions) is None:
         return
     _save_model(run.run_dir, served(nets, ema), cfg, state)
@@ -966,8 +969,25 @@ def warn_if_disk_short(store, *, total_actions: int, say=print) -> bool:
     return True
 
 
-def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState) -> None:
-    save_model(run_dir / MODEL_FILE, nets, recipe=cfg.to_dict(),
+def keep_milestone_models(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState) -> list[Path]:
+    """``checkpoint.keep_models_at``: the model file at each milestone the run has reached and not yet kept,
+    as ``milestones/model_ACTIONS.pt`` (the actions in the name are the milestone's; the file's info holds the
+    run's count, the milestone or the end of the first batch past it). A resumed run never counts actions twice,
+    so a milestone is written once; one the run is already more than a batch past (a milestone added on resume)
+    is not written, since these nets would be mislabelled."""
+    written = []
+    for milestone in sorted(int(m) for m in cfg.checkpoint.keep_models_at):
+        path = run_dir / MILESTONE_DIR / f"model_{milestone:06d}.pt"
+        if milestone <= state.actions < milestone + cfg.collect.actions_per_batch and not path.exists():
+            path.parent.mkdir(exist_ok=True)
+            _save_model(run_dir, nets, cfg, state, path=path)
+            written.append(path)
+    return written
+
+
+def _save_model(run_dir: Path, nets: PickPlaceNets, cfg: RecipeConfig, state: RunState, *,
+                path: Path | None = None) -> None:
+    save_model(path or run_dir / MODEL_FILE, nets, recipe=cfg.to_dict(),
                info={"actions": state.actions, "updates": state.updates, "offline_updates": state.offline_updates,
                      "wall_time_s": round(state.wall_time, 1),
                      "saved": datetime.now().isoformat(timespec="seconds")})
