@@ -41,10 +41,11 @@ from torchrl_pp.nets.networks import NetConfig, PickPlaceNets
 from torchrl_pp.nets.weight_average import WeightAverage, make_weight_average, served
 from torchrl_pp.policy.exploration import PickPlaceExploration, RandomPickPlacePolicy
 from torchrl_pp.training.collection import RestartingCollector
-from torchrl_pp.training.curriculum import CurriculumTransform, Stage
+from torchrl_pp.training.curriculum import CurriculumTransform, SharedActionCount, Stage
 from torchrl_pp.training.model_selection import BEST_MODEL_FILE
 
 MILESTONE_DIR = "milestones"  # checkpoint.keep_models_at: the run folder's model files at those actions
+ACTION_COUNT_FILE = "stored_actions.bin"  # the stored-action count the collector processes' curriculum reads
 
 
 # --- run folder ---------------------------------------------------------------------------------
@@ -155,8 +156,10 @@ def curriculum_stages(cfg: RecipeConfig) -> list[Stage]:
     return [Stage(s.until_actions, s.num_objects, s.object_set) for s in cfg.stages()]
 
 
-def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float = 1.0, threads: int = 0):
-    """One SAPIEN env with the recipe's curriculum; module-level so worker processes can pickle it."""
+def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float = 1.0, threads: int = 0,
+             run_actions: SharedActionCount | None = None):
+    """One SAPIEN env with the recipe's curriculum; module-level so worker processes can pickle it.
+    ``run_actions``: the run's stored-action count the curriculum follows (:class:`CurriculumTransform`)."""
     from torchrl.envs import TransformedEnv
 
     if threads:  # in a collector process: the policy's inference shares the cores with the learner
@@ -169,11 +172,15 @@ def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float 
     env = PickPlaceEnv(object_set=cfg.env.object_set, noise=cfg.env.noise, rgb=cfg.env.rgb,
                        max_failed_grasps=cfg.env.max_failed_grasps, respawn_every=cfg.env.respawn_every, num_objects=stages[0].num_objects,
                        seed=seed)
-    return TransformedEnv(env, CurriculumTransform(stages, start_actions=start_actions, share=share))
+    return TransformedEnv(env, CurriculumTransform(stages, start_actions=start_actions, share=share,
+                                                   run_actions=run_actions))
 
 
-def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
-    """A TorchRL ``Collector``: in-process (``sync``), processes (``multi_sync``/``multi_async``) or Ray."""
+def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int,
+                   run_actions: SharedActionCount | None = None):
+    """A TorchRL ``Collector``: in-process (``sync``), processes (``multi_sync``/``multi_async``) or Ray.
+    ``run_actions``: the run's stored actions, which the envs' curriculum follows (in-process and process
+    backends; Ray actors, which may run on other machines, count their own steps)."""
     from torchrl.collectors import Collector
 
     remaining = cfg.collect.total_actions - start_actions
@@ -183,10 +190,11 @@ def make_collector(cfg: RecipeConfig, policy, *, start_actions: int, seed: int):
     cfg_dict = cfg.to_dict()
     backend = cfg.collect.backend
     if backend == "sync":
-        env = make_env(cfg_dict, seed=seed, start_actions=start_actions)
+        env = make_env(cfg_dict, seed=seed, start_actions=start_actions, run_actions=run_actions)
         return Collector(env, policy, frames_per_batch=frames, total_frames=remaining, auto_register_policy_transforms=False)
+    shared = run_actions if backend in ("multi_sync", "multi_async") else None
     fns = [functools.partial(make_env, cfg_dict, seed=seed + 1000 * i, start_actions=start_actions, share=1 / workers,
-                             threads=cfg.run.worker_threads)
+                             threads=cfg.run.worker_threads, run_actions=shared)
            for i in range(workers)]
     if backend in ("multi_sync", "multi_async"):
         # Policy weights travel to the workers as shared-memory tensors; passing them as file
@@ -366,6 +374,7 @@ class TrainingRun:
     runner: object = None
     logger: object = None
     selector: object = None
+    run_actions: object = None  # the stored-action count the collectors' curriculum follows (SharedActionCount)
 
 
 def make_learner(cfg: RecipeConfig, initial: dict | None = None) -> Learner:
@@ -501,6 +510,10 @@ def make_restarting_collector(run: TrainingRun) -> RestartingCollector:
     from tqdm import tqdm
 
     cfg, state, logger = run.cfg, run.state, run.logger
+    if run.run_actions is None:
+        run.run_actions = SharedActionCount(run.run_dir / ACTION_COUNT_FILE)
+    run_actions = run.run_actions
+    run_actions.fill_(state.actions)
 
     def on_restart(err, count):
         tqdm.write(f"collector failed ({type(err).__name__}: {str(err)[:200]}); restart {count}, "
@@ -509,7 +522,7 @@ def make_restarting_collector(run: TrainingRun) -> RestartingCollector:
             logger.log_scalar("collector_restarts", float(count), step=state.actions)
 
     collector = RestartingCollector(
-        lambda: make_collector(cfg, run.policy, start_actions=state.actions,
+        lambda: make_collector(cfg, run.policy, start_actions=state.actions, run_actions=run_actions,
                                seed=cfg.run.seed + state.actions + 7919 * collector.restarts),
         max_restarts=cfg.collect.max_restarts, on_restart=on_restart)
     return collector
@@ -532,6 +545,8 @@ def store_batch(run: TrainingRun, batch, progress: CollectionProgress):
         warn_if_disk_short(run.store, total_actions=cfg.collect.total_actions, say=tqdm.write)
     run.policy.step(n)
     state.actions += n
+    if run.run_actions is not None:  # the collectors' curriculum follows the stored actions
+        run.run_actions.fill_(state.actions)
     success = batch["next", K.GRASP_SUCCESS].float().reshape(-1)
     progress.recent.extend(success.tolist())
     return batch
