@@ -94,7 +94,10 @@ def cmd_table(args) -> None:
             "`paper` profile (the Grasp, Place and Merge NN alone, one action per try), and the shipped general model's "
             "`general-paper` reports at its 4,500 collected actions; nothing here is edited by hand. Simulation with "
             "the depth-noise model on, evaluation seeds disjoint from training's; mean ± standard error (n). The paper's "
-            "values are its real robot's after about 25,000 actions (§IV).\n\n"
+            "values are its real robot's after about 25,000 actions (§IV). The general model's collection is "
+            "`paper_fullbin`'s (4,500 actions, 1 → 3 → 6–25 objects) with a 2,000-step offline phase of ours; how the "
+            "run behind the milestones was made and what it met: [docs/experiments/2026-12-25-paper-at-scale.md]"
+            "(../../experiments/2026-12-25-paper-at-scale.md).\n\n"
             + curve_table(points) + f"\n![the figures against actions]({Path(png).name})\n")
     (CURVE / "README.md").write_text(text)
     print(f"wrote {(CURVE / 'README.md').relative_to(ROOT)} and {Path(png).relative_to(ROOT)}")

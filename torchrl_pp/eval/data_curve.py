@@ -29,7 +29,10 @@ import numpy as np
 from torchrl_pp.eval.report import PAPER_INSERTION, PAPER_PLACEMENT, PAPER_SELECTION
 from torchrl_pp.eval.results import load_results
 
-__all__ = ["Estimate", "Figure", "FIGURES", "curve_points", "curve_table", "plot_data_curve"]
+__all__ = ["Estimate", "Figure", "FIGURES", "PAPER_ACTIONS", "curve_points", "curve_table", "plot_data_curve"]
+
+#: the paper's general model's training actions (§IV), where its figures were measured
+PAPER_ACTIONS = 25_000
 
 
 class Estimate(NamedTuple):
@@ -154,8 +157,8 @@ def plot_data_curve(points: dict[str, dict[str, tuple[int, Estimate]]], path: st
     rows = max(1, math.ceil(len(shown) / cols))
     img = np.full((rows * H + 54, cols * W, 3), 255, np.uint8)
     cv2.putText(img, title, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    x_max = 1.1 * max((a for per in points.values() for a, _ in per.values()), default=1)
-    x_max = max(x_max, 1.0)
+    # the axis runs to the paper's 25,000 actions (or further), so every panel reads against the same span
+    x_max = 1.05 * max([PAPER_ACTIONS] + [a for per in points.values() for a, _ in per.values()])
     for i, f in enumerate(shown):
         ox, oy = (i % cols) * W, 34 + (i // cols) * H
         per = points[f.key]
@@ -183,8 +186,11 @@ def plot_data_curve(points: dict[str, dict[str, tuple[int, Estimate]]], path: st
             colour = (200, 90, 20) if name == str(a) else (30, 150, 30)
             cv2.line(img, xy(a, e.mean - e.sem), xy(a, e.mean + e.sem), colour, 1)
             cv2.circle(img, xy(a, e.mean), 4, colour, -1, cv2.LINE_AA)
-        cv2.putText(img, f"{int(x_max / 1.1):,} actions", (box[2] - 100, oy + H - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
-                    (0, 0, 0), 1)
+        for tick in (0, PAPER_ACTIONS // 2, PAPER_ACTIONS):
+            x = xy(tick, 0)[0]
+            cv2.line(img, (x, box[3]), (x, box[3] + 4), (0, 0, 0), 1)
+            cv2.putText(img, f"{tick:,}", (x - 14, box[3] + 15), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (0, 0, 0), 1)
+        cv2.putText(img, "actions", (box[2] - 48, oy + H - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (0, 0, 0), 1)
     legend = "blue: milestone models" + (f" ({milestones})" if milestones else "") + "; green: shipped models; red dashed: paper"
     cv2.putText(img, legend, (10, img.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), img)
