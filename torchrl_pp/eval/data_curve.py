@@ -27,7 +27,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from torchrl_pp.eval.report import PAPER_INSERTION, PAPER_PLACEMENT, PAPER_SELECTION
-from torchrl_pp.eval.results import load_results
+from torchrl_pp.eval.results import load_results, report_value
 
 __all__ = ["Estimate", "Figure", "FIGURES", "PAPER_ACTIONS", "curve_points", "curve_table", "plot_data_curve"]
 
@@ -42,14 +42,6 @@ class Estimate(NamedTuple):
     n: int
 
 
-def _get(report: dict, *path):
-    for key in path:
-        if not isinstance(report, dict) or key not in report:
-            return None
-        report = report[key]
-    return report
-
-
 def _estimate(stat: dict | None, scale: float = 1.0) -> Estimate | None:
     if not stat or not stat.get("n"):
         return None
@@ -57,13 +49,13 @@ def _estimate(stat: dict | None, scale: float = 1.0) -> Estimate | None:
 
 
 def _placement(setting: str, measure: str) -> Callable[[dict], Estimate | None]:
-    return lambda r: _estimate(_get(r, "placement", "primitives", f"default/{setting}", measure))
+    return lambda r: _estimate(report_value(r, "placement", "primitives", f"default/{setting}", measure))
 
 
 def _ratio(report: dict) -> Estimate | None:
     """Separated ÷ default translation error, its standard error by the delta method."""
-    d = _estimate(_get(report, "placement", "primitives", "default/isolation", "translation_mm"))
-    s = _estimate(_get(report, "placement", "primitives", "separated/isolation", "translation_mm"))
+    d = _estimate(report_value(report, "placement", "primitives", "default/isolation", "translation_mm"))
+    s = _estimate(report_value(report, "placement", "primitives", "separated/isolation", "translation_mm"))
     if d is None or s is None or d.mean <= 0 or s.mean <= 0:
         return None
     r = s.mean / d.mean
@@ -71,11 +63,11 @@ def _ratio(report: dict) -> Estimate | None:
 
 
 def _selection(objects: str) -> Callable[[dict], Estimate | None]:
-    return lambda r: _estimate(_get(r, "selection", objects, "systems", "default", "success"), 100.0)
+    return lambda r: _estimate(report_value(r, "selection", objects, "systems", "default", "success"), 100.0)
 
 
 def _insertion(setting: str) -> Callable[[dict], Estimate | None]:
-    return lambda r: _estimate(_get(r, "insertion", f"default/{setting}", "success"), 100.0)
+    return lambda r: _estimate(report_value(r, "insertion", f"default/{setting}", "success"), 100.0)
 
 
 @dataclass(frozen=True)

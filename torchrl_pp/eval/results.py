@@ -29,14 +29,15 @@ if TYPE_CHECKING:
     from collections.abc import Sequence
 
 __all__ = ["Column", "Row", "ROWS", "SCREWS_ROWS", "COLUMNS", "load_results", "results_table", "replace_block",
-           "fill_manifest", "BEGIN", "END"]
+           "fill_manifest", "report_value", "BEGIN", "END"]
 
 BEGIN = "<!-- results-table: made by scripts/make_results.py table from docs/results/*; do not edit -->"
 END = "<!-- results-table end -->"
 MISSING = "not measured"
 
 
-def _get(report: dict, *path):
+def report_value(report: dict, *path: str) -> object:
+    """The value of ``report`` at the key ``path``, or ``None`` where any key is missing."""
     node = report
     for key in path:
         if not isinstance(node, dict) or key not in node:
@@ -54,7 +55,7 @@ def _stat(s: dict | None, unit: str, digits: int = 1) -> str | None:
 
 def _placement(system: str, setting: str, objects: str) -> Callable[[dict], str | None]:
     def cell(report: dict) -> str | None:
-        r = _get(report, "placement", objects, f"{system}/{setting}")
+        r = report_value(report, "placement", objects, f"{system}/{setting}")
         if r is None:
             return None
         t, rot = _stat(r.get("translation_mm"), " mm"), _stat(r.get("rotation_deg"), "°")
@@ -63,8 +64,8 @@ def _placement(system: str, setting: str, objects: str) -> Callable[[dict], str 
 
 
 def _ratio(report: dict) -> str | None:
-    d = _get(report, "placement", "primitives", "default/isolation", "translation_mm")
-    s = _get(report, "placement", "primitives", "separated/isolation", "translation_mm")
+    d = report_value(report, "placement", "primitives", "default/isolation", "translation_mm")
+    s = report_value(report, "placement", "primitives", "separated/isolation", "translation_mm")
     if not d or not s or not d.get("n") or not s.get("n") or not d["mean"]:
         return None
     return f"{s['mean'] / d['mean']:.1f}×"
@@ -83,19 +84,19 @@ def _pair(first: str | None, second: str | None) -> str | None:
 
 
 def _selection(report: dict) -> str | None:
-    return _pair(*(_rate(_get(report, "selection", o, "systems", "default", "success")) for o in ("primitives", "unknown")))
+    return _pair(*(_rate(report_value(report, "selection", o, "systems", "default", "success")) for o in ("primitives", "unknown")))
 
 
 def _template(report: dict) -> str | None:
-    return _rate(_get(report, "selection", "primitives", "template", "success"))
+    return _rate(report_value(report, "selection", "primitives", "template", "success"))
 
 
 def _insertion(report: dict) -> str | None:
-    return _pair(*(_rate(_get(report, "insertion", f"default/{s}", "success")) for s in ("isolation", "clutter")))
+    return _pair(*(_rate(report_value(report, "insertion", f"default/{s}", "success")) for s in ("isolation", "clutter")))
 
 
 def _grasp_clutter(report: dict, objects: str = "primitives") -> str | None:
-    return _rate(_get(report, "placement", objects, "default/clutter", "grasp_rate"))
+    return _rate(report_value(report, "placement", objects, "default/clutter", "grasp_rate"))
 
 
 @dataclass(frozen=True)
