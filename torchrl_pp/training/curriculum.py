@@ -6,12 +6,11 @@ env's ``configure(num_objects=..., object_set=...)`` and marks that step truncat
 collector resets the env into the new stage (the self-supervised env never ends by itself).
 
 The count is the run's stored actions where the trainer shares it (``run_actions``, a
-:class:`SharedActionCount` the learner sets after each stored batch and every collector process maps). An env's own steps are not
-that count: a TorchRL ``multi_async`` worker whose learner is slower than it (the bootstrap's cheap actions
-beside 25 gradient steps per batch) collects batches that nobody takes and drops them, so its steps ran ahead of
-the run's stored actions by up to five times and the curriculum's piles came at 850 actions instead of 5,000.
-Without ``run_actions`` (an env used on its own, Ray actors), each transform counts its env's steps and a
-worker's share of a stage boundary is ``until_actions / W``.
+:class:`SharedActionCount` the learner sets after each stored batch and every collector process maps). An env's
+own steps are not that count: a TorchRL ``multi_async`` worker whose learner is slower than it collects batches
+that nobody takes and drops them, so its steps run ahead of the stored actions. Without ``run_actions`` (an env
+used on its own, Ray actors), each transform counts its env's steps and a worker's share of a stage boundary is
+``until_actions / W``.
 """
 from __future__ import annotations
 
