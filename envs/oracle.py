@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -36,8 +37,9 @@ if TYPE_CHECKING:
     from collections.abc import Iterable, Sequence
 
     from .cell import Cell
+    from .objects import GraspCandidate, ObjectSpec
 
-__all__ = ["oracle_action", "OraclePolicy", "jaws_inside", "ORACLE_GRASP_POSE", "ORACLE_GRASP_PRIMITIVE",
+__all__ = ["oracle_action", "spread_grasp", "OraclePolicy", "jaws_inside", "ORACLE_GRASP_POSE", "ORACLE_GRASP_PRIMITIVE",
            "ORACLE_PLACE_POSE", "ORACLE_FORCED"]
 
 ORACLE_GRASP_POSE = "oracle_grasp_pose"
@@ -106,23 +108,28 @@ def _clear_z(height, gx, gy, gth, opening, gz, top, *, tol=0.003, min_contact=0.
 
 
 def oracle_action(cell: Cell, grasp_bin: int, place_bin: int, goal_objects: Iterable[Sequence[float]],
-                  rng: np.random.Generator,
-                  height: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray, int, bool]:
+                  rng: np.random.Generator, height: np.ndarray | None = None, *,
+                  grasp_spread: float = 0.0) -> tuple[np.ndarray, int, np.ndarray, int, bool]:
     """The oracle action for the cell's current state (see :func:`_oracle_action`).
 
     When no object passes the jaw-clearance test on the heightmap, the oracle still tries the
     best remaining grasp (the fingers may meet a neighbour and stop on contact), as a robot
     would, rather than doing nothing.
+
+    ``grasp_spread`` (0 to 1) moves each grasp along its contact faces to a random point, over
+    that share of the length where the pads still hold the object (:func:`spread_grasp`); 0
+    grasps at the faces' centre, which only an object model knows.
     """
-    act = _oracle_action(cell, grasp_bin, place_bin, goal_objects, rng, height)
+    act = _oracle_action(cell, grasp_bin, place_bin, goal_objects, rng, height, grasp_spread=grasp_spread)
     if act[3] < 0 and height is not None:
-        act = _oracle_action(cell, grasp_bin, place_bin, goal_objects, rng, None, covered_map=height, shuffle=True)
+        act = _oracle_action(cell, grasp_bin, place_bin, goal_objects, rng, None, covered_map=height, shuffle=True,
+                             grasp_spread=grasp_spread)
         return (*act, act[3] >= 0)
     return (*act, False)
 
 
 def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.random.Generator, height=None,
-                   covered_map=None, shuffle=False):
+                   covered_map=None, shuffle=False, grasp_spread=0.0):
     """The oracle action for the cell's current state.
 
     Args:
@@ -178,6 +185,8 @@ def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.r
             rots = [2 * math.pi * k / o.spec.symmetry for k in range(o.spec.symmetry)]
             grasps = [type(g)(math.cos(a) * g.x - math.sin(a) * g.y, math.sin(a) * g.x + math.cos(a) * g.y,
                               g.angle + a, g.width, g.z) for g in grasps for a in rots]
+        if grasp_spread > 0:  # a spread grasp first, each face's centre as the fallback
+            grasps = [h for g in grasps for h in (spread_grasp(o.spec, g, rng, grasp_spread), g) if h is not None]
         for g in grasps:
             for opening in [w for w in OPENINGS if w >= g.width + 2 * CLEARANCE]:
                 act = _try(cell, o, g, opening, x, y, z, th, c, s, unfilled, place_bin, rng, height)
@@ -187,6 +196,39 @@ def _oracle_action(cell, grasp_bin: int, place_bin: int, goal_objects, rng: np.r
         for act in _generic_grasps(cell, o, grasp_bin, place_bin, rng, height, planar=(x, y, th), unfilled=unfilled):
             return act
     return np.array([0.0, 0.0, 0.3, 0.0], np.float32), 0, np.array([0.0, 0.0, 0.3, 0.0], np.float32), -1
+
+
+PAD_HOLD = 0.006  # m: a spread grasp keeps the pads' centre this far inside the object's ends along the faces
+
+
+def spread_grasp(spec: ObjectSpec, g: GraspCandidate, rng: np.random.Generator, spread: float, *,
+                 tries: int = 4) -> GraspCandidate | None:
+    """``g`` moved along its contact faces (perpendicular to the closing axis) to a uniformly drawn point.
+
+    The point lies within ``spread`` of the object's extent along the faces through ``g``, at least
+    :data:`PAD_HOLD` inside its ends, and on one of the object's parts; the width stays ``g``'s (the
+    widest chord along the closing axis, so the same opening fits). Returns ``None`` for a grasp with
+    an explicit height (a screw's shaft) or when no drawn point lies on the object.
+    """
+    if g.z is not None or spread <= 0:
+        return None
+    n = np.array([-math.sin(g.angle), math.cos(g.angle)])
+    t = (spec.vertices[:, :2] - np.array([g.x, g.y])) @ n
+    lo, hi = spread * (float(t.min()) + PAD_HOLD), spread * (float(t.max()) - PAD_HOLD)
+    if lo >= hi:
+        return None
+    for _ in range(tries):
+        v = float(rng.uniform(lo, hi))
+        x, y = g.x + n[0] * v, g.y + n[1] * v
+        if any(_inside_part(p[:, :2], x, y) for p in spec.parts):
+            return type(g)(x, y, g.angle, g.width, None)
+    return None
+
+
+def _inside_part(xy: np.ndarray, x: float, y: float) -> bool:
+    """Whether ``(x, y)`` lies inside the convex hull of a part's footprint points ``xy``."""
+    hull = cv2.convexHull(xy.astype(np.float32))
+    return cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0
 
 
 def _world_vertices(o, bin_index):

@@ -143,6 +143,9 @@ class PickPlaceEnv(EnvBase):
             ``num_objects`` into the new grasp bin (0: never; the objects of the reset stay).
         clear_place_bin: after every action, put the place bin's objects back into the grasp bin
             (dropped at free spots, onto the pile where none is free) and never swap the bins.
+        oracle_grasp_spread: the oracle's grasps (the ``oracle_*`` keys) move along their contact faces to a
+            random point over this share (0 to 1) of the length where the pads hold the object; 0 grasps at
+            the faces' centre, which only an object model knows (:func:`~torchrl_pp.envs.oracle.spread_grasp`).
         seed: seed; the same seed gives bitwise-identical images and poses.
         device: torch device of the outputs.
         goal_capacity: goal images the database keeps (the oldest go first).
@@ -172,7 +175,8 @@ class PickPlaceEnv(EnvBase):
                  layouts: Sequence[Layout] | None = None, noise: bool | DepthNoise = True, rgb: bool = False,
                  max_failed_grasps: int = 12, max_steps: int | None = None, seed: int | None = 0,
                  device: str | torch.device = "cpu", goal_capacity: int = 256, respawn_every: int = 0,
-                 clear_place_bin: bool = False, cell_options: CellOptions | None = None, **options: Any):
+                 clear_place_bin: bool = False, oracle_grasp_spread: float = 0.0, cell_options: CellOptions | None = None,
+                 **options: Any):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.cell_options = opts = self.options_from(cell_options, **options)
         self.fine_images, self.in_hand_look, self.place_search = opts.fine_images, opts.in_hand_look, opts.place_search
@@ -183,6 +187,9 @@ class PickPlaceEnv(EnvBase):
         if int(respawn_every) < 0:
             raise ValueError(f"respawn_every must be >= 0 (0: never), got {respawn_every!r}")
         self.respawn_every = int(respawn_every)
+        if not 0.0 <= float(oracle_grasp_spread) <= 1.0:
+            raise ValueError(f"oracle_grasp_spread must be in [0, 1] (0: the faces' centre), got {oracle_grasp_spread!r}")
+        self.oracle_grasp_spread = float(oracle_grasp_spread)
         self.max_steps = max_steps
         self.mesh_size = mesh_size
         self._config = {}
@@ -518,7 +525,7 @@ class PickPlaceEnv(EnvBase):
 
     def _compute_oracle(self):
         return oracle_action(self.cell, self.grasp_bin, self.place_bin, self.goal.objects, self.rng,
-                             height=self._images[self.grasp_bin][0])
+                             height=self._images[self.grasp_bin][0], grasp_spread=self.oracle_grasp_spread)
 
     def oracle(self) -> tuple[np.ndarray, int, np.ndarray, int, bool]:
         """The ground-truth oracle action for the current state: ``(grasp_pose, primitive, place_pose, object_id, forced)``."""

@@ -1,9 +1,11 @@
 # quickstart: the README's main job. From an empty folder to a trained model and an evaluation
-# table against the random and separated baselines and the oracle. Small on purpose: fewer rotations
-# and proposals than the paper, one object. The table ends with the shipped model and profile to use next.
+# table against the random and separated baselines and the oracle, then the Merge NN's gain of this
+# model beside the shipped general model's, in the same profile and scenes. Small on purpose: fewer
+# rotations and proposals than the paper, one object. It ends with the shipped model and profile to use next.
 # purpose: the first run: 600 actions, 9 rotations, N = 50, half-width nets, one object at a time; ends with
-#   a placement table of the model against the separated system, random actions and the oracle.
-# time: about 4 to 8 min on a 2-core CPU, its evaluation included.
+#   a placement table of the model against the separated system, random actions and the oracle, and the
+#   Merge NN's gain beside the general model's.
+# time: about 6 to 9 min on a 2-core CPU, its evaluation included.
 run:
   name: quickstart
   threads: 1            # the learner; the collector process takes the other core (two threads here oversubscribe 2 cores)
@@ -31,6 +33,9 @@ eval:
   # 30 placements per system (each type of the set three or four times): with 10, one or two gross misses of
   # a 600-action model decide which system reads better
   episodes: 30
+  # the shipped general model in the same profile and scenes: a 600-action model does not show the Merge NN's
+  # gain yet (docs/results/data-curve), the general model shows it; the run ends with both side by side
+  reference_model: models/general.pt
 profile: paper            # the final table: the paper's cell, the nets alone, as the paper compares them
 logger:
   backend: wandb

@@ -67,6 +67,7 @@ def test_round_trip_through_dict():
     ("collect.total_actions=1.5", "'collect.total_actions' must be int"),
     ("noequals", "not of the form key=value"),
     ("checkpoint.keep_models_at=[0]", "keep_models_at holds \\[0\\], not positive action counts"),
+    ("exploration.bootstrap_grasp_spread=1.5", "bootstrap_grasp_spread=1.5 is not a share in \\[0, 1\\]"),
     ("env.respawn_every=-1", "env.respawn_every must be >= 0"),
     ("curriculum=[{num_objects: [25, 6]}]", "must be a count 0..100 or \\[low, high\\] with low <= high, got \\[25, 6\\]"),
     ("curriculum=[{num_objects: many}]", "'curriculum\\[\\].num_objects' must be int or list, got 'many'"),

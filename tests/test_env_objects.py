@@ -259,3 +259,39 @@ def test_mesh_too_large_is_one_line_error(tmp_path, size, what):
     if what != "tall":  # the fix the message names works (a rescaled tall one stays too tall)
         spec = load_mesh_folder(tmp_path, mesh_size=0.05)[0]
         assert (spec.vertices.max(0) - spec.vertices.min(0))[:2].max() == pytest.approx(0.05)
+
+
+def test_spread_grasps_lie_on_the_object_along_the_faces():
+    """The oracle's spread grasps: on a part, along the contact faces (not the closing axis), over both
+    sides of the face's centre, within the object's ends; none for a screw's explicit-height grasp."""
+    import cv2
+
+    from torchrl_pp.envs.oracle import PAD_HOLD, spread_grasp
+
+    rng = np.random.default_rng(0)
+    for spec in make_object_set("primitives"):
+        for g in spec.grasps:
+            d = np.array([math.cos(g.angle), math.sin(g.angle)])
+            n = np.array([-d[1], d[0]])
+            t = (spec.vertices[:, :2] - [g.x, g.y]) @ n
+            shifts = []
+            for _ in range(100):
+                h = spread_grasp(spec, g, rng, 1.0)
+                if h is None:
+                    continue
+                off = np.array([h.x - g.x, h.y - g.y])
+                assert abs(off @ d) < 1e-9 and (h.angle, h.width) == (g.angle, g.width)
+                assert t.min() + PAD_HOLD - 1e-9 <= off @ n <= t.max() - PAD_HOLD + 1e-9
+                assert any(cv2.pointPolygonTest(cv2.convexHull(p[:, :2].astype(np.float32)), (h.x, h.y), False) >= 0
+                           for p in spec.parts), (spec.name, h)
+                shifts.append(off @ n)
+            assert len(shifts) >= 50, spec.name
+            if spec.name in ("cube", "cuboid", "cross", "oval"):  # symmetric about the face's centre
+                assert min(shifts) < -0.005 and max(shifts) > 0.005, (spec.name, min(shifts), max(shifts))
+            reach = max(abs(t.min() + PAD_HOLD), abs(t.max() - PAD_HOLD))
+            for _ in range(20):  # a smaller spread stays nearer the centre
+                h = spread_grasp(spec, g, rng, 0.25)
+                assert h is None or math.hypot(h.x - g.x, h.y - g.y) <= 0.25 * reach + 1e-9
+        assert spread_grasp(spec, spec.grasps[0], rng, 0.0) is None
+    screw = make_object_set("screws")[0]
+    assert spread_grasp(screw, screw.grasps[0], rng, 1.0) is None

@@ -418,3 +418,41 @@ def test_the_guarded_places_search_points_and_pad_heights():
         for t in doctest.DocTestFinder().find(f, module=module, globs=dict(vars(module))):
             runner.run(t)
         assert runner.failures == 0 and runner.tries > 0
+
+
+def test_spread_oracle_grasps_move_along_the_object_and_still_hold_it():
+    """``oracle_grasp_spread``: the oracle (the bootstrap's given grasping policy) grasps at varied points of the
+    object rather than at the faces' centre, and its grasps still lift the object; training passes the recipe's
+    ``exploration.bootstrap_grasp_spread`` on."""
+    from torchrl_pp.config.recipe import load_recipe
+    from torchrl_pp.training.trainer import make_env as make_training_env
+
+    def offsets_and_grasps(spread):
+        env = make_env(num_objects=3, goal_mode="random", seed=5, oracle_grasp_spread=spread)
+        try:
+            td, pol, offsets, held = env.reset(), OraclePolicy(), [], []
+            for _ in range(8):
+                gx, gy, gz = (float(v) for v in td[K.ORACLE_GRASP_POSE][:3])
+                if gz < 0.2:  # a grasp (not the oracle's "nothing graspable" pose): its distance to the nearest centre
+                    offsets.append(min(math.hypot(gx - x, gy - y) for x, y, *_ in
+                                       (env.cell.bin_pose(o, env.grasp_bin) for o in env.cell.objects_in(env.grasp_bin))))
+                    td = env.step(pol(td))
+                    held.append(bool(td["next", K.GRASP_SUCCESS]))
+                else:
+                    td = env.step(pol(td))
+                td = td["next"]
+            return np.array(offsets), held
+        finally:
+            env.close()
+
+    centred, _ = offsets_and_grasps(0.0)
+    spread, held = offsets_and_grasps(1.0)
+    assert np.median(centred) < 0.003 and np.median(spread) > 0.004, (centred, spread)
+    assert len(held) >= 5 and sum(held) >= 0.6 * len(held), held
+    with pytest.raises(ValueError, match="oracle_grasp_spread"):
+        PickPlaceEnv(oracle_grasp_spread=1.5)
+    train_env = make_training_env(load_recipe("quickstart", ["exploration.bootstrap_grasp_spread=0.5"]).to_dict(), seed=0)
+    try:
+        assert train_env.base_env.oracle_grasp_spread == 0.5
+    finally:
+        train_env.close()

@@ -92,3 +92,18 @@ def test_the_settings_docstrings_examples_run():
     for t in finder.find(settings_module, globs=dict(vars(settings_module))):
         runner.run(t)
     assert runner.failures == 0 and runner.tries >= 8
+
+
+def test_baselines_may_be_named_and_an_unknown_one_is_a_one_line_error():
+    from torchrl_pp.eval.common import make_systems
+    from torchrl_pp.nets import NetConfig, PickPlaceNets
+
+    assert SuiteSettings(baselines=["separated"]).baselines == ("separated",)
+    assert SuiteSettings(baselines=True).baselines is True and SuiteSettings(baselines=False).baselines is False
+    with pytest.raises(UserError, match=r"unknown baseline\(s\) \['template'\]"):
+        SuiteSettings(baselines=("template",))
+    nets = PickPlaceNets(NetConfig(width=0.25))
+    names = {b: [s.name for s in make_systems(nets, rotations=3, proposals=4, seed=0, baselines=b)]
+             for b in (True, False, ("separated",), ("oracle", "random"))}
+    assert names == {True: ["default", "separated", "random", "oracle"], False: ["default"],
+                     ("separated",): ["default", "separated"], ("oracle", "random"): ["default", "random", "oracle"]}

@@ -558,3 +558,32 @@ def test_goal_match_accuracy_script_scores_the_suites_clutter_scenes(tmp_path, c
     assert all(len(r["matches"]) == 2 and {m["near"] for m in r["matches"]} <= names for r in rows)
     assert all(m["d_mm"] < 40 for r in rows for m in r["matches"])  # a match lies on an object, not on the floor
     assert "all: best" in capsys.readouterr().out
+
+
+def test_a_reference_model_is_measured_beside_the_runs_and_both_gains_are_tabled(tiny_model, tmp_path, capsys):
+    """``eval.reference_model`` (the quickstart's models/general.pt): the run's final evaluation also measures that
+    model in the run's profile, the default and the separated system only, and ends with both models' Merge NN gain
+    read from the two reports, then the next steps."""
+    import shutil
+
+    from torchrl_pp.config.recipe import load_recipe
+    from torchrl_pp.errors import UserError
+    from torchrl_pp.training.trainer import check_run_config, final_evaluation
+
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(tiny_model, run / "model.pt")
+    cfg = load_recipe("quickstart", ["eval.episodes=1", f"eval.reference_model={tiny_model}"])
+    assert load_recipe("quickstart").eval.reference_model == "models/general.pt"
+    check_run_config(load_recipe("quickstart"))  # the shipped model is found through the manifest
+    report = final_evaluation(cfg, run, None)
+    ref = json.loads((run / "eval" / "reference" / "report.json").read_text())
+    assert set(ref["placement"]["primitives"]) == {"default/isolation", "separated/isolation"}
+    assert ref["profile"] == report["results"]["profile"]  # the run's profile, resolved
+    md = (run / "eval" / "merge_gain.md").read_text()
+    rows = [line for line in md.splitlines() if line.startswith("| this run") or line.startswith(f"| {tiny_model}")]
+    assert len(rows) == 2 and all(r.count("|") == 7 for r in rows), md
+    assert md.rstrip().splitlines()[-1].startswith("Next: a shipped model")
+    assert capsys.readouterr().out.rstrip().endswith(md.rstrip().splitlines()[-1])
+    with pytest.raises(UserError, match="eval.reference_model 'models/nothing.pt'"):
+        check_run_config(load_recipe("quickstart", ["eval.reference_model=models/nothing.pt"]))

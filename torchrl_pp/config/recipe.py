@@ -85,6 +85,7 @@ class PolicyConfig:
 @dataclass
 class ExplorationConfig:
     bootstrap_grasp: str = _f("oracle", "Grasp policy before the model takes over: oracle or random.")
+    bootstrap_grasp_spread: float = _f(0.0, "The oracle's grasps move along their contact faces to a random point over this share (0 to 1) of the length where the pads hold the object (0: the faces' centre, which only an object model knows).")
     bootstrap_grasp_share: float = _f(0.5, "Share of bootstrap grasps from that policy; the rest are random (failures teach the Grasp NN).")
     bootstrap_actions: int = _f(300, "Actions with the bootstrap grasp policy and random places.")
     eps_start: float = _f(0.8, "epsilon of epsilon-sample at the end of the bootstrap.")
@@ -149,6 +150,7 @@ class EvalConfig:
     baselines: bool = _f(True, "Also evaluate the random and separated baselines and the oracle.")
     experiments: list = _f(["placement"], "Experiments at the end of training (placement, selection, insertion, multistep); `torchrl-pp eval` runs all.")
     clutter: bool = _f(False, "Also evaluate in clutter at the end of training.")
+    reference_model: str = _f("", "Also measure this model (e.g. models/general.pt) in the run's profile, default against separated system in isolation, and end with both models' Merge NN gain: what the method reaches at scale beside a small run's figures ('': none).")
 
 
 @dataclass
@@ -321,6 +323,9 @@ def load_recipe(name_or_path: str, overrides: list[str] | None = None) -> Recipe
     if cfg.policy.align_fine < 1:
         raise UserError(f"policy.align_fine={cfg.policy.align_fine} is not a factor >= 1.",
                         "write policy.align_fine=3 (1.04 mm pixels) or 1 (the nets' images)")
+    if not 0.0 <= cfg.exploration.bootstrap_grasp_spread <= 1.0:
+        raise UserError(f"exploration.bootstrap_grasp_spread={cfg.exploration.bootstrap_grasp_spread} is not a share in [0, 1].",
+                        "write 0 (the faces' centre) or e.g. 1 (anywhere the pads hold the object)")
     off = [m for m in cfg.checkpoint.keep_models_at if not isinstance(m, int) or isinstance(m, bool) or m <= 0]
     if off:
         raise UserError(f"checkpoint.keep_models_at holds {off}, not positive action counts.",

@@ -111,7 +111,7 @@ def seed_scene(env: PickPlaceEnv, system: System, seed: int) -> None:
         reseed_policy(system.policy, seed)
 
 
-def make_systems(nets: PickPlaceNets, *, rotations: int, proposals: int, seed: int, baselines: bool = True,
+def make_systems(nets: PickPlaceNets, *, rotations: int, proposals: int, seed: int, baselines: bool | Sequence[str] = True,
                  names: Sequence[str] = ("default", "separated", "random", "oracle"),
                  profile: str | Profile | dict | None = None, scene_seeded: bool = True,
                  **policy_kwargs: Any) -> list[System]:
@@ -122,7 +122,7 @@ def make_systems(nets: PickPlaceNets, *, rotations: int, proposals: int, seed: i
         rotations: rotations of the inference (the recipe's).
         proposals: ``N`` of the default system.
         seed: seed of the policies' generators.
-        baselines: include the baselines (else the default system only).
+        baselines: include the baselines (``False``: the default system only; names such as ``("separated",)``: those).
         names: which systems, in order.
         profile: how the two model systems act (:class:`~torchrl_pp.config.profile.Profile`, a shipped name or a dict of
             fields; ``None``: the paper's cell): its selection (the separated system's is always greedy), re-ranking,
@@ -152,7 +152,7 @@ def make_systems(nets: PickPlaceNets, *, rotations: int, proposals: int, seed: i
 
     make = {"default": lambda: model(proposals), "separated": lambda: model(1),
             "random": lambda: RandomPickPlacePolicy(seed=seed), "oracle": OraclePolicy}
-    names = [n for n in names if baselines or n == "default"]
+    names = [n for n in names if n == "default" or baselines is True or (not isinstance(baselines, bool) and n in baselines)]
     return [System(n, make[n](), scene_seeded) for n in names]
 
 

@@ -23,9 +23,10 @@ if TYPE_CHECKING:
     import argparse
     from collections.abc import Iterable
 
-__all__ = ["SuiteSettings", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS", "FULL_OPTIONS", "QUICK_OPTIONS",
+__all__ = ["SuiteSettings", "BASELINES", "EXPERIMENTS", "FULL_COUNTS", "QUICK_COUNTS", "FULL_OPTIONS", "QUICK_OPTIONS",
            "parse_counts"]
 
+BASELINES = ("separated", "random", "oracle")  # the systems compared with the model's default
 EXPERIMENTS = ("placement", "noise_off", "selection", "insertion", "tolerance", "multistep", "sequence")
 # Episode counts of the full suite (fits ~30 min on a 2-core CPU with a quickstart-size model) and of --quick.
 # Measured (2-core CPU, untrained quickstart-size model, every grasp failing = full step
@@ -65,7 +66,8 @@ class SuiteSettings:
             in the whole suite. One of the two must be on.
         clutter_cap: at most this many objects (>= 2) in a clutter grasp bin (default: the paper's 25 trained,
             80 screws, 10 unknown; ``quick`` 8).
-        baselines: also run the separated, random and oracle systems.
+        baselines: also run the separated, random and oracle systems (``True``), none of them (``False``), or
+            those named, e.g. ``("separated",)`` for the Merge NN's gain alone.
         pictures: example pictures saved per experiment and system (>= 0).
         proposal_seed: ``"scene"``: each policy's random draws (the model's proposals, the random baseline's
             actions) are reseeded from every scene's seed, as the env is, so an experiment run alone, or one
@@ -101,7 +103,7 @@ selection, insertion, tolerance, multistep, sequence
     clutter: bool = True
     isolation: bool = True
     clutter_cap: int | None = None
-    baselines: bool = True
+    baselines: bool | tuple = True
     pictures: int = 1
     proposal_seed: str = "scene"
     threads: int | None = 1
@@ -116,6 +118,12 @@ selection, insertion, tolerance, multistep, sequence
         object.__setattr__(self, "experiments", experiments)
         object.__setattr__(self, "counts", _check_counts(self.counts))
         object.__setattr__(self, "clutter", True if self.clutter is None else bool(self.clutter))
+        if not isinstance(self.baselines, bool):
+            names = tuple(self.baselines)
+            bad = [n for n in names if n not in BASELINES]
+            if bad:
+                raise UserError(f"unknown baseline(s) {bad}.", f"choose from {', '.join(BASELINES)}, or give True / False")
+            object.__setattr__(self, "baselines", names)
         if self.proposal_seed not in ("scene", "run"):
             raise UserError(f"proposal_seed {self.proposal_seed!r} is not a choice.", "give 'scene' or 'run'")
         if self.clutter_cap is not None and int(self.clutter_cap) < 2:

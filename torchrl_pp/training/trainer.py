@@ -22,6 +22,7 @@ import copy
 import functools
 import json
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -171,7 +172,7 @@ def make_env(cfg_dict: dict, *, seed: int, start_actions: int = 0, share: float 
     stages = curriculum_stages(cfg)
     env = PickPlaceEnv(object_set=cfg.env.object_set, noise=cfg.env.noise, rgb=cfg.env.rgb,
                        max_failed_grasps=cfg.env.max_failed_grasps, respawn_every=cfg.env.respawn_every, num_objects=stages[0].num_objects,
-                       seed=seed)
+                       oracle_grasp_spread=cfg.exploration.bootstrap_grasp_spread, seed=seed)
     return TransformedEnv(env, CurriculumTransform(stages, start_actions=start_actions, share=share,
                                                    run_actions=run_actions))
 
@@ -678,7 +679,8 @@ def run_offline_phase(cfg: RecipeConfig, *, run_dir: Path, nets, loss_fn, optim,
 
 
 def final_evaluation(cfg: RecipeConfig, run_dir: Path, logger) -> dict:
-    """The recipe's evaluation table of the run's model (:func:`final_model_path`), printed and returned."""
+    """The recipe's evaluation table of the run's model (:func:`final_model_path`), printed and returned; with
+    ``eval.reference_model``, that model measured in the same profile too, and both models' Merge NN gain."""
     from torchrl_pp.eval.suite import evaluate_model
 
     model_path = final_model_path(cfg, run_dir)
@@ -687,7 +689,59 @@ def final_evaluation(cfg: RecipeConfig, run_dir: Path, logger) -> dict:
                             out_dir=run_dir / "eval", logger=logger, experiments=list(cfg.eval.experiments),
                             clutter=cfg.eval.clutter, objects=cfg.env.object_set)
     print(report["markdown"])
+    if cfg.eval.reference_model:
+        reference_evaluation(cfg, run_dir, report)
     return report
+
+
+def reference_evaluation(cfg: RecipeConfig, run_dir: Path, report: dict) -> dict:
+    """``eval.reference_model`` in the run's profile (the default and the separated system, isolation, the run's
+    objects and placements), written to ``RUN/eval/reference``; prints and writes (``RUN/eval/merge_gain.md``)
+    both models' Merge NN gain. Returns the reference's report."""
+    from torchrl_pp.eval.merge_gain import merge_gain, merge_gain_table
+    from torchrl_pp.eval.suite import evaluate_model, next_steps
+    from torchrl_pp.nets.model_io import load_model
+
+    path = resolve_reference_model(cfg.eval.reference_model)
+    prof = report["results"]["profile"]
+    print(f"evaluating {cfg.eval.reference_model} in profile '{prof.get('name', 'custom')}' beside the run's model")
+    ref = evaluate_model(path, prof, episodes=cfg.eval.episodes, baselines=("separated",), experiments=["placement"],
+                         clutter=False, objects=cfg.env.object_set, out_dir=run_dir / "eval" / "reference",
+                         threads=len(os.sched_getaffinity(0)), progress=None)
+    rows = [(f"this run ({run_dir.name})", int(load_model(final_model_path(cfg, run_dir)).info.get("actions", 0)) or None,
+             report["results"]),
+            (cfg.eval.reference_model, int(load_model(path).info.get("actions", 0)) or None, ref["results"])]
+    gain = merge_gain(report["results"], cfg.env.object_set)
+    shows = ("This run's model placed too few objects to compare its systems." if gain is None else
+             "This run's model shows the gain too." if gain[0] > 1 else
+             "This run's model does not show the gain yet: the Merge NN needs more data than a short run collects "
+             "(docs/results/data-curve has the paper's system's figures against actions).")
+    md = (f"## The Merge NN's gain, profile `{prof.get('name', 'custom')}`\n\n"
+          "The default system (N proposals merged) against the separated one (N = 1), trained objects in isolation, "
+          f"the same scenes for both models (paper: 2.7 against 12.9 mm, 4.8×). {shows}\n\n"
+          + merge_gain_table(rows, objects=cfg.env.object_set) + "\n\n" + next_steps() + "\n")
+    (run_dir / "eval" / "merge_gain.md").write_text(md)
+    print(md)
+    return ref
+
+
+def resolve_reference_model(name: str) -> Path:
+    """``eval.reference_model`` as a file: as given, else a shipped model of that name (``models/general.pt`` from
+    any folder, through ``models/manifest.yaml``)."""
+    from torchrl_pp.nets.model_manifest import load_manifest
+
+    path = Path(name)
+    if path.is_file():
+        return path
+    try:
+        shipped = {f"models/{m['file']}": Path(m["path"]) for m in load_manifest()}
+    except UserError:
+        shipped = {}
+    found = shipped.get(name) or shipped.get(f"models/{path.name}")
+    if found is None or not found.is_file():
+        raise UserError(f"eval.reference_model '{name}' is not a model file or a shipped model.",
+                        "give a model file such as models/general.pt (`torchrl-pp models` lists them), or '' for none")
+    return found
 
 
 def final_model_path(cfg: RecipeConfig, run_dir: Path) -> Path:
@@ -713,6 +767,8 @@ def check_run_config(cfg: RecipeConfig) -> None:
                         "use image (what a real cell can measure) or truth (the simulator's poses)")
     check_offline_selection(cfg)
     check_offline_nets(cfg)
+    if cfg.eval.reference_model:
+        resolve_reference_model(cfg.eval.reference_model)
     make_weight_average(torch.nn.Identity(), decay=cfg.train.ema_decay)
 
 
