@@ -8,7 +8,7 @@
 # time: about 6 to 9 min on a 2-core CPU, its evaluation included.
 run:
   name: quickstart
-  threads: 1            # the learner; the collector process takes the other core (two threads here oversubscribe 2 cores)
+  threads: 1            # torch threads of the learner and the in-process collector: more oversubscribe 2 cores once anything runs beside
 curriculum:
   - {until_actions: 0, num_objects: 1}
 policy:
