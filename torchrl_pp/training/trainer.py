@@ -687,7 +687,7 @@ def final_evaluation(cfg: RecipeConfig, run_dir: Path, logger) -> dict:
     print(f"evaluating {model_path}")
     report = evaluate_model(model_path, episodes=cfg.eval.episodes, baselines=cfg.eval.baselines,
                             out_dir=run_dir / "eval", logger=logger, experiments=list(cfg.eval.experiments),
-                            clutter=cfg.eval.clutter, objects=cfg.env.object_set)
+                            clutter=cfg.eval.clutter, objects=cfg.env.object_set, progress=None)  # a bar on a terminal
     print(report["markdown"])
     if cfg.eval.reference_model:
         reference_evaluation(cfg, run_dir, report)
