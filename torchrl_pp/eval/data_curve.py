@@ -27,6 +27,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from torchrl_pp.eval.report import PAPER_INSERTION, PAPER_PLACEMENT, PAPER_SELECTION
+from torchrl_pp.eval.merge_gain import merge_gain
 from torchrl_pp.eval.results import load_results, report_value
 
 __all__ = ["Estimate", "Figure", "FIGURES", "PAPER_ACTIONS", "curve_points", "curve_table", "plot_data_curve"]
@@ -53,13 +54,13 @@ def _placement(setting: str, measure: str) -> Callable[[dict], Estimate | None]:
 
 
 def _ratio(report: dict) -> Estimate | None:
-    """Separated ÷ default translation error, its standard error by the delta method."""
-    d = _estimate(report_value(report, "placement", "primitives", "default/isolation", "translation_mm"))
-    s = _estimate(report_value(report, "placement", "primitives", "separated/isolation", "translation_mm"))
-    if d is None or s is None or d.mean <= 0 or s.mean <= 0:
+    """Separated ÷ default translation error, its standard error by the delta method (:func:`merge_gain`)."""
+    gain = merge_gain(report)
+    if gain is None:
         return None
-    r = s.mean / d.mean
-    return Estimate(r, r * math.hypot(s.sem / s.mean, d.sem / d.mean), min(s.n, d.n))
+    n = min(report_value(report, "placement", "primitives", f"{system}/isolation", "translation_mm")["n"]
+            for system in ("default", "separated"))
+    return Estimate(gain[0], gain[1], int(n))
 
 
 def _selection(objects: str) -> Callable[[dict], Estimate | None]:
